@@ -1,0 +1,1 @@
+"""IMU sources and joint-angle estimation from MetaMotionRL quaternions."""
