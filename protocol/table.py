@@ -1,0 +1,192 @@
+"""The message table: the one machine-readable definition of the wire.
+
+Board and host both derive their codec from this file (``protocol.codec``);
+no layout is written anywhere else. ``protocol.codec.protocol_hash()`` hashes
+everything here except the ``doc`` strings, so any change to a layout, unit,
+scale, range, id, code or flag gives a new hash and a mismatched pair refuses
+to run. Change ``PROTOCOL_VERSION`` too when you change the table.
+
+A field is ``(name, code, count, unit, scale, lo, hi, doc)``:
+
+- ``code``: a ``struct`` code (little-endian): B b H h I f
+- ``count``: number of elements (per joint: ``N_JOINTS``, per channel: ``N_CHANNELS``)
+- ``unit``/``scale``: the physical value is ``wire * scale`` in ``unit``
+- ``lo``/``hi``: allowed physical range (inclusive), ``None`` = the type's range.
+  The receiver of a message enforces them (the board for host->board
+  messages, refusing the frame with an ERROR; the host for board->host).
+
+This file is plain data in the Python subset MicroPython runs.
+"""
+
+PROTOCOL_VERSION = 1  # never 3: frames starting 0x03 0x03 / 0x0D 0x03 are the REPL escape
+N_JOINTS = 2
+N_CHANNELS = 4
+MAX_FRAME = 160  # decoded bytes, header and checksum included (< 254: fixed COBS overhead)
+HEADER = (
+    ("version", "B", "protocol version of the sender"),
+    ("type", "B", "message type id"),
+    ("seq", "H", "sender's sequence number, +1 per frame sent, wraps at 65536"),
+    ("t_ms", "I", "sender's clock in ms (the board's ticks_ms, which wraps at 2**30)"),
+)
+CHECKSUM = "CRC-16/CCITT-FALSE"  # poly 0x1021, init 0xFFFF, no reflection, no xorout
+
+# Board states, reported in TELEMETRY and ACK.
+STATES = (
+    (0, "IDLE", "booted, safe, no accepted CONFIG yet"),
+    (1, "CONFIGURED", "a CONFIG is in force; outputs safe"),
+    (2, "ARMED", "armed, waiting for the first fresh STREAM; outputs safe"),
+    (3, "STREAMING", "PD loop driving the outputs"),
+    (4, "OPEN_LOOP", "fixed duties for a bounded time (identification)"),
+    (5, "FAULT", "a sticky fault is set; outputs safe until CLEAR_FAULTS"),
+)
+
+# Sticky fault flags (bit values). Any fault forces the safe state.
+FAULTS = (
+    (0x0001, "STALE_MEASUREMENT", "an armed joint's freshest valid measurement is older than its timeout"),
+    (0x0002, "STALE_SETPOINT", "the freshest setpoint is older than the timeout"),
+    (0x0004, "OVERPRESSURE", "a channel's pressure sensor read above its cap"),
+    (0x0008, "INTERNAL", "an exception was caught in the control loop"),
+    (0x0010, "WATCHDOG_RESET", "the board booted from a watchdog reset"),
+    (0x0020, "OPEN_LOOP_BAD", "an OPEN_LOOP run could not continue safely"),
+)
+
+# ERROR codes.
+ERRORS = (
+    (1, "BAD_COBS", "the bytes between two 0x00 are not valid COBS"),
+    (2, "BAD_CHECKSUM", "checksum mismatch"),
+    (3, "TOO_LONG", "more than MAX_FRAME bytes before a 0x00"),
+    (4, "TOO_SHORT", "shorter than header + checksum"),
+    (5, "BAD_VERSION", "header protocol version differs"),
+    (6, "UNKNOWN_TYPE", "no message with that type id"),
+    (7, "BAD_LENGTH", "payload length differs from the message's layout"),
+    (8, "OUT_OF_RANGE", "a field is outside its range (detail names field and value)"),
+    (9, "NOT_FINITE", "a float field is NaN or infinite"),
+    (10, "BAD_STATE", "the command is not allowed in the current state"),
+    (11, "NO_HELLO", "no HELLO with a matching protocol hash since boot"),
+    (12, "HASH_MISMATCH", "HELLO carried another protocol hash"),
+    (13, "BAD_CONFIG", "the CONFIG is inconsistent (detail names the field)"),
+    (14, "WRONG_DIRECTION", "a board->host message was sent to the board"),
+)
+
+# Capability bits in HELLO_REPLY.
+CAPABILITIES = (
+    (0x0001, "WATCHDOG", "a hardware watchdog resets a hung board"),
+    (0x0002, "PRESSURE_SENSORS", "at least one channel has a pressure sensor"),
+    (0x0004, "OPEN_LOOP", "OPEN_LOOP is supported"),
+    (0x0008, "REPL_ESCAPE", "REPL command and the 0x0D 0x03 / 0x03 0x03 escape"),
+)
+
+REPL_MAGIC = 0x4C504552  # "REPL" little-endian: the REPL command needs it
+
+_J = N_JOINTS
+_C = N_CHANNELS
+_PI = 3.1416  # range bound for angles, rounded outwards
+
+_CONFIG_FIELDS = (
+    ("loop_hz", "H", 1, "Hz", 1, 10, 1000, "control loop rate"),
+    ("telemetry_div", "B", 1, "", 1, 1, 100, "send TELEMETRY every Nth tick while active"),
+    ("kp", "f", _J, "%/rad", 1, 0.0, 100000.0, "proportional gain per joint"),
+    ("kd", "f", _J, "%*s/rad", 1, 0.0, 10000.0, "derivative gain per joint"),
+    ("angle_min", "h", _J, "rad", 0.0001, -_PI, _PI, "lowest allowed setpoint per joint"),
+    ("angle_max", "h", _J, "rad", 0.0001, -_PI, _PI, "highest allowed setpoint per joint"),
+    ("meas_margin", "h", _J, "rad", 0.0001, 0.0, _PI,
+     "measurements beyond [angle_min - margin, angle_max + margin] are refused"),
+    ("timeout_ms", "H", _J, "ms", 1, 20, 5000,
+     "stale measurement/setpoint timeout per joint; past it the board faults safe"),
+    ("d_filter_ms", "H", _J, "ms", 1, 0, 10000, "derivative low-pass time constant; 0 = off"),
+    ("rate_limit", "f", _J, "%/s", 1, 0.0, 1000000.0, "output slew-rate limit; 0 = off"),
+    ("d_on_meas", "B", _J, "", 1, 0, 1, "1: derivative on measurement instead of on error"),
+    ("act_kind", "B", _J, "", 1, 0, 2, "actuator per joint: 0 none, 1 single, 2 bidirectional"),
+    ("act_a", "B", _J, "", 1, 0, _C - 1, "channel that raises the angle (inflates on u > 0)"),
+    ("act_b", "B", _J, "", 1, 0, 255,
+     "bidirectional: channel that lowers the angle (inflates on u < 0); 255 = none"),
+    ("max_duty", "H", _C, "%", 0.01, 0.0, 100.0, "per-channel pump duty limit (pressure stand-in)"),
+    ("pressure_cap", "H", _C, "kPa", 0.1, 0.0, 500.0,
+     "vent and fault above this pressure; 0 = no sensor/cap"),
+    ("open_loop_max_ms", "H", 1, "ms", 1, 0, 60000, "longest OPEN_LOOP run accepted"),
+)
+
+# (type id, name, direction, fields, doc); direction "HB" host->board, "BH" board->host.
+MESSAGES = (
+    (0x01, "HELLO", "HB", (
+        ("proto_hash", "I", 1, "", 1, None, None, "the host's protocol hash"),
+        ("proto_version", "B", 1, "", 1, None, None, "the host's PROTOCOL_VERSION"),
+    ), "Start of a session; the board answers HELLO_REPLY whatever the hash."),
+    (0x81, "HELLO_REPLY", "BH", (
+        ("proto_hash", "I", 1, "", 1, None, None, "the board's protocol hash"),
+        ("proto_version", "B", 1, "", 1, None, None, "the board's PROTOCOL_VERSION"),
+        ("hash_ok", "B", 1, "", 1, 0, 1, "1 if the HELLO's hash equals the board's"),
+        ("fw_version", "B", 3, "", 1, None, None, "firmware major, minor, patch"),
+        ("board_id", "B", 8, "", 1, None, None, "machine.unique_id(), zero-padded"),
+        ("boot_id", "I", 1, "", 1, None, None, "random, new on every boot"),
+        ("capabilities", "H", 1, "", 1, None, None, "CAPABILITIES bits"),
+        ("n_joints", "B", 1, "", 1, None, None, "N_JOINTS"),
+        ("n_channels", "B", 1, "", 1, None, None, "N_CHANNELS"),
+        ("state", "B", 1, "", 1, 0, 5, "board state"),
+        ("faults", "H", 1, "", 1, None, None, "sticky FAULTS bits"),
+    ), "The board's identity and protocol."),
+    (0x02, "CONFIG", "HB", _CONFIG_FIELDS,
+     "Everything rig-specific the board needs; allowed in IDLE, CONFIGURED and FAULT."),
+    (0x82, "CONFIG_REPLY", "BH", _CONFIG_FIELDS,
+     "Read-back of the CONFIG now in force (sent after every accepted CONFIG)."),
+    (0x03, "ARM", "HB", (
+        ("joint_mask", "B", 1, "", 1, 1, (1 << _J) - 1, "bit j: joint j is controlled"),
+    ), "CONFIGURED -> ARMED. Outputs stay safe until a fresh STREAM arrives."),
+    (0x04, "DISARM", "HB", (), "Any state but FAULT -> CONFIGURED (or IDLE); outputs safe at once."),
+    (0x05, "STREAM", "HB", (
+        ("meas", "h", _J, "rad", 0.0001, -_PI, _PI, "measured joint angle"),
+        ("valid", "B", 1, "", 1, 0, (1 << _J) - 1, "bit j: meas[j] is a fresh valid measurement"),
+        ("setpoint", "h", _J, "rad", 0.0001, -_PI, _PI,
+         "desired joint angle; must lie in [angle_min, angle_max]"),
+    ), "One control tick's data from the host (default 100 Hz)."),
+    (0x06, "PING", "HB", (
+        ("token", "I", 1, "", 1, None, None, "echoed in PONG"),
+    ), "Liveness and round-trip time check, any state."),
+    (0x86, "PONG", "BH", (
+        ("token", "I", 1, "", 1, None, None, "the PING's token"),
+    ), "Answer to PING."),
+    (0x07, "OPEN_LOOP", "HB", (
+        ("pump", "H", _C, "%", 0.01, 0.0, 100.0, "pump duty per channel"),
+        ("vent", "H", _C, "%", 0.01, 0.0, 100.0, "vent valve opening per channel"),
+        ("duration_ms", "H", 1, "ms", 1, 1, 60000, "run length; must not exceed open_loop_max_ms"),
+    ), "Fixed duties for system identification; CONFIGURED -> OPEN_LOOP -> CONFIGURED."),
+    (0x08, "CLEAR_FAULTS", "HB", (
+        ("mask", "H", 1, "", 1, None, None, "FAULTS bits to clear"),
+    ), "Clears sticky faults; FAULT -> CONFIGURED (or IDLE) when none remain."),
+    (0x09, "REPL", "HB", (
+        ("magic", "I", 1, "", 1, None, None, "must equal REPL_MAGIC"),
+    ), "Go safe, re-enable Ctrl-C and leave the firmware for the MicroPython REPL."),
+    (0x0A, "STATUS", "HB", (), "Ask for one TELEMETRY frame now, any state."),
+    (0x8A, "ACK", "BH", (
+        ("ack_type", "B", 1, "", 1, None, None, "type id of the accepted command"),
+        ("ack_seq", "H", 1, "", 1, None, None, "its sequence number"),
+        ("state", "B", 1, "", 1, 0, 5, "board state after the command"),
+    ), "A command was accepted (ARM, DISARM, OPEN_LOOP, CLEAR_FAULTS, REPL)."),
+    (0x8B, "TELEMETRY", "BH", (
+        ("last_seq", "H", 1, "", 1, None, None, "seq of the last accepted STREAM (for round-trip time)"),
+        ("state", "B", 1, "", 1, 0, 5, "board state"),
+        ("faults", "H", 1, "", 1, None, None, "sticky FAULTS bits"),
+        ("armed_mask", "B", 1, "", 1, None, None, "joints under control"),
+        ("pump", "H", _C, "%", 0.01, 0.0, 100.0, "applied pump duty per channel"),
+        ("vent", "H", _C, "%", 0.01, 0.0, 100.0, "applied vent valve opening per channel"),
+        ("u", "h", _J, "%", 0.01, -100.0, 100.0, "controller output per joint"),
+        ("error", "h", _J, "rad", 0.0001, None, None, "setpoint - measured, per joint"),
+        ("meas_age_ms", "H", _J, "ms", 1, None, None, "age of the freshest valid measurement"),
+        ("sp_age_ms", "H", 1, "ms", 1, None, None, "age of the freshest setpoint"),
+        ("pressure", "H", _C, "kPa", 0.1, None, None, "pressure per channel; 65535 = no sensor"),
+        ("rx_frames", "H", 1, "", 1, None, None, "frames accepted (wraps)"),
+        ("rx_bad", "H", 1, "", 1, None, None, "frames dropped: COBS, checksum, length, type (wraps)"),
+        ("rx_refused", "H", 1, "", 1, None, None, "valid frames refused: range, state (wraps)"),
+        ("overruns", "H", 1, "", 1, None, None, "ticks started late by more than one period (wraps)"),
+        ("tick_us", "H", 1, "us", 1, None, None, "longest tick since the last TELEMETRY"),
+    ), "Board state every telemetry_div ticks while ARMED/STREAMING/OPEN_LOOP, "
+       "for 1 s after leaving them, and on STATUS."),
+    (0x8C, "ERROR", "BH", (
+        ("code", "B", 1, "", 1, None, None, "ERRORS code"),
+        ("ref_type", "B", 1, "", 1, None, None, "type id of the refused frame (0 if unknown)"),
+        ("ref_seq", "H", 1, "", 1, None, None, "seq of the refused frame (0 if unknown)"),
+        ("field", "B", 1, "", 1, None, None, "index of the offending field; 255 = none"),
+        ("element", "B", 1, "", 1, None, None, "element index within that field"),
+        ("value", "f", 1, "", 1, None, None, "the offending value, in the field's unit"),
+    ), "A frame was dropped or refused; the last good state stays in force."),
+)
