@@ -151,7 +151,8 @@ def _num(v):
 def canonical_layout():
     """The text that identifies the protocol: every layout fact, no doc string."""
     parts = [
-        "v%d j%d c%d max%d %s" % (VERSION, table.N_JOINTS, table.N_CHANNELS, MAX_FRAME, table.CHECKSUM),
+        "v%d j%d c%d max%d %s"
+        % (VERSION, table.N_JOINTS, table.N_CHANNELS, MAX_FRAME, table.CHECKSUM),
         "hdr " + ",".join(h[0] + ":" + h[1] for h in table.HEADER),
     ]
     for group in (table.STATES, table.FAULTS, table.ERRORS, table.CAPABILITIES):

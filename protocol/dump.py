@@ -128,7 +128,9 @@ def dump(data, out, as_json=False):
     if detail:
         summary += " (" + detail + ")"
     if as_json:
-        out.write(json.dumps({"summary": True, "good": good, "bad": total_bad, "errors": bad}) + "\n")
+        out.write(
+            json.dumps({"summary": True, "good": good, "bad": total_bad, "errors": bad}) + "\n"
+        )
     else:
         out.write(summary + "\n")
     return good, total_bad
