@@ -142,6 +142,14 @@ def _position_jacobian(ts: Any, te: Any, upper_arm_m: float, forearm_m: float) -
     return np.stack([col_s, col_e], axis=-1)
 
 
+def position_jacobian(
+    theta_s: ArrayLike, theta_e: ArrayLike, upper_arm_m: float, forearm_m: float
+) -> np.ndarray:
+    """Rows 1-3 of eq. 4: d(x, y, z)/d(theta_s, theta_e), shape (..., 3, 2)."""
+    ts, te = np.broadcast_arrays(np.asarray(theta_s, float), np.asarray(theta_e, float))
+    return np.asarray(_position_jacobian(ts, te, upper_arm_m, forearm_m), dtype=float)
+
+
 def jacobian(
     theta_s: ArrayLike, theta_e: ArrayLike, upper_arm_m: float, forearm_m: float
 ) -> np.ndarray:
