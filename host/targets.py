@@ -30,6 +30,10 @@ TARGET_TYPES = ("Start", "BO", "DO", "CM")
 # sqrt(3) * 0.05 mm; anything above 0.1 mm is a disagreement.
 CONSISTENCY_TOL_M = 1e-4
 
+# Table III was computed for the paper's links, d_se = d_ew = 70 mm (Sec. III-A); a rig with
+# other links moves every point, and its table rows no longer match.
+TABLE_LINKS_M = (0.070, 0.070)
+
 P0_NOTE = (
     "Table III lists P0 at (0, 0, 0.14) m, but the forward kinematics of its joint "
     "angles (pi/2, 0) is (0, 0.14, 0) m; the joint angles are used as the start pose."
