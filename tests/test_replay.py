@@ -4,9 +4,11 @@ replayed angles match the joint angles a recording was synthesised from."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from host.errors import UserError
 from host.imu.replay import (
@@ -17,6 +19,7 @@ from host.imu.replay import (
     split_replay_paths,
 )
 from host.imu.sources import open_source
+from host.kinematics import link_frames
 from host.rig import load_rig
 
 DATA = Path(__file__).parent / "data" / "metabase"
@@ -122,3 +125,117 @@ def test_recordings_that_do_not_overlap(tmp_path: Path) -> None:
     )
     with pytest.raises(RecordingError, match="do not overlap"):
         angles_from_recordings(load_metabase(DATA / "android.csv"), load_metabase(late), load_rig())
+
+
+# --- angles from a synthesised recording -------------------------------------------
+
+RATE_HZ = 100.0
+DURATION_S = 3.0
+
+
+def _true_angles(t: np.ndarray, rig: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Start at the rig's start pose (the calibration pose), then a smooth reach."""
+    s0, e0 = rig.start_pose()
+    # Hold still 0.3 s, then a smooth 2 s reach: shoulder down 1 rad, elbow up 1.2 rad.
+    ramp = 0.5 * (1.0 - np.cos(np.pi * np.clip((t - 0.3) / 2.0, 0.0, 1.0)))
+    return s0 - 1.0 * ramp, e0 + 1.2 * ramp
+
+
+def _synthesise(rig: Any, seed: int = 7) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sensor quaternions q = W * R_segment(theta) * M (w first), as a MetaMotionRL reports them.
+
+    ``W`` (fusion earth frame vs shoulder frame) and the mountings ``M`` are
+    seeded random rotations of a size the rig's [sim] section uses.
+    """
+    rng = np.random.default_rng(seed)
+    world = Rotation.random(random_state=rng)
+    mounts = [
+        Rotation.from_rotvec(np.radians(deg) * (v / np.linalg.norm(v)))
+        for deg, v in ((12.0, rng.normal(size=3)), (15.0, rng.normal(size=3)))
+    ]
+    t = np.arange(int(DURATION_S * RATE_HZ) + 1) / RATE_HZ
+    ts, te = _true_angles(t, rig)
+    t01, t02 = link_frames(ts, te, rig.geometry.upper_arm_m, rig.geometry.forearm_m)
+    quats = []
+    for frames, mount in ((t01, mounts[0]), (t02, mounts[1])):
+        xyzw = (world * Rotation.from_matrix(frames[:, :3, :3]) * mount).as_quat()
+        quats.append(np.column_stack([xyzw[:, 3], xyzw[:, :3]]))
+    return t, np.column_stack([ts, te]), quats[0], quats[1]
+
+
+def _write_android(path: Path, t: np.ndarray, q: np.ndarray, keep: np.ndarray) -> None:
+    lines = [ANDROID_HEADER]
+    for k in np.flatnonzero(keep):
+        ms = 1556113611123 + int(round(t[k] * 1000))
+        w, x, y, z = q[k]
+        lines.append(f"{ms},2019-04-24T13.46.51.123,{t[k]:.3f},{w:.4f},{x:.4f},{y:.4f},{z:.4f}\n")
+    path.write_text("".join(lines), encoding="utf-8")
+
+
+def test_replay_angles_match_the_synthesised_joint_angles(tmp_path: Path) -> None:
+    rig = load_rig()
+    t, theta_true, q_upper, q_fore = _synthesise(rig)
+    n = t.shape[0]
+    keep_u = np.ones(n, bool)
+    keep_f = np.ones(n, bool)
+    keep_f[(t > 1.0) & (t < 1.3)] = False  # forearm sensor silent for 300 ms
+    keep_u[(t > 2.0) & (t < 2.25)] = False  # upper-arm sensor silent for 250 ms
+    _write_android(tmp_path / "u.csv", t, q_upper, keep_u)
+    _write_android(tmp_path / "f.csv", t, q_fore, keep_f)
+
+    t_s, theta, valid = angles_from_recordings(
+        load_metabase(tmp_path / "u.csv"), load_metabase(tmp_path / "f.csv"), rig
+    )
+    np.testing.assert_allclose(t_s, t, atol=1e-9)
+
+    # Independent expectation of validity: a sensor is stale when its last kept
+    # sample is more than stall_timeout_s old.
+    stall = rig.imu["stall_timeout_s"]
+
+    def age(keep: np.ndarray) -> np.ndarray:
+        last = np.maximum.accumulate(np.where(keep, np.arange(n), 0))
+        return t - t[last]
+
+    fresh_u, fresh_f = age(keep_u) <= stall + 1e-9, age(keep_f) <= stall + 1e-9
+    np.testing.assert_array_equal(valid[:, 0], fresh_u)
+    np.testing.assert_array_equal(valid[:, 1], fresh_u & fresh_f)
+    assert (~valid[:, 1]).sum() == 20 + 15  # (300-100) ms and (250-100) ms at 100 Hz
+    assert np.isnan(theta[~valid]).all()
+
+    # Where both sensors have a sample at that instant, the angles are the true ones;
+    # 4-decimal quaternions leave about 2e-4 rad of rounding per sensor.
+    now = keep_u & keep_f
+    assert now.sum() > 0.8 * n
+    np.testing.assert_allclose(theta[now], theta_true[now], atol=2e-3)
+
+
+def test_real_time_replay_agrees_with_offline(tmp_path: Path) -> None:
+    rig = load_rig()
+    t, _, q_upper, q_fore = _synthesise(rig, seed=3)
+    keep = np.ones(t.shape[0], bool)
+    _write_android(tmp_path / "u.csv", t, q_upper, keep)
+    _write_android(tmp_path / "f.csv", t, q_fore, keep)
+    t_off, theta_off, valid_off = angles_from_recordings(
+        load_metabase(tmp_path / "u.csv"), load_metabase(tmp_path / "f.csv"), rig
+    )
+
+    now = [1000.0]
+    src = open_source(f"replay:{tmp_path / 'u.csv'},{tmp_path / 'f.csv'}", rig)
+    assert isinstance(src, ReplaySource)
+    src = ReplaySource(src.upper, src.forearm, rig, clock=lambda: now[0])
+    src.start()
+    try:
+        for k in (0, 50, 120, 250, 300):
+            now[0] = 1000.0 + t_off[k]
+            sample = src.read()
+            assert sample.valid == (True, True)
+            np.testing.assert_allclose(sample.theta_rad, theta_off[k], atol=1e-9)
+            assert sample.t_s == pytest.approx(1000.0 + t_off[k], abs=1e-6)
+        assert not src.finished
+        now[0] = 1000.0 + t_off[-1] + 2 * rig.imu["stall_timeout_s"]
+        assert src.read().valid == (False, False)  # the recording has ended
+        assert src.finished
+    finally:
+        src.close()
+        src.close()
+    assert valid_off.all()
