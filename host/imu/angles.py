@@ -1,0 +1,231 @@
+"""Joint angles from the two IMUs' sensor-fusion quaternions.
+
+    est = JointAngleEstimator(rig)
+    est.calibrate(q_upper, q_forearm)          # arm held at rig.imu["calibration_pose"]
+    theta_s, theta_e = est.estimate(q_upper, q_forearm)
+
+Quaternions are (w, x, y, z) numpy arrays (or sequences) mapping sensor-frame
+vectors to the sensor's earth frame, the MetaMotionRL convention.
+
+What one calibration pose can and cannot identify
+-------------------------------------------------
+Each sensor reads ``q_u = E * R01(theta) * M_u`` and ``q_f = E * R02(theta) * M_f``:
+``E`` is the fusion's earth frame relative to the (fixed) shoulder frame,
+``R01``/``R02`` the segment frames of the DH table, ``M_u``/``M_f`` the unknown
+mounting rotations. One pose gives 6 equations for the 9 unknowns of ``E``,
+``M_u`` and ``M_f``, so it cannot separate a mounting rotation from the earth
+offset. It does not need to, because of the joint structure:
+
+- Shoulder: ``q_u0^-1 * q_u = M_u^-1 Rot(y1, d_theta_s) M_u``, a rotation by the
+  shoulder's change of angle about the shoulder axis as seen in the
+  upper-arm sensor frame. ``E`` cancels exactly.
+- Elbow: with ``Q = q_u^-1 * q_f`` (forearm relative to upper arm),
+  ``Q0^-1 * Q = M_f^-1 Rot(z2, d_theta_e) M_f``; ``E``, ``M_u`` and the
+  shoulder angle cancel.
+
+So the calibration pose fixes the offsets (angle = calibration angle + the
+twist of those relative rotations), and what stays unknown is only the
+direction of each joint axis in its sensor frame (2 DOF per joint). That is
+taken as the nominal axis of the DH frames (sensor aligned with its segment)
+and then learnt from the motion itself: every relative rotation of a hinge
+is about the same axis, so the sign-aligned, angle-weighted mean of their
+rotation vectors converges to it. The twist about that axis (swing-twist
+decomposition) is the joint angle; it never gimbal-locks, and rotation noise
+off the axis is rejected. An axis error ``b`` would cost ``d_theta * b^2 / 2``
+(about 2 deg at 90 deg for b = 15 deg without learning).
+
+Assumptions: both sensors report in the same earth frame (a common heading
+drift cancels for the elbow; it enters the shoulder); the torso does not
+move; the joints are hinges; each mounting error is below 90 deg (the
+nominal axis decides the sign); the calibration pose is held when calibrating.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from host.kinematics import link_frames
+from host.rig import Rig
+
+Quat = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
+
+# Weight of the nominal axis in the learnt-axis sum, in rad^2: equal to one
+# sample rotated 0.22 rad (13 deg) about the axis.
+AXIS_PRIOR_WEIGHT_RAD2 = 0.05
+
+
+def as_quat(q: Sequence[float] | np.ndarray, what: str = "quaternion") -> Quat:
+    """A unit quaternion (w, x, y, z) of floats; ValueError for a non-finite or near-zero one."""
+    if len(q) != 4:
+        raise ValueError(f"{what} {q!r}: expected 4 components (w, x, y, z)")
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (math.isfinite(n) and n > 0.5):
+        raise ValueError(f"{what} ({w}, {x}, {y}, {z}): not a unit quaternion")
+    return (w / n, x / n, y / n, z / n)
+
+
+def qmul(a: Quat, b: Quat) -> Quat:
+    """Hamilton product a * b."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def qconj(q: Quat) -> Quat:
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def rotvec(q: Quat) -> Vec3:
+    """Rotation vector (axis * angle, angle in [0, pi]) of a unit quaternion."""
+    w, x, y, z = q
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return (2.0 * x, 2.0 * y, 2.0 * z)
+    k = 2.0 * math.atan2(s, w) / s
+    return (k * x, k * y, k * z)
+
+
+def twist_angle(q: Quat, axis: Sequence[float]) -> float:
+    """Signed angle of the twist of ``q`` about unit ``axis`` (swing-twist), in (-pi, pi]."""
+    proj = q[1] * axis[0] + q[2] * axis[1] + q[3] * axis[2]
+    a = 2.0 * math.atan2(proj, q[0])
+    if a > math.pi:
+        a -= 2.0 * math.pi
+    elif a <= -math.pi:
+        a += 2.0 * math.pi
+    return a
+
+
+class _HingeAxis:
+    """A joint axis in a sensor frame: the nominal one, refined from observed rotations."""
+
+    def __init__(self, nominal: Sequence[float], learn: bool) -> None:
+        n = np.asarray(nominal, dtype=float)
+        n = n / np.linalg.norm(n)
+        self.nominal: Vec3 = (float(n[0]), float(n[1]), float(n[2]))
+        self.learn = learn
+        self._sum = [AXIS_PRIOR_WEIGHT_RAD2 * v for v in self.nominal]
+        self.axis: Vec3 = self.nominal
+
+    def update(self, rel: Quat) -> None:
+        r = rotvec(rel)
+        nom = self.nominal
+        sign = 1.0 if r[0] * nom[0] + r[1] * nom[1] + r[2] * nom[2] >= 0.0 else -1.0
+        weight = sign * math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+        s = self._sum
+        s[0] += weight * r[0]
+        s[1] += weight * r[1]
+        s[2] += weight * r[2]
+        norm = math.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
+        self.axis = (s[0] / norm, s[1] / norm, s[2] / norm)
+
+
+class JointAngleEstimator:
+    """Shoulder and elbow angles from the upper-arm and forearm quaternions.
+
+    ``learn_axes=False`` keeps the nominal joint axes (sensors assumed aligned
+    with their segments up to the calibration offset).
+    """
+
+    def __init__(self, rig: Rig, learn_axes: bool = True) -> None:
+        self._upper_arm_m = rig.geometry.upper_arm_m
+        self._forearm_m = rig.geometry.forearm_m
+        if rig.imu["calibration_pose"] == "rest":
+            pose = (rig.plant["shoulder"].rest_rad, rig.plant["elbow"].rest_rad)
+        else:
+            pose = rig.start_pose()
+        self.calibration_pose_rad: tuple[float, float] = (float(pose[0]), float(pose[1]))
+        self.learn_axes = learn_axes
+        self._ref_upper_inv: Quat | None = None
+        self._ref_rel_inv: Quat | None = None
+        self._pose = self.calibration_pose_rad
+        self._axes: tuple[_HingeAxis, _HingeAxis] | None = None
+
+    @property
+    def calibrated(self) -> bool:
+        return self._ref_upper_inv is not None
+
+    @property
+    def axes(self) -> tuple[Vec3, Vec3]:
+        """Current shoulder axis (upper-arm sensor frame) and elbow axis (forearm sensor frame)."""
+        self._require()
+        assert self._axes is not None
+        return self._axes[0].axis, self._axes[1].axis
+
+    def calibrate(
+        self,
+        q_upper: Sequence[float] | np.ndarray,
+        q_forearm: Sequence[float] | np.ndarray,
+        pose_rad: tuple[float, float] | None = None,
+    ) -> None:
+        """Take the current readings as the calibration pose (default: the rig's).
+
+        Restarts axis learning from the nominal axes.
+        """
+        qu = as_quat(q_upper, "upper-arm quaternion")
+        qf = as_quat(q_forearm, "forearm quaternion")
+        pose = self.calibration_pose_rad if pose_rad is None else pose_rad
+        self._pose = (float(pose[0]), float(pose[1]))
+        self._ref_upper_inv = qconj(qu)
+        self._ref_rel_inv = qconj(qmul(qconj(qu), qf))
+        # Joint i turns about z_(i-1) of the DH chain: express those in the moving segment.
+        t01, t02 = link_frames(self._pose[0], self._pose[1], self._upper_arm_m, self._forearm_m)
+        r01, r02 = t01[:3, :3], t02[:3, :3]
+        shoulder_axis = r01.T @ np.array([0.0, 0.0, 1.0])  # z0 in the upper-arm frame
+        elbow_axis = r02.T @ r01[:, 2]  # z1 in the forearm frame
+        self._axes = (
+            _HingeAxis(shoulder_axis, self.learn_axes),
+            _HingeAxis(elbow_axis, self.learn_axes),
+        )
+
+    def _require(self) -> None:
+        if self._ref_upper_inv is None:
+            raise RuntimeError("JointAngleEstimator: calibrate() before estimate()")
+
+    def shoulder(self, q_upper: Sequence[float] | np.ndarray, learn: bool = True) -> float:
+        """Shoulder angle from the upper-arm sensor alone (rad)."""
+        self._require()
+        assert self._ref_upper_inv is not None and self._axes is not None
+        rel = qmul(self._ref_upper_inv, as_quat(q_upper, "upper-arm quaternion"))
+        return self._pose[0] + self._twist(self._axes[0], rel, learn)
+
+    def elbow(
+        self,
+        q_upper: Sequence[float] | np.ndarray,
+        q_forearm: Sequence[float] | np.ndarray,
+        learn: bool = True,
+    ) -> float:
+        """Elbow angle from the forearm's rotation relative to the upper arm (rad)."""
+        self._require()
+        assert self._ref_rel_inv is not None and self._axes is not None
+        qu = as_quat(q_upper, "upper-arm quaternion")
+        qf = as_quat(q_forearm, "forearm quaternion")
+        rel = qmul(self._ref_rel_inv, qmul(qconj(qu), qf))
+        return self._pose[1] + self._twist(self._axes[1], rel, learn)
+
+    def estimate(
+        self,
+        q_upper: Sequence[float] | np.ndarray,
+        q_forearm: Sequence[float] | np.ndarray,
+        learn: bool = True,
+    ) -> tuple[float, float]:
+        """(theta_s, theta_e) in rad. ``learn=False`` for a repeated sample."""
+        return self.shoulder(q_upper, learn), self.elbow(q_upper, q_forearm, learn)
+
+    @staticmethod
+    def _twist(axis: _HingeAxis, rel: Quat, learn: bool) -> float:
+        if learn and axis.learn:
+            axis.update(rel)
+        return twist_angle(rel, axis.axis)

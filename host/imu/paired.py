@@ -1,0 +1,126 @@
+"""Two quaternion feeds (upper arm, forearm) turned into an AngleSource of joint angles.
+
+A feed is anything with ``latest() -> QuaternionSample | None`` (the newest
+sample it has, timestamped on the host's monotonic clock); ``start()`` and
+``close()`` are called on it when it has them.
+
+    src = PairedQuaternionSource(upper_feed, forearm_feed, rig)
+    src.start()          # waits for the first valid pair and calibrates on it
+    sample = src.read()  # AngleSample; a joint whose data is stale is invalid (NaN)
+
+Staleness: a sample older than ``rig.imu["stall_timeout_s"]`` is never used.
+A stale upper-arm sensor invalidates both joints (both angles need it); a
+stale forearm sensor invalidates the elbow only. Invalid angles are NaN, so a
+consumer that ignores the flag cannot act on an old value.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+
+from host.errors import UserError
+from host.imu.angles import JointAngleEstimator
+from host.imu.source import AngleSample, QuaternionSample
+from host.rig import Rig
+
+
+class QuaternionFeed(Protocol):
+    def latest(self) -> QuaternionSample | None: ...
+
+
+def _q(sample: QuaternionSample) -> np.ndarray:
+    return np.array((sample.w, sample.x, sample.y, sample.z))
+
+
+class PairedQuaternionSource:
+    """An :class:`~host.imu.source.AngleSource` from an upper-arm and a forearm feed."""
+
+    def __init__(
+        self,
+        upper_feed: QuaternionFeed,
+        forearm_feed: QuaternionFeed,
+        rig: Rig,
+        clock: Callable[[], float] = time.monotonic,
+        description: str = "paired IMUs",
+        sleep: Callable[[float], None] = time.sleep,
+        calibration_timeout_s: float = 5.0,
+        estimator: JointAngleEstimator | None = None,
+    ) -> None:
+        self.description = description
+        self.upper_feed = upper_feed
+        self.forearm_feed = forearm_feed
+        self.estimator = estimator if estimator is not None else JointAngleEstimator(rig)
+        self.stall_timeout_s = float(rig.imu["stall_timeout_s"])
+        self._clock = clock
+        self._sleep = sleep
+        self._calibration_timeout_s = calibration_timeout_s
+        self._last_used: tuple[QuaternionSample | None, QuaternionSample | None] = (None, None)
+        self._closed = False
+
+    def _fresh(self, sample: QuaternionSample | None, now: float) -> bool:
+        return sample is not None and now - sample.t_s <= self.stall_timeout_s
+
+    def start(self) -> None:
+        """Start the feeds, wait for a fresh pair, calibrate at the rig's calibration pose."""
+        for feed in (self.upper_feed, self.forearm_feed):
+            start = getattr(feed, "start", None)
+            if callable(start):
+                start()
+        poll_s = min(0.01, self.stall_timeout_s / 4.0)
+        tries = max(1, math.ceil(self._calibration_timeout_s / poll_s))
+        for attempt in range(tries + 1):
+            now = self._clock()
+            up, fo = self.upper_feed.latest(), self.forearm_feed.latest()
+            if self._fresh(up, now) and self._fresh(fo, now):
+                assert up is not None and fo is not None
+                self.estimator.calibrate(_q(up), _q(fo))
+                self._last_used = (up, fo)
+                return
+            if attempt < tries:
+                self._sleep(poll_s)
+        missing = [
+            name
+            for name, s in (("upper-arm", up), ("forearm", fo))
+            if not self._fresh(s, self._clock())
+        ]
+        raise UserError(
+            f"{self.description}: no data from the {' and '.join(missing)} IMU within "
+            f"{self._calibration_timeout_s:g} s, cannot calibrate"
+        )
+
+    def read(self) -> AngleSample:
+        """The freshest estimate; a joint whose sensor(s) stalled is invalid and NaN."""
+        now = self._clock()
+        up, fo = self.upper_feed.latest(), self.forearm_feed.latest()
+        up_ok = self._fresh(up, now)
+        fo_ok = up_ok and self._fresh(fo, now)
+        if not up_ok:
+            return AngleSample(t_s=now, theta_rad=(math.nan, math.nan), valid=(False, False))
+        assert up is not None
+        new = up is not self._last_used[0] or (fo_ok and fo is not self._last_used[1])
+        q_up = _q(up)
+        theta_s = self.estimator.shoulder(q_up, learn=up is not self._last_used[0])
+        if fo_ok:
+            assert fo is not None
+            theta_e = self.estimator.elbow(q_up, _q(fo), learn=new)
+            self._last_used = (up, fo)
+            return AngleSample(
+                t_s=min(up.t_s, fo.t_s), theta_rad=(theta_s, theta_e), valid=(True, True)
+            )
+        self._last_used = (up, self._last_used[1])
+        return AngleSample(t_s=up.t_s, theta_rad=(theta_s, math.nan), valid=(True, False))
+
+    def close(self) -> None:
+        """Close the feeds that can be closed; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        for feed in (self.upper_feed, self.forearm_feed):
+            close = getattr(feed, "close", None)
+            if callable(close):
+                close()
