@@ -199,7 +199,9 @@ def test_replay_angles_match_the_synthesised_joint_angles(tmp_path: Path) -> Non
     fresh_u, fresh_f = age(keep_u) <= stall + 1e-9, age(keep_f) <= stall + 1e-9
     np.testing.assert_array_equal(valid[:, 0], fresh_u)
     np.testing.assert_array_equal(valid[:, 1], fresh_u & fresh_f)
-    assert (~valid[:, 1]).sum() == 20 + 15  # (300-100) ms and (250-100) ms at 100 Hz
+    # 29 and 24 samples missing; the first 10 of each gap are still within 100 ms.
+    assert (~valid[:, 1]).sum() == 19 + 14
+    assert (~valid[:, 0]).sum() == 14
     assert np.isnan(theta[~valid]).all()
 
     # Where both sensors have a sample at that instant, the angles are the true ones;
@@ -225,12 +227,14 @@ def test_real_time_replay_agrees_with_offline(tmp_path: Path) -> None:
     src = ReplaySource(src.upper, src.forearm, rig, clock=lambda: now[0])
     src.start()
     try:
-        for k in (0, 50, 120, 250, 300):
+        # Read at every output instant, as `host run` would: the live path then sees
+        # the same sample sequence as the offline one and must give the same angles.
+        for k in range(t_off.shape[0]):
             now[0] = 1000.0 + t_off[k]
             sample = src.read()
             assert sample.valid == (True, True)
-            np.testing.assert_allclose(sample.theta_rad, theta_off[k], atol=1e-9)
-            assert sample.t_s == pytest.approx(1000.0 + t_off[k], abs=1e-6)
+            np.testing.assert_allclose(sample.theta_rad, theta_off[k], rtol=0, atol=1e-12)
+            assert sample.t_s == pytest.approx(now[0], abs=1e-6)
         assert not src.finished
         now[0] = 1000.0 + t_off[-1] + 2 * rig.imu["stall_timeout_s"]
         assert src.read().valid == (False, False)  # the recording has ended

@@ -33,6 +33,8 @@ from typing import Any
 import numpy as np
 
 from host.errors import UserError
+from host.imu.angles import JointAngleEstimator
+from host.imu.paired import PairedQuaternionSource
 from host.imu.source import AngleSample, QuaternionSample
 from host.rig import Rig
 
@@ -196,26 +198,30 @@ def angles_from_recordings(
     stall = float(rig.imu["stall_timeout_s"])
     t0 = calibration_time(upper, forearm)
     t_end = max(float(upper.t_s[-1]), float(forearm.t_s[-1]))
-    n = int(math.floor((t_end - t0) * rate + 1e-9)) + 1
-    grid = t0 + np.arange(n) / rate
+    n = int(math.floor((t_end - t0 + _TIME_EPS_S) * rate)) + 1
+    t_rel = np.arange(n) / rate
+    grid = t0 + t_rel
 
     iu, i_f = _held_index(upper, grid), _held_index(forearm, grid)
     fresh_u = grid - upper.t_s[iu] <= stall + _TIME_EPS_S
     fresh_f = grid - forearm.t_s[i_f] <= stall + _TIME_EPS_S
     valid = np.stack([fresh_u, fresh_u & fresh_f], axis=1)
 
-    from host.imu.angles import JointAngleEstimator
-
     estimator = JointAngleEstimator(rig)
     estimator.calibrate(upper.quats[iu[0]], forearm.quats[i_f[0]])
     theta = np.full((n, 2), np.nan)
     for k in range(n):
+        qu, qf = upper.quats[iu[k]], forearm.quats[i_f[k]]
+        # The estimator learns the joint axes from motion: feed each sample once.
+        new_u = k == 0 or iu[k] != iu[k - 1]
+        new_f = k == 0 or i_f[k] != i_f[k - 1]
         if valid[k, 0]:
-            ts, te = estimator.estimate(upper.quats[iu[k]], forearm.quats[i_f[k]])
-            theta[k] = (ts, te)
+            theta[k, 0] = estimator.shoulder(qu, learn=new_u)
+        if valid[k, 1]:
+            theta[k, 1] = estimator.elbow(qu, qf, learn=new_u or new_f)
     valid &= np.isfinite(theta)
     theta[~valid] = np.nan
-    return grid - t0, theta, valid
+    return t_rel, theta, valid
 
 
 # --- real-time replay --------------------------------------------------------------
@@ -231,15 +237,19 @@ class ReplayFeed:
         self._t_rec0 = t_rec0
         self._host_t0 = host_t0
         self._clock = clock
+        self._held: tuple[int, QuaternionSample] | None = None
 
     def latest(self) -> QuaternionSample | None:
         now_rec = self._t_rec0 + (self._clock() - self._host_t0)
         i = int(np.searchsorted(self.rec.t_s, now_rec + _TIME_EPS_S, side="right")) - 1
         if i < 0:
             return None
-        w, x, y, z = (float(v) for v in self.rec.quats[i])
-        t_host = self._host_t0 + (float(self.rec.t_s[i]) - self._t_rec0)
-        return QuaternionSample(t_s=t_host, w=w, x=x, y=y, z=z)
+        # Same object for the same sample, as a live feed does: consumers tell new from old by it.
+        if self._held is None or self._held[0] != i:
+            w, x, y, z = (float(v) for v in self.rec.quats[i])
+            t_host = self._host_t0 + (float(self.rec.t_s[i]) - self._t_rec0)
+            self._held = (i, QuaternionSample(t_s=t_host, w=w, x=x, y=y, z=z))
+        return self._held[1]
 
 
 class ReplaySource:
@@ -277,12 +287,12 @@ class ReplaySource:
         return self._host_t0 is not None and self._clock() - self._host_t0 > self.duration_s
 
     def start(self) -> None:
-        from host.imu.paired import PairedQuaternionSource
-
         self._host_t0 = self._clock()
         upper = ReplayFeed(self.upper, self._t_rec0, self._host_t0, self._clock)
         forearm = ReplayFeed(self.forearm, self._t_rec0, self._host_t0, self._clock)
-        paired = PairedQuaternionSource(upper, forearm, self.rig, clock=self._clock)
+        paired = PairedQuaternionSource(
+            upper, forearm, self.rig, clock=self._clock, description=self.description
+        )
         paired.start()
         self._paired = paired
 
