@@ -7,9 +7,11 @@ given, or chosen as the shortest that keeps the wrist's peak speed within the
 infant reaching figure the paper quotes (565.4 mm/s) and every joint within
 the rig's velocity and acceleration limits.
 
-    >>> p = plan("P5", load_rig())                       # doctest: +SKIP
+    >>> from host.rig import load_rig
+    >>> p = plan("P5", load_rig())
     >>> q, qd, qdd = p.sample(np.linspace(0.0, p.duration_s, 50))
-    >>> p.peak_wrist_speed_m_s, p.average_wrist_speed_m_s
+    >>> round(p.duration_s, 3), p.duration_limited_by
+    (0.841, 'elbow velocity limit')
 """
 
 from __future__ import annotations

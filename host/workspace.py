@@ -153,8 +153,8 @@ class Workspace:
 
     @staticmethod
     def _boundary(triangles: np.ndarray) -> np.ndarray:
-        edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]],
-                                        triangles[:, [2, 0]]]), axis=1)  # fmt: skip
+        sides = [triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]
+        edges = np.sort(np.concatenate(sides), axis=1)
         unique, counts = np.unique(edges, axis=0, return_counts=True)
         return unique[counts == 1]
 
@@ -196,7 +196,8 @@ class Workspace:
         ts, te = inverse(p, self.upper_arm_m, self.forearm_m)
         q = np.array([ts, te])
         off_surface = float(np.linalg.norm(forward(ts, te, self.upper_arm_m, self.forearm_m) - p))
-        if self._in_chart(q):
+        in_chart = self._in_chart(q)
+        if in_chart:
             distance = off_surface
         else:
             edge = float(np.min(_segment_distance(p, self._edge_a, self._edge_b)))
@@ -211,10 +212,10 @@ class Workspace:
                     f"{self.forearm_m * 1e3:.1f} mm from the elbow, which circles the shoulder "
                     f"at {self.upper_arm_m * 1e3:.1f} mm)"
                 )
-            limit = self._limit_reason(ts, te) if not self._in_chart(q) else ""
+            limit = "" if in_chart else self._limit_reason(ts, te)
             if limit:
                 parts.append(limit)
-            elif not self._in_chart(q):
+            elif not in_chart:
                 parts.append(
                     f"outside the sampled workspace, {distance * 1e3:.1f} mm from its edge"
                 )
