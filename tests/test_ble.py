@@ -40,7 +40,11 @@ class FakeMetaWear:
         stall_after: dict[int, int] | None = None,
         fail_connects: int = 0,
         extra_notifications: list[bytes] | None = None,
+        mac: str = MAC,
+        quat: Callable[[int], tuple[float, float, float, float]] | None = None,
     ) -> None:
+        self.mac = mac
+        self.quat = quat or _quat
         self.sessions: list[list[bytes]] = []
         self.stall_after = stall_after or {}  # session index -> samples before going silent
         self.fail_connects = fail_connects
@@ -50,7 +54,7 @@ class FakeMetaWear:
         self.extra = extra_notifications or []
 
     def factory(self, address: str, on_disconnect: Callable[[Any], None]) -> FakeClient:
-        assert address == MAC
+        assert address == self.mac
         return FakeClient(self, on_disconnect)
 
 
@@ -98,7 +102,7 @@ class FakeClient:
         limit = self.board.stall_after.get(session)
         i = 0
         while limit is None or i < limit:
-            self.callback(None, bytearray(mw.encode_quaternion(*_quat(self.board.sent))))
+            self.callback(None, bytearray(mw.encode_quaternion(*self.board.quat(self.board.sent))))
             self.board.sent += 1
             i += 1
             await asyncio.sleep(0.01)
@@ -225,3 +229,46 @@ def test_addresses_are_checked(rig: Any) -> None:
         parse_macs(f"{MAC},{MAC.lower()}", rig)
     src = open_metawear_source(f"{MAC},{MAC2}", rig, client_factory=FakeMetaWear().factory)
     assert src.description == f"metawear:{MAC},{MAC2}"
+
+
+def test_two_feeds_make_an_angle_source(rig: Any) -> None:
+    # A still arm: constant readings, so after calibration the angles stay at the
+    # rig's calibration (start) pose and both joints are valid.
+    upper = FakeMetaWear(mac=MAC, quat=lambda i: (0.5, 0.5, 0.5, 0.5))
+    forearm = FakeMetaWear(mac=MAC2, quat=lambda i: (0.0, 0.6, 0.0, 0.8))
+
+    def factory(address: str, on_disconnect: Callable[[Any], None]) -> FakeClient:
+        board = upper if address == MAC else forearm
+        return board.factory(address, on_disconnect)
+
+    src = open_metawear_source(f"{MAC},{MAC2}", rig, client_factory=factory)
+    src.start()
+    try:
+        sample = src.read()
+        assert sample.valid == (True, True)
+        assert sample.theta_rad == pytest.approx(rig.start_pose(), abs=1e-6)
+        assert "streaming" in src.status
+    finally:
+        src.close()
+    for board in (upper, forearm):
+        assert len(board.sessions) == 1
+        assert board.sessions[0][-len(mw.close_sequence()) :] == mw.close_sequence()
+
+
+def test_source_start_fails_clearly_without_data(rig: Any) -> None:
+    silent = FakeMetaWear(mac=MAC, stall_after={0: 0, 1: 0, 2: 0, 3: 0})
+    other = FakeMetaWear(mac=MAC2)
+
+    def factory(address: str, on_disconnect: Callable[[Any], None]) -> FakeClient:
+        return (silent if address == MAC else other).factory(address, on_disconnect)
+
+    src = open_metawear_source(
+        f"{MAC},{MAC2}",
+        rig,
+        client_factory=factory,
+        ready_timeout_s=0.5,
+        first_sample_timeout_s=0.1,
+    )
+    with pytest.raises(UserError, match=f"upper arm sensor {MAC}: no quaternion within 0.5 s"):
+        src.start()
+    assert silent.connect_attempts >= 1

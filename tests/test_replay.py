@@ -243,3 +243,16 @@ def test_real_time_replay_agrees_with_offline(tmp_path: Path) -> None:
         src.close()
         src.close()
     assert valid_off.all()
+
+
+def test_open_source_dispatches_on_the_kind() -> None:
+    from host.imu.ble import MetaWearSource
+    from host.imu.sim_source import SimImuSource
+
+    rig = load_rig()
+    assert isinstance(open_source("sim:127.0.0.1:40123", rig), SimImuSource)
+    mw_src = open_source("metawear:C4:7A:61:0D:7E:01,D2:11:9A:5B:33:02", rig)
+    assert isinstance(mw_src, MetaWearSource)
+    assert mw_src.description == "metawear:C4:7A:61:0D:7E:01,D2:11:9A:5B:33:02"
+    with pytest.raises(UserError, match="sim needs the emulator's address"):
+        open_source("sim:", rig)

@@ -32,6 +32,7 @@ from typing import Any, Protocol
 
 from host.errors import UserError
 from host.imu import metawear
+from host.imu.paired import PairedQuaternionSource
 from host.imu.source import AngleSample, QuaternionSample
 from host.rig import Rig
 
@@ -381,15 +382,13 @@ class MetaWearSource:
         self.description = f"metawear:{upper.mac},{forearm.mac}"
         self._clock = clock
         self._ready_timeout_s = ready_timeout_s
-        self._paired: Any = None
+        self._paired: PairedQuaternionSource | None = None
 
     @property
     def status(self) -> str:
         return f"upper arm {self.upper.status}; forearm {self.forearm.status}"
 
     def start(self) -> None:
-        from host.imu.paired import PairedQuaternionSource
-
         self.upper.start()
         self.forearm.start()
         deadline = time.monotonic() + self._ready_timeout_s
@@ -400,14 +399,15 @@ class MetaWearSource:
                     f"MetaWear {name} sensor {feed.mac}: no quaternion within "
                     f"{self._ready_timeout_s:g} s ({feed.status})"
                 )
-        self._paired = PairedQuaternionSource(self.upper, self.forearm, self.rig, clock=self._clock)
+        self._paired = PairedQuaternionSource(
+            self.upper, self.forearm, self.rig, clock=self._clock, description=self.description
+        )
         self._paired.start()
 
     def read(self) -> AngleSample:
         if self._paired is None:
             raise UserError(f"{self.description}: read() before start()")
-        sample: AngleSample = self._paired.read()
-        return sample
+        return self._paired.read()
 
     def close(self) -> None:
         if self._paired is not None:
@@ -438,13 +438,20 @@ def open_metawear_source(
     macs: str,
     rig: Rig,
     client_factory: ClientFactory | None = None,
+    *,
+    ready_timeout_s: float = 20.0,
     **feed_options: Any,
 ) -> MetaWearSource:
-    """Build (not start) the AngleSource for ``metawear:MAC1,MAC2``."""
+    """Build (not start) the AngleSource for ``metawear:MAC1,MAC2``.
+
+    ``ready_timeout_s`` bounds how long ``start()`` waits for both sensors'
+    first quaternion; ``feed_options`` go to each :class:`MetaWearFeed`.
+    """
     upper_mac, forearm_mac = parse_macs(macs, rig)
     upper = MetaWearFeed(upper_mac, rig, client_factory, **feed_options)
     forearm = MetaWearFeed(forearm_mac, rig, client_factory, **feed_options)
-    return MetaWearSource(upper, forearm, rig, clock=feed_options.get("clock", time.monotonic))
+    clock = feed_options.get("clock", time.monotonic)
+    return MetaWearSource(upper, forearm, rig, clock=clock, ready_timeout_s=ready_timeout_s)
 
 
 __all__ = [
