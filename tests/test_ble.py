@@ -8,6 +8,7 @@ back quaternion notifications every 10 ms like a MetaMotionRL at 100 Hz.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import sys
 import time
 from collections.abc import Callable
@@ -272,3 +273,21 @@ def test_source_start_fails_clearly_without_data(rig: Any) -> None:
     with pytest.raises(UserError, match=f"upper arm sensor {MAC}: no quaternion within 0.5 s"):
         src.start()
     assert silent.connect_attempts >= 1
+
+
+def test_imuplus_rig_configures_without_magnetometer(rig: Any) -> None:
+    imuplus = dataclasses.replace(rig, imu={**rig.imu, "fusion_mode": "IMUPlus"})
+    board = FakeMetaWear()
+    feed = MetaWearFeed(MAC, imuplus, board.factory)
+    feed.start()
+    try:
+        _wait(lambda: feed.samples >= 1)
+    finally:
+        feed.close()
+    log = board.sessions[0]
+    assert log[: len(mw.connect_sequence("IMUPlus"))] == mw.connect_sequence("IMUPlus")
+    n_stop = len(mw.stop_sequence())
+    # The stop still covers the magnetometer; nothing after it touches module 0x15.
+    assert any(c[0] == 0x15 for c in log[:n_stop])
+    assert not any(c[0] == 0x15 for c in log[n_stop : len(mw.connect_sequence("IMUPlus"))])
+    assert bytes([0x19, 0x02, 0x02, 0x13]) in log  # IMUPlus, 16 g, 2000 deg/s

@@ -256,3 +256,13 @@ def test_open_source_dispatches_on_the_kind() -> None:
     assert mw_src.description == "metawear:C4:7A:61:0D:7E:01,D2:11:9A:5B:33:02"
     with pytest.raises(UserError, match="sim needs the emulator's address"):
         open_source("sim:", rig)
+
+
+def test_unitless_epoch_in_milliseconds(tmp_path: Path) -> None:
+    text = (DATA / "metabase2.csv").read_text()
+    lines = text.splitlines()
+    ms_rows = [
+        ",".join([str(round(float(r.split(",")[0]) * 1000))] + r.split(",")[1:]) for r in lines[1:]
+    ]
+    rec = load_metabase(_write(tmp_path, "\n".join([lines[0], *ms_rows]) + "\n", "ms.csv"))
+    np.testing.assert_allclose(rec.t_s, T0_EPOCH_S + 0.01 * np.arange(5), atol=1e-6)

@@ -8,6 +8,9 @@ parentheses read separately), never by position:
 - legacy iOS: ``epoc (ms),timestamp (-0700),elapsed (s),w (number),x (number),...``
 - MetaBase 2+: ``Epoch,Timestamp (-04:00),Elapsed (s),X,Y,Z,W`` (epoch in seconds, W last)
 
+An epoch column without a unit is read as seconds, or as milliseconds when
+its first value is above 1e11 (a seconds epoch is about 1.7e9 today).
+
 Quaternions are re-normalised (the export keeps 3-4 decimals) and the two
 files are aligned on the epoch column.
 
@@ -46,7 +49,10 @@ _MIN_NORM, _MAX_NORM = 0.9, 1.1
 
 _NAME_UNIT = re.compile(r"^\s*([^()]*?)\s*(?:\(([^()]*)\))?\s*$")
 _EPOCH_NAMES = ("epoch", "epoc")
-_EPOCH_UNITS = {"ms": 1e-3, "s": 1.0, "": 1.0}
+_EPOCH_UNITS = {"ms": 1e-3, "s": 1.0, "": None}
+# Seconds since 1970 are about 1.7e9 today and milliseconds 1.7e12: anything
+# above this in a unitless epoch column is milliseconds.
+_UNITLESS_MS_ABOVE = 1e11
 
 
 class RecordingError(UserError):
@@ -76,9 +82,9 @@ def _split_header(name: str) -> tuple[str, str]:
     return m.group(1).strip().lower(), (m.group(2) or "").strip().lower()
 
 
-def _columns(path: str, header: list[str]) -> tuple[int, float, dict[str, int]]:
+def _columns(path: str, header: list[str]) -> tuple[int, float | None, dict[str, int]]:
     """Indices of the epoch column (and its scale to seconds) and of w, x, y, z."""
-    epoch: tuple[int, float] | None = None
+    epoch: tuple[int, float | None] | None = None
     quat: dict[str, int] = {}
     shown = ", ".join(repr(h.strip()) for h in header)
     for i, raw in enumerate(header):
@@ -138,6 +144,8 @@ def load_metabase(path: str | Path) -> Recording:
             if not math.isfinite(v):
                 raise RecordingError(f"{p}:{line}: column {rows[0][col].strip()!r}: {text!r}")
             values.append(v)
+        if scale is None:  # unitless epoch: decided once, from the first sample
+            scale = 1e-3 if abs(values[0]) > _UNITLESS_MS_ABOVE else 1.0
         t = values[0] * scale
         if times and t < times[-1]:
             raise RecordingError(
