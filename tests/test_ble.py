@@ -291,3 +291,12 @@ def test_imuplus_rig_configures_without_magnetometer(rig: Any) -> None:
     assert any(c[0] == 0x15 for c in log[:n_stop])
     assert not any(c[0] == 0x15 for c in log[n_stop : len(mw.connect_sequence("IMUPlus"))])
     assert bytes([0x19, 0x02, 0x02, 0x13]) in log  # IMUPlus, 16 g, 2000 deg/s
+
+
+def test_default_factory_builds_a_real_bleak_client(rig: Any) -> None:
+    pytest.importorskip("bleak")  # the optional extra; installed in the dev environment
+    from host.imu.ble import _bleak_factory
+
+    client = _bleak_factory(10.0)(MAC, lambda _c: None)
+    assert type(client).__name__ == "BleakClient"
+    assert getattr(client, "address", MAC).upper() == MAC
