@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from host.imu.angles import Quat, qmul
 from host.imu.metawear import encode_quaternion
 from host.kinematics import link_frames
 from host.rig import Rig
@@ -58,13 +59,46 @@ def _mounting(rng: np.random.Generator, error_deg: float) -> Rotation:
     return Rotation.from_rotvec(math.radians(error_deg) * axis)
 
 
+def _wxyz(r: Rotation) -> Quat:
+    x, y, z, w = (float(v) for v in r.as_quat())
+    return (w, x, y, z)
+
+
+def _from_rotvec(x: float, y: float, z: float) -> Quat:
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-12:
+        return (1.0, 0.5 * x, 0.5 * y, 0.5 * z)
+    k = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), k * x, k * y, k * z)
+
+
+def _from_matrix(m: np.ndarray) -> Quat:
+    """Unit quaternion of a rotation matrix (Shepperd's method: largest pivot first)."""
+    m00, m01, m02 = float(m[0, 0]), float(m[0, 1]), float(m[0, 2])
+    m10, m11, m12 = float(m[1, 0]), float(m[1, 1]), float(m[1, 2])
+    m20, m21, m22 = float(m[2, 0]), float(m[2, 1]), float(m[2, 2])
+    tr = m00 + m11 + m22
+    if tr >= max(m00, m11, m22):
+        s = 2.0 * math.sqrt(1.0 + tr)
+        return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    if m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    if m11 >= m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+    return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+
+
 @dataclass
 class _Sensor:
     index: int
     mounting: Rotation
+    mounting_q: Quat
     rng: np.random.Generator
     burst_until_s: float = -math.inf
-    last_q: np.ndarray | None = None
+    last_q: Quat | None = None
 
 
 class SimulatedImus:
@@ -77,6 +111,7 @@ class SimulatedImus:
         self._upper_arm_m = rig.geometry.upper_arm_m
         self._forearm_m = rig.geometry.forearm_m
         self.world_offset = Rotation.random(random_state=np.random.default_rng(world_seq))
+        self._world_q = _wxyz(self.world_offset)
         self._noise_rad = math.radians(sim["quaternion_noise_deg"])
         self._drift_rad_s = math.radians(sim["heading_drift_deg_per_min"]) / 60.0
         self._loss = sim["packet_loss"]
@@ -88,7 +123,8 @@ class SimulatedImus:
             (FOREARM, fore_seq, "forearm_mounting_error_deg"),
         ):
             rng = np.random.default_rng(seq)
-            sensors.append(_Sensor(index, _mounting(rng, sim[key]), rng))
+            mounting = _mounting(rng, sim[key])
+            sensors.append(_Sensor(index, mounting, _wxyz(mounting), rng))
         self._sensors = tuple(sensors)
 
     @property
@@ -96,16 +132,21 @@ class SimulatedImus:
         """Mounting rotations (sensor frame in segment frame) of the upper-arm and forearm IMU."""
         return self._sensors[0].mounting, self._sensors[1].mounting
 
+    def _true(self, t_s: float, theta_s: float, theta_e: float) -> tuple[Quat, Quat]:
+        # Plain-float quaternions: scipy Rotation objects cost ~30 us each to build.
+        t01, t02 = link_frames(theta_s, theta_e, self._upper_arm_m, self._forearm_m)
+        earth = qmul(_from_rotvec(0.0, 0.0, self._drift_rad_s * t_s), self._world_q)
+        return (
+            qmul(qmul(earth, _from_matrix(t01)), self._sensors[0].mounting_q),
+            qmul(qmul(earth, _from_matrix(t02)), self._sensors[1].mounting_q),
+        )
+
     def true_orientations(
         self, t_s: float, theta_s: float, theta_e: float
     ) -> tuple[Rotation, Rotation]:
         """Noise-free fusion output of both sensors at time ``t_s`` (drift included)."""
-        t01, t02 = link_frames(theta_s, theta_e, self._upper_arm_m, self._forearm_m)
-        earth = Rotation.from_rotvec([0.0, 0.0, self._drift_rad_s * t_s]) * self.world_offset
-        segments = (Rotation.from_matrix(t01[:3, :3]), Rotation.from_matrix(t02[:3, :3]))
-        return (
-            earth * segments[0] * self._sensors[0].mounting,
-            earth * segments[1] * self._sensors[1].mounting,
+        return tuple(  # type: ignore[return-value]
+            Rotation.from_quat([q[1], q[2], q[3], q[0]]) for q in self._true(t_s, theta_s, theta_e)
         )
 
     def _lost(self, sensor: _Sensor, t_s: float) -> bool:
@@ -123,17 +164,15 @@ class SimulatedImus:
         bursts and the noise are drawn here.
         """
         out = []
-        for sensor, q_true in zip(
-            self._sensors, self.true_orientations(t_s, theta_s, theta_e), strict=True
-        ):
-            noise = Rotation.from_rotvec(sensor.rng.normal(scale=self._noise_rad, size=3))
-            xyzw = (q_true * noise).as_quat()
-            q = np.array([xyzw[3], xyzw[0], xyzw[1], xyzw[2]])
+        for sensor, q_true in zip(self._sensors, self._true(t_s, theta_s, theta_e), strict=True):
+            nx, ny, nz = sensor.rng.normal(scale=self._noise_rad, size=3).tolist()
+            q = qmul(q_true, _from_rotvec(nx, ny, nz))
             # A fusion filter's output is continuous: keep the sign of the previous sample.
-            if sensor.last_q is not None and float(np.dot(q, sensor.last_q)) < 0.0:
-                q = -q
+            last = sensor.last_q
+            if last is not None and sum(a * b for a, b in zip(q, last, strict=True)) < 0.0:
+                q = (-q[0], -q[1], -q[2], -q[3])
             sensor.last_q = q
             if self._lost(sensor, t_s):
                 continue
-            out.append((sensor.index, encode_quaternion(*(float(v) for v in q))))
+            out.append((sensor.index, encode_quaternion(*q)))
         return out
