@@ -201,7 +201,7 @@ def angles_from_recordings(
     (N, 2) (shoulder, elbow), ``valid`` (N, 2) bool.
     """
     rate = float(rate_hz if rate_hz is not None else rig.control.stream_hz)
-    if not rate > 0:
+    if not (math.isfinite(rate) and rate > 0):
         raise UserError(f"replay rate {rate_hz!r} Hz: must be positive")
     stall = float(rig.imu["stall_timeout_s"])
     t0 = calibration_time(upper, forearm)
