@@ -84,6 +84,7 @@ _JOINT_SCHEMA: dict[str, tuple[Any, ...]] = {
     "derivative_filter_s": (_NUM, 0.0, 10.0),
     "rate_limit_pct_per_s": (_NUM, 0.0, 100000.0),
     "timeout_s": (_NUM, 0.02, 5.0),
+    "measurement_margin_rad": (_NUM, 0.0, math.pi),
 }
 _ACTUATOR_SCHEMA: dict[str, tuple[Any, ...]] = {
     "kind": (str, ("single", "bidirectional")),
@@ -172,6 +173,7 @@ class Joint:
     derivative_filter_s: float
     rate_limit_pct_per_s: float
     timeout_s: float
+    measurement_margin_rad: float
 
 
 @dataclass(frozen=True)
@@ -245,7 +247,9 @@ def parse_rig(data: dict[str, Any], path: str = "<memory>") -> Rig:
             raise RigError(f"[{section}]: missing section")
         for name in tables:
             if name not in JOINT_NAMES:
-                raise RigError(f"[{section}.{name}]: unknown joint (known: {', '.join(JOINT_NAMES)})")
+                raise RigError(
+                    f"[{section}.{name}]: unknown joint (known: {', '.join(JOINT_NAMES)})"
+                )
         per_joint[section] = {}
         for name in JOINT_NAMES:
             if name not in tables:
@@ -283,7 +287,10 @@ def parse_rig(data: dict[str, Any], path: str = "<memory>") -> Rig:
                 )
             used[ch] = name
         actuators[name] = Actuator(
-            joint=name, kind=a["kind"], channels=tuple(a["channels"]), max_duty_pct=a["max_duty_pct"]
+            joint=name,
+            kind=a["kind"],
+            channels=tuple(a["channels"]),
+            max_duty_pct=a["max_duty_pct"],
         )
 
     plants = {}

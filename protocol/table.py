@@ -70,6 +70,7 @@ ERRORS = (
     (12, "HASH_MISMATCH", "HELLO carried another protocol hash"),
     (13, "BAD_CONFIG", "the CONFIG is inconsistent (detail names the field)"),
     (14, "WRONG_DIRECTION", "a board->host message was sent to the board"),
+    (15, "INCOMPLETE", "a partial frame got no 0x00 within 100 ms and was dropped"),
 )
 
 # Capability bits in HELLO_REPLY.

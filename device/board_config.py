@@ -1,0 +1,40 @@
+"""Hardware of the board: pins, link, watchdog. Edit this file for another board.
+
+The default is a Raspberry Pi Pico (RP2040) driving the 4 pumps and 4 valves
+of the pneumatic board through logic-level MOSFETs. Nothing rig-specific
+(gains, limits, channel map) lives here: that comes from the host's CONFIG.
+"""
+
+BOARD_NAME = "rp2-pico"
+
+# Channel i = pump PUMP_PINS[i] + valve VALVE_PINS[i] on the same actuator chamber.
+PUMP_PINS = (2, 3, 4, 5)
+VALVE_PINS = (6, 7, 8, 9)
+PWM_FREQ_HZ = 1000
+
+# False: normally-open vent valves, so an unpowered valve vents (fail-safe
+# plumbing) and holding pressure means energising it. True: an energised valve vents.
+VALVE_ENERGISED_VENTS = False
+
+# Optional pressure sensors: ADC pin per channel (None = no sensor), and the
+# linear calibration kPa = (read_u16 - PRESSURE_OFFSET) * PRESSURE_KPA_PER_COUNT.
+PRESSURE_ADC_PINS = (None, None, None, None)
+PRESSURE_OFFSET = 0
+PRESSURE_KPA_PER_COUNT = 0.001
+
+# The host link: "usb" = the USB serial REPL line (sys.stdin/sys.stdout), or
+# "uart" with the settings below.
+LINK = "usb"
+UART_ID = 0
+UART_BAUD = 921600
+UART_TX_PIN = 0
+UART_RX_PIN = 1
+
+# Hardware watchdog: a hung interpreter resets the board, which boots safe.
+WDT_TIMEOUT_MS = 1000
+
+# Hold this pin low at reset to skip the firmware and stay in the REPL (None = no pin).
+REPL_PIN = 15
+
+# Status LED (None = none).
+LED_PIN = 25

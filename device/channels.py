@@ -1,0 +1,102 @@
+"""Joint commands -> pump and vent duties, per the CONFIG's channel map.
+
+A channel is one pump and one vent valve on the same chamber. Duties are in
+0.01 % units (10000 = 100 %); a vent value is how far its valve is open.
+
+- single actuator: u > 0 inflates its channel, u < 0 vents it, u = 0 holds.
+- bidirectional (two chambers working against each other): u > 0 inflates
+  channel a and vents channel b fully; u < 0 the reverse. The two channels
+  are never inflated at once, whatever the command.
+- an unused channel is kept safe: pump off, vent open.
+
+    m = ChannelMap()
+    m.configure(kinds, chan_a, chan_b, max_duty)
+    m.apply(u, 0b11, pump, vent)      # fills the caller's preallocated lists
+"""
+
+try:
+    from micropython import const
+except ImportError:  # CPython
+
+    def const(x):
+        return x
+
+
+FULL = const(10000)
+NONE = const(0)
+SINGLE = const(1)
+BIDIRECTIONAL = const(2)
+NO_CHANNEL = const(255)
+
+
+def safe(pump, vent):
+    """The safe state: every pump off, every vent open."""
+    for ch in range(len(pump)):
+        pump[ch] = 0
+        vent[ch] = FULL
+
+
+class ChannelMap:
+    def __init__(self, n_joints=2, n_channels=4):
+        self.kind = [NONE] * n_joints
+        self.a = [NO_CHANNEL] * n_joints
+        self.b = [NO_CHANNEL] * n_joints
+        self.max_duty = [0] * n_channels
+
+    def configure(self, kind, a, b, max_duty):
+        for j in range(len(self.kind)):
+            self.kind[j] = kind[j]
+            self.a[j] = a[j]
+            self.b[j] = b[j]
+        for ch in range(len(self.max_duty)):
+            self.max_duty[ch] = max_duty[ch]
+
+    def apply(self, u, mask, pump, vent):
+        """Write duties for joint commands ``u`` into ``pump``/``vent``; allocates nothing.
+
+        Joints whose bit is clear in ``mask`` (not armed) are left safe.
+        """
+        safe(pump, vent)
+        for j in range(len(self.kind)):
+            kind = self.kind[j]
+            if kind == NONE or not (mask >> j) & 1:
+                continue
+            uj = u[j]
+            a = self.a[j]
+            if kind == SINGLE:
+                if uj > 0:
+                    pump[a] = uj if uj < self.max_duty[a] else self.max_duty[a]
+                    vent[a] = 0
+                elif uj < 0:
+                    vent[a] = -uj if -uj < FULL else FULL
+                else:
+                    vent[a] = 0  # hold
+                continue
+            b = self.b[j]
+            if uj < 0:
+                b = a
+                a = self.b[j]
+                uj = -uj
+            if uj > 0:
+                pump[a] = uj if uj < self.max_duty[a] else self.max_duty[a]
+                vent[a] = 0
+                vent[b] = FULL  # the opposing chamber vents, its pump stays off
+            else:
+                vent[a] = 0
+                vent[b] = 0
+
+    def check(self, n_channels=4):
+        """Return (joint, message) of the first inconsistency, or None."""
+        used = [False] * n_channels
+        for j in range(len(self.kind)):
+            kind = self.kind[j]
+            if kind == NONE:
+                continue
+            chans = (self.a[j],) if kind == SINGLE else (self.a[j], self.b[j])
+            for ch in chans:
+                if ch >= n_channels:
+                    return j, "channel %d does not exist" % ch
+                if used[ch]:
+                    return j, "channel %d is used twice" % ch
+                used[ch] = True
+        return None

@@ -1,0 +1,103 @@
+"""Board entry point (copied to the board as /main.py): boot safe, then run the control loop.
+
+The loop never returns on its own and never raises out: a stray exception
+becomes the sticky INTERNAL fault with outputs safe. It leaves for the
+MicroPython REPL only when asked (the REPL command, or Ctrl-C Ctrl-C /
+mpremote's ``\\r\\x03`` at a frame start); if the watchdog is already running
+(it starts at the first ARM and cannot be stopped) it resets into a boot that
+stays in the REPL once. Holding REPL_PIN low at reset also skips the firmware.
+"""
+
+import os
+import sys
+
+import machine
+import micropython
+
+from device import board_config as cfg
+from device import hal
+from device.firmware import F_INTERNAL, Firmware
+from device.ticks import ticks_add, ticks_diff, ticks_ms, ticks_us
+
+REPL_FLAG = "/repl_next_boot"
+
+
+def _skip_firmware():
+    try:
+        os.stat(REPL_FLAG)
+        os.remove(REPL_FLAG)
+        return True
+    except OSError:
+        pass
+    if cfg.REPL_PIN is not None:
+        if machine.Pin(cfg.REPL_PIN, machine.Pin.IN, machine.Pin.PULL_UP).value() == 0:
+            return True
+    return False
+
+
+def _boot_id():
+    try:
+        b = os.urandom(4)
+        return b[0] | (b[1] << 8) | (b[2] << 16) | (b[3] << 24)
+    except (AttributeError, OSError):
+        return ticks_us()
+
+
+def loop(fw, link):
+    """Run ticks on time and feed received bytes in between, until the REPL is asked for."""
+    wdt = None
+    next_t = ticks_add(ticks_us(), fw.period_us)
+    while not fw.exit_requested:
+        try:
+            now_us = ticks_us()
+            wait = ticks_diff(next_t, now_us)
+            if wait <= 0:
+                if -wait > fw.period_us:
+                    fw.overruns += 1  # late by more than a period: skip, do not catch up
+                    next_t = now_us
+                fw.tick(ticks_ms())
+                spent = ticks_diff(ticks_us(), now_us)
+                if spent > fw.tick_us:
+                    fw.tick_us = spent
+                next_t = ticks_add(next_t, fw.period_us)
+                fw.rx_idle(ticks_ms())
+                if wdt is not None:
+                    wdt.feed()
+                elif fw.wants_watchdog:
+                    wdt = machine.WDT(timeout=cfg.WDT_TIMEOUT_MS)
+                continue
+            b = link.read_byte(wait // 1000)
+            if b >= 0:
+                fw.rx_byte(b, ticks_ms())
+        except Exception:  # never leave the loop on an error: fault safe, keep serving
+            try:
+                fw.fault(F_INTERNAL, ticks_ms())
+            except Exception:
+                pass
+    return wdt is not None
+
+
+def main():
+    hw = hal.Hardware(cfg)  # outputs safe before anything else
+    if _skip_firmware():
+        print("firmware skipped: staying in the REPL")
+        return
+    wdt_reset = machine.reset_cause() == machine.WDT_RESET
+    caps = 0x0001 | (0x0002 if hw.has_pressure else 0)
+    link = hal.open_link(cfg)
+    fw = Firmware(hw, link.write, machine.unique_id(), _boot_id(), wdt_reset, caps)
+    micropython.kbd_intr(-1)  # frames contain 0x03; Ctrl-C must not interrupt the loop
+    try:
+        watchdog_running = loop(fw, link)
+    finally:
+        hw.safe()
+        micropython.kbd_intr(3)
+    if watchdog_running:
+        # The watchdog cannot be stopped: reset into a boot that stays in the REPL.
+        with open(REPL_FLAG, "w") as f:
+            f.write("1")
+        machine.reset()
+    sys.stdout.write("\r\nfirmware stopped: MicroPython REPL\r\n")
+
+
+main()

@@ -1,0 +1,122 @@
+"""The paper's PD controller (eq. 7: u = Kp*e + Kd*de/dt) in allocation-free fixed point.
+
+Angles are in the wire's 1e-4 rad units, the output in 0.01 % PWM units
+(10000 = 100 %), clipped to +/-100 %. The rp2 port boxes every float result
+on the heap, so the tick works in small integers only: each gain is a Q10
+fixed-point multiplier, and each term is limited to +/-LIMIT (26x full
+scale) before it is formed, so no product leaves MicroPython's small-int
+range. Options: derivative on measurement instead of on error, a first-order
+filter on the derivative term, and an output slew-rate limit.
+
+    pd = PD()
+    pd.configure(kp=12089.0, kd=859.4, loop_hz=100, d_filter_ms=0, rate_limit=0.0, d_on_meas=0)
+    pd.reset(setpoint, measured)
+    u = pd.step(setpoint, measured)       # 0.01 % units, +/-10000
+"""
+
+try:
+    from micropython import const
+except ImportError:  # CPython
+
+    def const(x):
+        return x
+
+
+U_MAX = const(10000)  # 100 % in 0.01 % units
+_SHIFT = const(10)  # Q10 gains
+_LIMIT = const(262144)  # 2**18: a term beyond ~26x full scale is saturated anyway
+_BIG = const(0x3FFFFFFF)
+
+
+def _q(gain):
+    # Gain in (0.01 % per 1e-4 rad) -> Q10 integer; done at configure time (floats allowed).
+    return int(gain * (1 << _SHIFT) + 0.5)
+
+
+def _lim(k_q):
+    # The largest |x| for which k_q * x stays within _LIMIT << _SHIFT.
+    return ((_LIMIT << _SHIFT) // k_q) if k_q > 0 else _BIG
+
+
+class PD:
+    """One joint's PD loop; all state in small ints, no allocation in ``step``."""
+
+    def __init__(self):
+        self.kp_q = 0
+        self.kd_q = 0
+        self.kp_lim = _BIG
+        self.kd_lim = _BIG
+        self.alpha_q = 1 << _SHIFT  # derivative filter coefficient, Q10 (1.0 = no filter)
+        self.rate = 0  # max output change per tick (0.01 % units); 0 = off
+        self.d_on_meas = 0
+        self.prev_e = 0
+        self.prev_m = 0
+        self.d_f = 0
+        self.u = 0
+
+    def configure(self, kp, kd, loop_hz, d_filter_ms, rate_limit, d_on_meas):
+        """kp in %/rad, kd in %*s/rad, rate_limit in %/s (0 = off), d_filter_ms (0 = off)."""
+        # P [0.01 %] = kp [%/rad] * 100 * e [1e-4 rad] * 1e-4 = kp / 100 * e
+        self.kp_q = _q(kp / 100.0)
+        # D = kd / 100 * (delta e per tick) * loop_hz
+        self.kd_q = _q(kd / 100.0 * loop_hz)
+        self.kp_lim = _lim(self.kp_q)
+        self.kd_lim = _lim(self.kd_q)
+        if d_filter_ms > 0:
+            dt = 1000.0 / loop_hz
+            self.alpha_q = int(dt / (d_filter_ms + dt) * (1 << _SHIFT) + 0.5)
+            if self.alpha_q < 1:
+                self.alpha_q = 1
+        else:
+            self.alpha_q = 1 << _SHIFT
+        self.rate = int(rate_limit * 100.0 / loop_hz + 0.5) if rate_limit > 0 else 0
+        if rate_limit > 0 and self.rate < 1:
+            self.rate = 1
+        self.d_on_meas = d_on_meas
+
+    def reset(self, setpoint, measured):
+        """Start from rest at this operating point (no derivative kick, no slew memory)."""
+        self.prev_e = setpoint - measured
+        self.prev_m = measured
+        self.d_f = 0
+        self.u = 0
+
+    def step(self, setpoint, measured):
+        """One tick; returns the output in 0.01 % units, clipped to +/-U_MAX."""
+        e = setpoint - measured
+        if self.d_on_meas:
+            de = self.prev_m - measured  # = de/dt for a constant setpoint, no setpoint kick
+        else:
+            de = e - self.prev_e
+        self.prev_e = e
+        self.prev_m = measured
+
+        if e > self.kp_lim:
+            p = _LIMIT
+        elif e < -self.kp_lim:
+            p = -_LIMIT
+        else:
+            p = (self.kp_q * e) >> _SHIFT
+
+        if de > self.kd_lim:
+            d = _LIMIT
+        elif de < -self.kd_lim:
+            d = -_LIMIT
+        else:
+            d = (self.kd_q * de) >> _SHIFT
+        if self.alpha_q < (1 << _SHIFT):
+            self.d_f += ((d - self.d_f) * self.alpha_q) >> _SHIFT
+            d = self.d_f
+
+        u = p + d
+        if u > U_MAX:
+            u = U_MAX
+        elif u < -U_MAX:
+            u = -U_MAX
+        if self.rate:
+            if u > self.u + self.rate:
+                u = self.u + self.rate
+            elif u < self.u - self.rate:
+                u = self.u - self.rate
+        self.u = u
+        return u

@@ -1,0 +1,29 @@
+"""MicroPython's wrapping tick counters, with a CPython fallback of the same semantics.
+
+On the board (and in the emulator) these are ``time.ticks_*``. Tick values
+wrap at 2**30 and must only be compared with ``ticks_diff``; they are never
+stored in a float.
+"""
+
+try:
+    from time import ticks_add, ticks_diff, ticks_ms, ticks_us
+except ImportError:  # CPython without the emulator's stand-ins
+    import time as _time
+
+    _PERIOD = 1 << 30
+    _HALF = 1 << 29
+
+    def ticks_diff(a, b):
+        return ((a - b + _HALF) & (_PERIOD - 1)) - _HALF
+
+    def ticks_add(a, delta):
+        return (a + delta) & (_PERIOD - 1)
+
+    def ticks_ms():
+        return _time.monotonic_ns() // 1000000 & (_PERIOD - 1)
+
+    def ticks_us():
+        return _time.monotonic_ns() // 1000 & (_PERIOD - 1)
+
+
+__all__ = ["ticks_add", "ticks_diff", "ticks_ms", "ticks_us"]

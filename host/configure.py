@@ -1,0 +1,75 @@
+"""The board's CONFIG message, built from a rig; and the check of its read-back.
+
+Units are converted here, once, at the edge: the rig's gains are in PWM %
+per degree (the paper's reading), the wire's in % per radian.
+
+    fields = config_fields(rig)          # physical units, for protocol.codec
+    check_readback(fields, reply_fields) # BoardError naming the first field that differs
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from host.errors import BoardError
+from host.rig import Rig
+from protocol import codec, table
+
+_KIND = {"single": 1, "bidirectional": 2}
+_DEG_PER_RAD = 180.0 / math.pi
+
+
+def config_fields(rig: Rig) -> dict[str, Any]:
+    """CONFIG fields (physical units) for this rig."""
+    joints = rig.joint_list
+    n_ch = table.N_CHANNELS
+    max_duty = [0.0] * n_ch
+    cap = [0.0] * n_ch
+    kind, act_a, act_b = [], [], []
+    for j in joints:
+        a = rig.actuators[j.name]
+        kind.append(_KIND[a.kind])
+        act_a.append(a.channels[0])
+        act_b.append(a.channels[1] if len(a.channels) > 1 else 255)
+        for ch in a.channels:
+            max_duty[ch] = a.max_duty_pct
+            cap[ch] = rig.board["pressure_cap_kpa"]
+    return {
+        "loop_hz": rig.control.loop_hz,
+        "telemetry_div": rig.control.telemetry_divider,
+        "kp": tuple(j.kp_pct_per_deg * _DEG_PER_RAD for j in joints),
+        "kd": tuple(j.kd_pct_s_per_deg * _DEG_PER_RAD for j in joints),
+        "angle_min": tuple(j.min_rad for j in joints),
+        "angle_max": tuple(j.max_rad for j in joints),
+        "meas_margin": tuple(j.measurement_margin_rad for j in joints),
+        "timeout_ms": tuple(int(round(j.timeout_s * 1000)) for j in joints),
+        "d_filter_ms": tuple(int(round(j.derivative_filter_s * 1000)) for j in joints),
+        "rate_limit": tuple(j.rate_limit_pct_per_s for j in joints),
+        "d_on_meas": tuple(1 if j.derivative == "measurement" else 0 for j in joints),
+        "act_kind": tuple(kind),
+        "act_a": tuple(act_a),
+        "act_b": tuple(act_b),
+        "max_duty": tuple(max_duty),
+        "pressure_cap": tuple(cap),
+        "open_loop_max_ms": int(round(rig.control.open_loop_max_s * 1000)),
+    }
+
+
+def wire_config(fields: dict[str, Any]) -> dict[str, Any]:
+    """The same fields as the board will hold them (wire resolution), for comparison."""
+    payload = codec.encode_payload("CONFIG", 0, 0, fields)
+    return codec.decode_payload(payload, raw=True).fields
+
+
+def check_readback(sent: dict[str, Any], reply: dict[str, Any]) -> None:
+    """Raise BoardError naming the first field where the board's read-back differs."""
+    want = wire_config(sent)
+    for f in codec.BY_NAME["CONFIG"].fields:
+        name = f[0]
+        a, b = want[name], reply.get(name)
+        if a != b:
+            raise BoardError(
+                f"config read-back mismatch: {name} sent {a!r}, board holds {b!r} "
+                "(wire units); the board did not accept the configuration as sent"
+            )

@@ -1,0 +1,85 @@
+"""A test bench for device.firmware under CPython: fake hardware, a byte pipe, a settable clock."""
+
+from __future__ import annotations
+
+from device.firmware import Firmware
+from host.configure import config_fields
+from host.rig import load_rig
+from protocol import codec
+
+
+class FakeHardware:
+    """Records every write; pressure per channel settable (-1 = no sensor)."""
+
+    def __init__(self, n_channels: int = 4):
+        self.writes: list[tuple[tuple[int, ...], tuple[int, ...]]] = []
+        self.pressures = [-1] * n_channels
+
+    def write(self, pump, vent):
+        self.writes.append((tuple(pump), tuple(vent)))
+
+    def pressure(self, ch):
+        return self.pressures[ch]
+
+    @property
+    def last(self):
+        return self.writes[-1]
+
+
+SAFE = ((0, 0, 0, 0), (10000, 10000, 10000, 10000))
+
+
+class Bench:
+    def __init__(self, wdt_reset: bool = False, t0: int = (1 << 30) - 500):
+        self.hw = FakeHardware()
+        self.sent = bytearray()
+        self.decoder = codec.FrameDecoder()
+        self.now = t0  # start just before the 2**30 tick wrap
+        self.fw = Firmware(self.hw, self._send, b"\x01\x02\x03\x04\x05\x06\x07\x08", 42, wdt_reset)
+        self.seq = 0
+        self.rx: list = []
+
+    def _send(self, buf):
+        self.sent += bytes(buf)
+
+    def frames(self):
+        """Frames the board sent since the last call."""
+        out = self.decoder.feed(bytes(self.sent))
+        self.sent = bytearray()
+        self.rx.extend(out)
+        return out
+
+    def feed(self, data: bytes):
+        for b in data:
+            self.fw.rx_byte(b, self.now)
+
+    def send(self, name, fields=None, raw=False, check=True):
+        self.seq = (self.seq + 1) & 0xFFFF
+        self.feed(codec.encode_frame(name, self.seq, self.now, fields or {}, raw=raw, check=check))
+        return self.frames()
+
+    def advance(self, ms: int):
+        """Run ticks for ``ms`` milliseconds at the configured rate."""
+        period = self.fw.period_us // 1000
+        for _ in range(ms // period):
+            self.now = (self.now + period) & ((1 << 30) - 1)
+            self.fw.tick(self.now)
+
+    def tick(self):
+        self.advance(self.fw.period_us // 1000)
+
+    def hello(self):
+        return self.send("HELLO", {"proto_hash": codec.protocol_hash(), "proto_version": 1})
+
+    def configure(self, rig=None, **over):
+        fields = config_fields(rig or load_rig())
+        fields.update(over)
+        return self.send("CONFIG", fields)
+
+    def stream(self, meas, setpoint, valid=3):
+        return self.send("STREAM", {"meas": meas, "valid": valid, "setpoint": setpoint})
+
+    def ready(self):
+        self.hello()
+        self.configure()
+        self.send("ARM", {"joint_mask": 3})

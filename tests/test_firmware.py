@@ -1,0 +1,335 @@
+"""device.firmware under CPython: state machine, safety rules, refusals, counters."""
+
+import math
+
+import pytest
+from cobs import cobs as _cobs
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from device import firmware as fwm
+from protocol import codec
+from tests.firmware_bench import SAFE, Bench
+
+
+def _one(frames, msg):
+    found = [f for f in frames if isinstance(f, codec.Frame) and f.msg == msg]
+    assert found, "no %s in %r" % (msg, frames)
+    return found[-1]
+
+
+def test_boots_safe_and_idle():
+    b = Bench()
+    assert b.hw.writes == [SAFE]
+    assert b.fw.state == fwm.IDLE
+    b.advance(100)
+    assert set(b.hw.writes) == {SAFE}
+    assert b.frames() == []  # silent until spoken to
+
+
+def test_hello_reply_identifies_board_and_protocol():
+    b = Bench()
+    r = _one(b.hello(), "HELLO_REPLY")
+    assert r.fields["proto_hash"] == codec.protocol_hash() and r.fields["hash_ok"] == 1
+    assert r.fields["board_id"] == (1, 2, 3, 4, 5, 6, 7, 8) and r.fields["boot_id"] == 42
+    assert (r.fields["n_joints"], r.fields["n_channels"]) == (2, 4)
+
+
+def test_mismatched_hash_is_reported_and_config_refused():
+    b = Bench()
+    r = _one(b.send("HELLO", {"proto_hash": 0x1234, "proto_version": 1}), "HELLO_REPLY")
+    assert r.fields["hash_ok"] == 0
+    err = _one(b.configure(), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "NO_HELLO"
+    assert b.fw.state == fwm.IDLE
+
+
+def test_config_read_back_equals_what_was_sent():
+    b = Bench()
+    b.hello()
+    reply = _one(b.configure(), "CONFIG_REPLY")
+    from host.configure import check_readback, config_fields
+    from host.rig import load_rig
+
+    check_readback(
+        config_fields(load_rig()),
+        codec.decode_frame(
+            codec.encode_frame("CONFIG_REPLY", 0, 0, reply.fields)[:-1], raw=True
+        ).fields,
+    )
+    assert b.fw.state == fwm.CONFIGURED
+
+
+@pytest.mark.parametrize(
+    "over, code, field, element",
+    [
+        ({"kp": (float("nan"), 1.0)}, "NOT_FINITE", "kp", 0),
+        ({"kd": (1.0, float("inf"))}, "NOT_FINITE", "kd", 1),
+        ({"kp": (1.0, 2e5)}, "OUT_OF_RANGE", "kp", 1),
+        ({"timeout_ms": (200, 5)}, "OUT_OF_RANGE", "timeout_ms", 1),
+        ({"angle_min": (1.0, 0.0), "angle_max": (0.5, 1.0)}, "BAD_CONFIG", "angle_min", 0),
+        ({"act_a": (0, 1)}, "BAD_CONFIG", "act_a", 1),  # elbow on the shoulder's second channel
+    ],
+)
+def test_bad_config_is_refused_naming_the_field_and_the_last_good_stays(over, code, field, element):
+    b = Bench()
+    b.hello()
+    b.configure()
+    before = dict(b.fw.config)
+    err = _one(
+        b.configure(**over)
+        if code != "NOT_FINITE" and code != "OUT_OF_RANGE"
+        else _bad_config(b, over),
+        "ERROR",
+    )
+    assert codec.ERROR_NAMES[err.fields["code"]] == code
+    names = [f[0] for f in codec.BY_NAME["CONFIG"].fields]
+    assert names[err.fields["field"]] == field and err.fields["element"] == element
+    assert b.fw.config == before and b.fw.state == fwm.CONFIGURED
+
+
+def _bad_config(b, over):
+    from host.configure import config_fields
+    from host.rig import load_rig
+
+    fields = config_fields(load_rig())
+    fields.update(over)
+    return b.send("CONFIG", fields, check=False)
+
+
+def test_armed_outputs_stay_safe_until_fresh_data_then_pd_drives():
+    b = Bench()
+    b.ready()
+    assert b.fw.state == fwm.ARMED
+    b.advance(50)
+    assert b.hw.last == SAFE
+    b.stream(meas=(math.pi / 2, 0.0), setpoint=(math.pi / 2, 0.3))
+    b.tick()
+    assert b.fw.state == fwm.STREAMING
+    pump, vent = b.hw.last
+    assert pump[2] == 10000 and vent[2] == 0  # elbow far below setpoint: full inflation
+    assert pump[0] == pump[1] == 0  # shoulder on target: holds
+    tel = _one(b.frames(), "TELEMETRY")
+    assert tel.fields["state"] == fwm.STREAMING and tel.fields["pump"][2] == pytest.approx(100.0)
+
+
+def test_stale_stream_faults_safe_within_timeout_plus_one_tick():
+    b = Bench()
+    b.ready()
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    t_last = b.now
+    for _ in range(40):
+        b.tick()
+        if b.fw.state == fwm.FAULT:
+            break
+    waited = (b.now - t_last) & ((1 << 30) - 1)
+    assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
+    assert 200 < waited <= 200 + b.fw.period_us // 1000
+    assert b.fw.faults & codec.FAULT_BITS["STALE_MEASUREMENT"]
+    # sticky: more data does not clear it; only CLEAR_FAULTS does
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
+    _one(b.send("CLEAR_FAULTS", {"mask": 0xFFFF}), "ACK")
+    assert b.fw.state == fwm.CONFIGURED and b.fw.faults == 0
+
+
+def test_invalid_measurements_do_not_refresh_the_timeout():
+    b = Bench()
+    b.ready()
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    for _ in range(30):  # setpoints keep coming, but the elbow's measurement is invalid
+        b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4), valid=0b01)
+        b.tick()
+    assert b.fw.state == fwm.FAULT
+    assert b.fw.faults == codec.FAULT_BITS["STALE_MEASUREMENT"]
+
+
+def test_out_of_range_setpoint_is_refused_and_last_good_stays():
+    b = Bench()
+    b.ready()
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    err = _one(b.stream(meas=(1.0, 0.2), setpoint=(1.2, 1.7)), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "OUT_OF_RANGE"
+    assert (err.fields["field"], err.fields["element"]) == (2, 1)
+    assert err.fields["value"] == pytest.approx(1.7, abs=1e-4)
+    assert b.fw.sp == [12000, 4000]
+    assert b.fw.rx_refused == 1
+
+
+def test_measurement_beyond_margin_is_refused():
+    b = Bench()
+    b.ready()
+    err = _one(b.stream(meas=(1.0, -0.5), setpoint=(1.2, 0.4)), "ERROR")
+    assert (err.fields["field"], err.fields["element"]) == (0, 1)
+
+
+@pytest.mark.parametrize(
+    "data, code",
+    [
+        (b"\x05\x01\x02\x00", "BAD_COBS"),
+        (b"\x01" * 400 + b"\x00", "TOO_LONG"),
+        (
+            _cobs.encode(codec.encode_payload("PING", 1, 0, {"token": 1})[:-1] + b"\x99") + b"\x00",
+            "BAD_CHECKSUM",
+        ),
+        (_cobs.encode(codec.encode_payload("PING", 1, 0, {"token": 1})[:8]) + b"\x00", "TOO_SHORT"),
+    ],
+)
+def test_corrupt_frames_get_error_replies_and_count(data, code):
+    b = Bench()
+    b.feed(data)
+    err = _one(b.frames(), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == code
+    assert b.fw.rx_bad == 1 and b.hw.last == SAFE
+
+
+def test_unknown_type_and_wrong_direction():
+    b = Bench()
+    payload = bytearray(codec.encode_payload("PING", 3, 0, {"token": 1}))
+    payload[1] = 0x7E
+    codec.seal(payload, len(payload))
+    b.feed(_cobs.encode(bytes(payload)) + b"\x00")
+    assert codec.ERROR_NAMES[_one(b.frames(), "ERROR").fields["code"]] == "UNKNOWN_TYPE"
+    assert (
+        codec.ERROR_NAMES[_one(b.send("PONG", {"token": 5}), "ERROR").fields["code"]]
+        == "WRONG_DIRECTION"
+    )
+
+
+def test_partial_frame_times_out():
+    b = Bench()
+    b.feed(b"\x07\x01\x02")
+    b.advance(50)
+    b.fw.rx_idle(b.now)
+    assert b.fw.rx_bad == 0
+    b.advance(100)
+    b.fw.rx_idle(b.now)
+    assert codec.ERROR_NAMES[_one(b.frames(), "ERROR").fields["code"]] == "INCOMPLETE"
+
+
+@pytest.mark.parametrize("escape", [b"\x03\x03", b"\r\x03"])
+def test_repl_escape_at_frame_start_goes_safe(escape):
+    b = Bench()
+    b.ready()
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    assert b.hw.last != SAFE
+    b.feed(escape)
+    assert b.fw.exit_requested and b.hw.last == SAFE
+
+
+def test_repl_bytes_inside_a_frame_are_data():
+    b = Bench()
+    b.feed(b"\x05\x03\x03\x03")  # 0x03 0x03 not at a frame start
+    assert not b.fw.exit_requested
+
+
+def test_repl_command_needs_the_magic():
+    b = Bench()
+    err = _one(b.send("REPL", {"magic": 1}), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "OUT_OF_RANGE" and not b.fw.exit_requested
+    _one(b.send("REPL", {"magic": 0x4C504552}), "ACK")
+    assert b.fw.exit_requested
+
+
+def test_open_loop_runs_for_its_duration_then_goes_safe():
+    b = Bench()
+    b.hello()
+    b.configure()
+    _one(
+        b.send(
+            "OPEN_LOOP", {"pump": (0, 0, 60.0, 0), "vent": (0, 0, 0, 100.0), "duration_ms": 300}
+        ),
+        "ACK",
+    )
+    b.tick()
+    assert b.hw.last[0] == (0, 0, 6000, 0)
+    b.advance(280)
+    assert b.fw.state == fwm.OPEN_LOOP
+    b.advance(10)
+    assert b.fw.state == fwm.CONFIGURED and b.hw.last == SAFE
+
+
+def test_open_loop_refuses_both_channels_of_a_bidirectional_actuator():
+    b = Bench()
+    b.hello()
+    b.configure()
+    err = _one(
+        b.send("OPEN_LOOP", {"pump": (50, 50, 0, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}),
+        "ERROR",
+    )
+    assert codec.ERROR_NAMES[err.fields["code"]] == "OUT_OF_RANGE" and b.fw.state == fwm.CONFIGURED
+
+
+def test_open_loop_longer_than_allowed_is_refused():
+    b = Bench()
+    b.hello()
+    b.configure()
+    err = _one(
+        b.send("OPEN_LOOP", {"pump": (0, 0, 10, 0), "vent": (0, 0, 0, 0), "duration_ms": 20000}),
+        "ERROR",
+    )
+    assert err.fields["field"] == 2
+
+
+def test_overpressure_faults_and_vents():
+    b = Bench()
+    b.hello()
+    b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0))
+    b.send("ARM", {"joint_mask": 3})
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    b.hw.pressures[2] = 510  # 51.0 kPa
+    b.tick()
+    assert b.fw.state == fwm.FAULT and b.fw.faults & codec.FAULT_BITS["OVERPRESSURE"]
+    assert b.hw.last == SAFE
+
+
+def test_watchdog_reset_boots_into_fault():
+    b = Bench(wdt_reset=True)
+    assert b.fw.state == fwm.FAULT and b.fw.faults == codec.FAULT_BITS["WATCHDOG_RESET"]
+    b.hello()
+    b.configure()
+    err = _one(b.send("ARM", {"joint_mask": 3}), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_STATE"
+
+
+def test_disarm_is_immediate_and_telemetry_lingers():
+    b = Bench()
+    b.ready()
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    _one(b.send("DISARM"), "ACK")
+    assert b.hw.last == SAFE and b.fw.state == fwm.CONFIGURED
+    b.advance(500)
+    assert _one(b.frames(), "TELEMETRY").fields["state"] == fwm.CONFIGURED
+    b.advance(600)
+    b.frames()
+    b.advance(200)
+    assert b.frames() == []
+
+
+@given(st.lists(st.binary(min_size=0, max_size=80), max_size=60))
+@settings(max_examples=200, deadline=None)
+def test_random_frames_never_break_the_firmware(chunks):
+    b = Bench()
+    b.ready()
+    for c in chunks:
+        b.feed(c + b"\x00")
+        b.tick()
+    b.fw.exit_requested = False
+    r = _one(b.hello(), "HELLO_REPLY")
+    assert r.fields["boot_id"] == 42
+
+
+@given(st.lists(st.tuples(st.floats(-0.5, 2.0), st.floats(0.0, 1.5707)), min_size=1, max_size=40))
+@settings(max_examples=200, deadline=None)
+def test_bidirectional_channels_never_both_inflate(seq):
+    b = Bench()
+    b.ready()
+    for meas_s, sp_s in seq:
+        b.stream(meas=(meas_s, 0.3), setpoint=(sp_s, 0.3))
+        b.tick()
+        pump, _vent = b.hw.last
+        assert not (pump[0] > 0 and pump[1] > 0)

@@ -1,0 +1,115 @@
+"""device.pd (fixed point) against a floating-point reference of the paper's eq. 7."""
+
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from device.pd import PD, U_MAX
+
+DEG = 180.0 / math.pi
+
+
+TERM_LIMIT = 262144 / 100.0  # device.pd limits each term to 2**18 * 0.01 % before the sum
+
+
+def _lim(x):
+    return max(-TERM_LIMIT, min(TERM_LIMIT, x))
+
+
+def reference(kp, kd, hz, sps, ms, d_on_meas=False, tf_s=0.0, rate_pct_s=0.0):
+    """u = Kp*e + Kd*de/dt in %, kp in %/rad, kd in %*s/rad, clipped to +/-100 %.
+
+    Floating point throughout; the only fixed-point trait it shares is the
+    documented term limit (~26x full scale), which matters only when a huge
+    P and a huge opposing D meet.
+    """
+    dt = 1.0 / hz
+    out = []
+    prev_e = sps[0] - ms[0]
+    prev_m = ms[0]
+    d_f = 0.0
+    u_prev = 0.0
+    alpha = dt / (tf_s + dt) if tf_s > 0 else 1.0
+    for sp, m in zip(sps, ms, strict=True):
+        e = sp - m
+        de = (prev_m - m) if d_on_meas else (e - prev_e)
+        prev_e, prev_m = e, m
+        d = _lim(kd * de / dt)
+        d_f += alpha * (d - d_f)
+        u = max(-100.0, min(100.0, _lim(kp * e) + d_f))
+        if rate_pct_s > 0:
+            step = rate_pct_s * dt
+            u = max(u_prev - step, min(u_prev + step, u))
+        u_prev = u
+        out.append(u)
+    return out
+
+
+def run_fixed(kp, kd, hz, sps, ms, d_on_meas=False, tf_s=0.0, rate_pct_s=0.0):
+    pd = PD()
+    pd.configure(kp, kd, hz, int(round(tf_s * 1000)), rate_pct_s, 1 if d_on_meas else 0)
+    q = [round(x * 1e4) for x in sps]
+    mq = [round(x * 1e4) for x in ms]
+    pd.reset(q[0], mq[0])
+    return [pd.step(s, m) / 100.0 for s, m in zip(q, mq, strict=True)]
+
+
+angles = st.lists(st.floats(0.0, math.pi / 2), min_size=2, max_size=50)
+
+
+@given(st.floats(0, 500), st.floats(0, 60), st.sampled_from([50, 100, 200]), angles, angles)
+@settings(max_examples=300, deadline=None)
+def test_matches_float_reference_on_quantised_inputs(kp_deg, kd_deg, hz, sps, ms):
+    n = min(len(sps), len(ms))
+    sps = [round(x * 1e4) / 1e4 for x in sps[:n]]
+    ms = [round(x * 1e4) / 1e4 for x in ms[:n]]
+    kp, kd = kp_deg * DEG, kd_deg * DEG
+    ref = reference(kp, kd, hz, sps, ms)
+    got = run_fixed(kp, kd, hz, sps, ms)
+    for r, g in zip(ref, got, strict=True):
+        # 0.01 % output resolution plus the Q10 rounding of the gains
+        assert abs(r - g) <= 0.02 + 1e-3 * abs(r) + 1e-3 * 100, (r, g)
+
+
+def test_paper_gains_small_error():
+    # Kp_e = 213 %/deg: 0.1 degree of error is 21.3 % PWM; on the wire 0.1 deg is 17e-4 rad.
+    kp = 213 * DEG
+    got = run_fixed(kp, 0.0, 100, [0.0, math.radians(0.1)], [0.0, 0.0])
+    assert abs(got[1] - kp * 17e-4) <= 0.02
+
+
+def test_saturates_at_full_scale_both_ways_even_for_extreme_errors():
+    pd = PD()
+    pd.configure(1e5, 1e4, 1000, 0, 0.0, 0)
+    pd.reset(0, 0)
+    assert pd.step(31416, -31416) == U_MAX
+    assert pd.step(-31416, 31416) == -U_MAX
+
+
+@given(angles, angles, st.floats(0.005, 0.2))
+@settings(max_examples=100, deadline=None)
+def test_derivative_filter_matches_reference(sps, ms, tf):
+    n = min(len(sps), len(ms))
+    sps = [round(x * 1e4) / 1e4 for x in sps[:n]]
+    ms = [round(x * 1e4) / 1e4 for x in ms[:n]]
+    tf = round(tf, 3)
+    ref = reference(50 * DEG, 5 * DEG, 100, sps, ms, tf_s=tf)
+    got = run_fixed(50 * DEG, 5 * DEG, 100, sps, ms, tf_s=tf)
+    for r, g in zip(ref, got, strict=True):
+        assert abs(r - g) <= 0.5 + 5e-3 * abs(r)
+
+
+def test_derivative_on_measurement_ignores_setpoint_steps():
+    sps = [0.0, 0.5, 0.5]
+    ms = [0.0, 0.0, 0.0]
+    on_err = run_fixed(0.0, 1.0, 100, sps, ms)
+    on_meas = run_fixed(0.0, 1.0, 100, sps, ms, d_on_meas=True)
+    assert on_err[1] == 50.0  # derivative kick: 1 %*s/rad * 0.5 rad / 0.01 s
+    assert on_meas == [0.0, 0.0, 0.0]
+
+
+def test_rate_limit_bounds_the_slew():
+    got = run_fixed(1000 * DEG, 0.0, 100, [0.0] + [1.0] * 5, [0.0] * 6, rate_pct_s=1000.0)
+    assert got == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]
+    assert got == reference(1000 * DEG, 0.0, 100, [0.0] + [1.0] * 5, [0.0] * 6, rate_pct_s=1000.0)
