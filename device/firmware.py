@@ -463,7 +463,8 @@ class Firmware:
     def request_repl(self):
         """Go safe and ask the main loop to leave for the REPL."""
         self.armed = 0
-        if self.state in (ARMED, STREAMING, OPEN_LOOP):
+        st = self.state
+        if st == ARMED or st == STREAMING or st == OPEN_LOOP:
             self.state = CONFIGURED
         self.safe_outputs()
         self.exit_requested = True
@@ -475,7 +476,8 @@ class Firmware:
         self.hw.write(self.pump, self.vent)
 
     def _leave_active(self, now):
-        if self.state in (ARMED, STREAMING, OPEN_LOOP):
+        st = self.state
+        if st == ARMED or st == STREAMING or st == OPEN_LOOP:  # no tuple: this runs in the tick
             self.lingering = True
             self.linger_until = ticks_add(now, _LINGER_MS)
         self.armed = 0

@@ -30,7 +30,8 @@ def reference(kp, kd, hz, sps, ms, d_on_meas=False, tf_s=0.0, rate_pct_s=0.0):
     prev_m = ms[0]
     d_f = 0.0
     u_prev = 0.0
-    alpha = dt / (tf_s + dt) if tf_s > 0 else 1.0
+    # the board holds the filter coefficient in Q10 (1/1024 steps)
+    alpha = round(dt / (round(tf_s * 1000) / 1000 + dt) * 1024) / 1024 if tf_s > 0 else 1.0
     for sp, m in zip(sps, ms, strict=True):
         e = sp - m
         de = (prev_m - m) if d_on_meas else (e - prev_e)

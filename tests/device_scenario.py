@@ -1,0 +1,134 @@
+"""A firmware scenario that runs unchanged under CPython and MicroPython, printing what it sees.
+
+tests/test_micropython_device.py runs it under both and compares the output
+line by line; under MicroPython it also wraps the STREAM path and the control
+tick in ``micropython.heap_lock()`` to prove they allocate nothing.
+"""
+
+import sys
+
+from device.firmware import Firmware
+from protocol import codec
+
+try:
+    import micropython
+
+    heap_lock = micropython.heap_lock
+    heap_unlock = micropython.heap_unlock
+except (ImportError, AttributeError):  # CPython
+
+    def heap_lock():
+        pass
+
+    def heap_unlock():
+        return 0
+
+
+MICROPYTHON = sys.implementation.name == "micropython"
+
+
+class Hw:
+    def __init__(self):
+        self.pump = [0, 0, 0, 0]
+        self.vent = [0, 0, 0, 0]
+
+    def write(self, pump, vent):
+        for i in range(4):
+            self.pump[i] = pump[i]
+            self.vent[i] = vent[i]
+
+    def pressure(self, ch):
+        return -1
+
+
+class Out:
+    def __init__(self):
+        self.buf = bytearray(512)
+        self.n = 0
+
+    def send(self, b):
+        # copy into a preallocated buffer (no allocation while the heap is locked)
+        n = self.n
+        for i in range(len(b)):
+            if n < 512:
+                self.buf[n] = b[i]
+                n += 1
+        self.n = n
+
+
+CONFIG = {
+    "loop_hz": 100, "telemetry_div": 1, "kp": (12089.4, 12204.0), "kd": (859.44, 1546.99),
+    "angle_min": (0, 0), "angle_max": (15708, 15708), "meas_margin": (3500, 3500),
+    "timeout_ms": (200, 200), "d_filter_ms": (0, 30), "rate_limit": (0.0, 5000.0),
+    "d_on_meas": (0, 1), "act_kind": (2, 1), "act_a": (0, 2), "act_b": (1, 255),
+    "max_duty": (10000, 10000, 8000, 0), "pressure_cap": (0, 0, 0, 0), "open_loop_max_ms": 10000,
+}  # fmt: skip
+
+
+def feed(fw, data, now):
+    for i in range(len(data)):
+        fw.rx_byte(data[i], now)
+
+
+def main():
+    hw = Hw()
+    out = Out()
+    fw = Firmware(hw, out.send, b"ABCDEFGH", 1234)
+    now = (1 << 30) - 300  # cross the tick wrap during the run
+    print("hash %08x" % codec.protocol_hash())
+    feed(
+        fw,
+        codec.encode_frame(
+            "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": 1}
+        ),
+        now,
+    )
+    feed(fw, codec.encode_frame("CONFIG", 2, 0, CONFIG, raw=True), now)
+    feed(fw, codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}), now)
+    print("state", fw.state, "sent", out.n)
+    # preencode the STREAM frames so the locked section only feeds bytes
+    frames = []
+    for k in range(60):
+        meas = (15000 - 40 * k, 50 * k)
+        sp = (15708 - 60 * k, 80 * k + (k % 7) * 13)
+        frames.append(
+            codec.encode_frame(
+                "STREAM", 10 + k, 0, {"meas": meas, "valid": 3, "setpoint": sp}, raw=True
+            )
+        )
+    locked_ok = 0
+    for k in range(60):
+        data = frames[k]
+        now = (now + 10) & ((1 << 30) - 1)
+        out.n = 0
+        heap_lock()
+        try:
+            feed(fw, data, now)
+            fw.tick(now)
+        finally:
+            heap_unlock()
+        locked_ok += 1
+        duties = (hw.pump[0], hw.pump[1], hw.pump[2], hw.vent[0], hw.vent[1], hw.vent[2])
+        print("t", k, fw.state, fw.u[0], fw.u[1], *duties, bytes(out.buf[: out.n]).hex())
+    # stop streaming: the board must fault safe after the timeout
+    for _ in range(25):
+        now = (now + 10) & ((1 << 30) - 1)
+        heap_lock()
+        try:
+            fw.tick(now)
+        finally:
+            heap_unlock()
+    print(
+        "after silence",
+        fw.state,
+        fw.faults,
+        hw.pump[0],
+        hw.pump[1],
+        hw.pump[2],
+        hw.vent[0],
+        hw.vent[2],
+    )
+    print("locked ticks", locked_ok, "micropython", MICROPYTHON)
+
+
+main()
