@@ -102,13 +102,13 @@ def make_plant(rig: Rig, flash: Path) -> Any:
             break
     start = rig.start_pose()
     try:
-        from host.sim.plant import PlantSim
+        from host.sim import plant as sim_plant
     except ImportError:
-        PlantSim = None  # noqa: N806
-    if config is None or PlantSim is None or "PUMP_PINS" not in config:
+        sim_plant = None  # type: ignore[assignment]
+    if config is None or sim_plant is None or "PUMP_PINS" not in config:
         pins = tuple(config.get("PUMP_PINS", ()) + config.get("VALVE_PINS", ())) if config else ()
         return TrivialPlant(start, pins)
-    return ChannelAdapter(PlantSim.from_rig(rig), config)
+    return ChannelAdapter(sim_plant.PlantSim.from_rig(rig), config)
 
 
 def _start_imu(board: Any, rig: Rig) -> Any:

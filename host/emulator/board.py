@@ -49,7 +49,7 @@ CORE_TEMP_U16 = 14022  # ADC channel 4 at about 27 degC (0.706 V of 3.3 V)
 
 
 class HardReset(BaseException):
-    """Raised in the firmware thread to reset the board (not an Exception: firmware can't eat it)."""
+    """Raised in the firmware thread to reset it; a BaseException, so firmware cannot eat it."""
 
 
 class BoardStop(BaseException):
@@ -175,7 +175,10 @@ class Hardware:
             self.pins_mode[pin] = stubs.Pin.ALT
             if old != duty_u16:
                 self._trace.event(
-                    "pwm", pin=pin, value="%.6f" % (duty_u16 / 65535), detail="duty_u16=%d" % duty_u16
+                    "pwm",
+                    pin=pin,
+                    value="%.6f" % (duty_u16 / 65535),
+                    detail="duty_u16=%d" % duty_u16,
                 )
 
     def pwm_set_freq(self, pin: int, freq_hz: int) -> None:
@@ -256,9 +259,7 @@ class Hardware:
 
     def outputs(self) -> dict[int, float]:
         with self.lock:
-            pins = set(self.pwm_duty) | {
-                p for p, m in self.pins_mode.items() if m == stubs.Pin.OUT
-            }
+            pins = set(self.pwm_duty) | {p for p, m in self.pins_mode.items() if m == stubs.Pin.OUT}
             return {p: self.output(p) for p in sorted(pins)}
 
     def safe(self, reason: str) -> None:
@@ -351,7 +352,8 @@ class TrivialPlant:
 
 
 class _Sim(Protocol):
-    theta_rad: tuple[float, float]
+    @property
+    def theta_rad(self) -> tuple[float, float]: ...
 
     def step(self, dt_s: float, pump_duty: Sequence[float], vent_open: Sequence[float]) -> None: ...
 
@@ -408,7 +410,9 @@ class ChannelAdapter:
             pressures = getattr(self.sim, "pressure_kpa", ())
             for pin, kpa in zip(self.pressure_pins, pressures, strict=False):
                 if pin is not None:
-                    board_io.set_adc(int(pin), round(self.pressure_offset + kpa / self.kpa_per_count))
+                    board_io.set_adc(
+                        int(pin), round(self.pressure_offset + kpa / self.kpa_per_count)
+                    )
 
 
 # --- per-reset interpreter namespace ---------------------------------------------------
@@ -757,7 +761,7 @@ class Board:
 
     def banner(self) -> bytes:
         return (
-            "MicroPython %s; %s\r\nType \"help()\" for more information.\r\n"
+            'MicroPython %s; %s\r\nType "help()" for more information.\r\n'
             % (stubs.MP_BUILD, stubs.MACHINE_NAME)
         ).encode()
 

@@ -274,7 +274,7 @@ def _pin_id(board: Board, pin: Any) -> int:
         try:
             return _pin_id(board, int(name))
         except ValueError:
-            raise ValueError("unknown named pin \"%s\"" % pin) from None
+            raise ValueError('unknown named pin "%s"' % pin) from None
     pid = _int_arg(pin, "Pin")
     if not 0 <= pid <= 29:
         raise ValueError("invalid pin")
@@ -651,7 +651,8 @@ def _micropython(board: Board) -> types.ModuleType:
         free = board.gc_mem_free()
         board.stdout_text("stack: 532 out of 7936\n")
         board.stdout_text(
-            "GC: total: %d, used: %d, free: %d\n" % (board.HEAP_BYTES, board.HEAP_BYTES - free, free)
+            "GC: total: %d, used: %d, free: %d\n"
+            % (board.HEAP_BYTES, board.HEAP_BYTES - free, free)
         )
 
     def identity(f: Any) -> Any:

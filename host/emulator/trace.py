@@ -162,7 +162,12 @@ class FrameSniffer:
         faults = _first(fields, FAULT_FIELDS)
         if faults is not None and faults != self._last_faults:
             self._trace.event(
-                "fault", dir="tx", value=faults, msg=msg, seq=seq, detail="was=%s" % self._last_faults
+                "fault",
+                dir="tx",
+                value=faults,
+                msg=msg,
+                seq=seq,
+                detail="was=%s" % self._last_faults,
             )
             self._last_faults = faults
 
