@@ -108,6 +108,30 @@ def twist_angle(q: Quat, axis: Sequence[float]) -> float:
     return a
 
 
+def _rows(q: Sequence[float] | np.ndarray, what: str) -> list[Quat]:
+    arr = np.asarray(q, dtype=float)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[0] == 0:
+        raise ValueError(f"{what}: expected shape (4,) or (N, 4), got {arr.shape}")
+    return [as_quat(row, what) for row in arr]
+
+
+def mean_quat(quats: Sequence[Quat]) -> Quat:
+    """Average rotation of unit quaternions (Markley et al. 2007: top eigenvector of sum q q^T).
+
+    Insensitive to the sign of each input; for one quaternion it returns that one.
+    """
+    if len(quats) == 1:
+        return quats[0]
+    a = np.asarray(quats)
+    _, vecs = np.linalg.eigh(a.T @ a)
+    m = vecs[:, -1]
+    if float(m @ a[0]) < 0.0:
+        m = -m
+    return as_quat(m)
+
+
 class _HingeAxis:
     """A joint axis in a sensor frame: the nominal one, refined from observed rotations."""
 
@@ -170,16 +194,25 @@ class JointAngleEstimator:
         q_forearm: Sequence[float] | np.ndarray,
         pose_rad: tuple[float, float] | None = None,
     ) -> None:
-        """Take the current readings as the calibration pose (default: the rig's).
+        """Take the readings as the calibration pose (default: the rig's).
 
+        Each argument is one quaternion (4,) or several taken at the pose (N, 4),
+        paired row by row; several are averaged, which shrinks the constant
+        offset their noise would otherwise leave in every later estimate.
         Restarts axis learning from the nominal axes.
         """
-        qu = as_quat(q_upper, "upper-arm quaternion")
-        qf = as_quat(q_forearm, "forearm quaternion")
+        ups = _rows(q_upper, "upper-arm quaternion")
+        fores = _rows(q_forearm, "forearm quaternion")
+        if len(ups) != len(fores):
+            raise ValueError(
+                f"calibration: {len(ups)} upper-arm but {len(fores)} forearm quaternions"
+            )
         pose = self.calibration_pose_rad if pose_rad is None else pose_rad
         self._pose = (float(pose[0]), float(pose[1]))
-        self._ref_upper_inv = qconj(qu)
-        self._ref_rel_inv = qconj(qmul(qconj(qu), qf))
+        self._ref_upper_inv = qconj(mean_quat(ups))
+        self._ref_rel_inv = qconj(
+            mean_quat([qmul(qconj(u), f) for u, f in zip(ups, fores, strict=True)])
+        )
         # Joint i turns about z_(i-1) of the DH chain: express those in the moving segment.
         t01, t02 = link_frames(self._pose[0], self._pose[1], self._upper_arm_m, self._forearm_m)
         r01, r02 = t01[:3, :3], t02[:3, :3]

@@ -5,8 +5,15 @@ sample it has, timestamped on the host's monotonic clock); ``start()`` and
 ``close()`` are called on it when it has them.
 
     src = PairedQuaternionSource(upper_feed, forearm_feed, rig)
-    src.start()          # waits for the first valid pair and calibrates on it
+    src.start()          # waits for the first valid pairs and calibrates on them
     sample = src.read()  # AngleSample; a joint whose data is stale is invalid (NaN)
+
+Calibration: the arm is at the rig's calibration pose when the source starts;
+the first ``calibration_pairs`` fresh pairs are averaged (default: the rig's
+``imu.calibration_samples`` when the rig has that key, else 1, i.e. the first
+valid pair). One pair leaves its noise as a constant offset in every later
+angle (about 0.4 deg at the elbow with 0.3 deg per axis of sensor noise); ten
+(0.1 s of data) shrink it about threefold.
 
 Staleness: a sample older than ``rig.imu["stall_timeout_s"]`` is never used.
 A stale upper-arm sensor invalidates both joints (both angles need it); a
@@ -50,7 +57,12 @@ class PairedQuaternionSource:
         sleep: Callable[[float], None] = time.sleep,
         calibration_timeout_s: float = 5.0,
         estimator: JointAngleEstimator | None = None,
+        calibration_pairs: int | None = None,
     ) -> None:
+        if calibration_pairs is None:
+            calibration_pairs = int(rig.imu.get("calibration_samples", 1))
+        if calibration_pairs < 1:
+            raise ValueError(f"calibration_pairs = {calibration_pairs}: expected 1 or more")
         self.description = description
         self.upper_feed = upper_feed
         self.forearm_feed = forearm_feed
@@ -61,41 +73,74 @@ class PairedQuaternionSource:
         self._calibration_timeout_s = calibration_timeout_s
         self._last_used: tuple[QuaternionSample | None, QuaternionSample | None] = (None, None)
         self._closed = False
+        self.calibration_pairs = calibration_pairs
+        self._cal: list[tuple[QuaternionSample, QuaternionSample]] = []
 
     def _fresh(self, sample: QuaternionSample | None, now: float) -> bool:
         return sample is not None and now - sample.t_s <= self.stall_timeout_s
 
+    @property
+    def calibrated(self) -> bool:
+        return self.estimator.calibrated
+
+    def poll_calibration(self) -> bool:
+        """Collect the current pair for calibration if it is fresh and new; True once calibrated.
+
+        :meth:`start` calls this until done; a lockstep loop calls it after each
+        slot it delivers.
+        """
+        if self.estimator.calibrated:
+            return True
+        now = self._clock()
+        up, fo = self.upper_feed.latest(), self.forearm_feed.latest()
+        if not (self._fresh(up, now) and self._fresh(fo, now)):
+            return False
+        assert up is not None and fo is not None
+        if self._cal and (up is self._cal[-1][0] or fo is self._cal[-1][1]):
+            return False  # not a new pair yet
+        self._cal.append((up, fo))
+        if len(self._cal) < self.calibration_pairs:
+            return False
+        self.estimator.calibrate(
+            np.array([_q(u) for u, _ in self._cal]), np.array([_q(f) for _, f in self._cal])
+        )
+        self._last_used = (up, fo)
+        self._cal = []
+        return True
+
     def start(self) -> None:
-        """Start the feeds, wait for a fresh pair, calibrate at the rig's calibration pose."""
+        """Start the feeds, collect fresh pairs, calibrate at the rig's calibration pose."""
         for feed in (self.upper_feed, self.forearm_feed):
             start = getattr(feed, "start", None)
             if callable(start):
                 start()
-        poll_s = min(0.01, self.stall_timeout_s / 4.0)
+        poll_s = min(0.005, self.stall_timeout_s / 4.0)
         tries = max(1, math.ceil(self._calibration_timeout_s / poll_s))
         for attempt in range(tries + 1):
-            now = self._clock()
-            up, fo = self.upper_feed.latest(), self.forearm_feed.latest()
-            if self._fresh(up, now) and self._fresh(fo, now):
-                assert up is not None and fo is not None
-                self.estimator.calibrate(_q(up), _q(fo))
-                self._last_used = (up, fo)
+            if self.poll_calibration():
                 return
             if attempt < tries:
                 self._sleep(poll_s)
+        now = self._clock()
         missing = [
             name
-            for name, s in (("upper-arm", up), ("forearm", fo))
-            if not self._fresh(s, self._clock())
+            for name, feed in (("upper-arm", self.upper_feed), ("forearm", self.forearm_feed))
+            if not self._fresh(feed.latest(), now)
         ]
+        what = (
+            f"no data from the {' and '.join(missing)} IMU"
+            if missing
+            else f"only {len(self._cal)} of {self.calibration_pairs} fresh sample pairs"
+        )
         raise UserError(
-            f"{self.description}: no data from the {' and '.join(missing)} IMU within "
-            f"{self._calibration_timeout_s:g} s, cannot calibrate"
+            f"{self.description}: {what} within {self._calibration_timeout_s:g} s, cannot calibrate"
         )
 
     def read(self) -> AngleSample:
         """The freshest estimate; a joint whose sensor(s) stalled is invalid and NaN."""
         now = self._clock()
+        if not self.estimator.calibrated:
+            return AngleSample(t_s=now, theta_rad=(math.nan, math.nan), valid=(False, False))
         up, fo = self.upper_feed.latest(), self.forearm_feed.latest()
         up_ok = self._fresh(up, now)
         fo_ok = up_ok and self._fresh(fo, now)

@@ -126,7 +126,13 @@ class SimImuClient:
 class SimImuSource:
     """AngleSource for ``sim:<address>``."""
 
-    def __init__(self, address: str, rig: Rig, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        address: str,
+        rig: Rig,
+        clock: Callable[[], float] = time.monotonic,
+        calibration_pairs: int | None = None,
+    ) -> None:
         self.description = f"simulated IMUs at {address}"
         self.client = SimImuClient(address, clock=clock)
         self.paired = PairedQuaternionSource(
@@ -135,6 +141,7 @@ class SimImuSource:
             rig,
             clock=clock,
             description=self.description,
+            calibration_pairs=calibration_pairs,
         )
 
     def start(self) -> None:
@@ -168,7 +175,9 @@ class LockstepImus:
     sample = imus.source.read()
     """
 
-    def __init__(self, rig: Rig, seed: int | None = None) -> None:
+    def __init__(
+        self, rig: Rig, seed: int | None = None, calibration_pairs: int | None = None
+    ) -> None:
         self.sim = SimulatedImus(rig, seed=seed)
         self.t_s = 0.0
         self.feeds = tuple(NotificationFeed(name) for name in SENSOR_NAMES)
@@ -180,6 +189,7 @@ class LockstepImus:
             description="lockstep simulated IMUs",
             sleep=lambda _s: None,
             calibration_timeout_s=0.0,
+            calibration_pairs=calibration_pairs,
         )
 
     def advance(self, t_s: float, theta_rad: tuple[float, float]) -> None:
@@ -187,3 +197,5 @@ class LockstepImus:
         self.t_s = t_s
         for index, notification in self.sim.slot(t_s, theta_rad[0], theta_rad[1]):
             self.feeds[index].push(notification, t_s)
+        if not self.source.calibrated:
+            self.source.poll_calibration()
