@@ -122,18 +122,18 @@ class PairedQuaternionSource:
             if attempt < tries:
                 self._sleep(poll_s)
         now = self._clock()
-        missing = [
-            name
-            for name, feed in (("upper-arm", self.upper_feed), ("forearm", self.forearm_feed))
-            if not self._fresh(feed.latest(), now)
-        ]
-        what = (
-            f"no data from the {' and '.join(missing)} IMU"
-            if missing
-            else f"only {len(self._cal)} of {self.calibration_pairs} fresh sample pairs"
-        )
+        problems = []
+        for name, feed in (("upper-arm", self.upper_feed), ("forearm", self.forearm_feed)):
+            sample = feed.latest()
+            if sample is None:
+                problems.append(f"no data from the {name} IMU")
+            elif not self._fresh(sample, now):
+                problems.append(f"the {name} IMU stopped ({now - sample.t_s:.2f} s ago)")
+        if not problems:
+            problems.append(f"only {len(self._cal)} of {self.calibration_pairs} fresh pairs")
         raise UserError(
-            f"{self.description}: {what} within {self._calibration_timeout_s:g} s, cannot calibrate"
+            f"{self.description}: {', '.join(problems)} within "
+            f"{self._calibration_timeout_s:g} s; cannot calibrate"
         )
 
     def read(self) -> AngleSample:
