@@ -1,0 +1,256 @@
+"""Commands that talk to a board: run, status, disarm, ports, repl, flash.
+
+python -m host ports
+python -m host status --port /dev/ttyACM0 [--json]
+python -m host run --port /dev/ttyACM0 --target P5 --imu sim:127.0.0.1:7000
+python -m host flash --port /dev/ttyACM0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from host.errors import BoardError, UserError
+from host.link import Link
+from host.rig import load_rig
+from host.run import RunOptions, print_summary, run
+from host.session import Session
+from protocol import codec, table
+
+REPO = Path(__file__).resolve().parent.parent
+
+# USB vendor ids of boards that usually run MicroPython.
+_MICROPYTHON_VIDS = {
+    0x2E8A: "Raspberry Pi (RP2040/RP2350)",
+    0xF055: "MicroPython",
+    0x303A: "Espressif",
+    0x239A: "Adafruit",
+}
+
+
+def _add_port(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--port", required=True, help="serial port path or pyserial URL")
+    p.add_argument("--baud", type=int, default=115200, help="baud rate (ignored by USB CDC)")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("run", help="drive the wrist to a target (paper Table III) on a board")
+    _add_port(p)
+    p.add_argument("--target", required=True, help="P1..P8, or x,y,z in metres")
+    p.add_argument(
+        "--imu", default="sim:", help="IMU source: sim:ADDR, replay:U.csv,F.csv, metawear:MAC1,MAC2"
+    )
+    p.add_argument("--rig", help="rig TOML file (default: the paper's rig)")
+    p.add_argument("--log", default="runs", help="folder for run logs (default: runs)")
+    p.add_argument("--duration", default="auto", help="trajectory duration in s, or auto")
+    p.add_argument("--settle", type=float, default=1.0, help="hold the start pose first (s)")
+    p.add_argument("--hold", type=float, default=2.0, help="hold the target afterwards (s)")
+    p.add_argument("--capture", help="append every byte received to this file (protocol dump)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("status", help="HELLO fields, state, faults and counters of a board")
+    _add_port(p)
+    p.add_argument("--json", action="store_true", help="one JSON object")
+    p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("disarm", help="send DISARM and wait for the board's confirmation")
+    _add_port(p)
+    p.set_defaults(func=cmd_disarm)
+
+    p = sub.add_parser("ports", help="list serial ports, marking likely MicroPython boards")
+    p.set_defaults(func=cmd_ports)
+
+    p = sub.add_parser("repl", help="make the firmware leave for the MicroPython REPL")
+    _add_port(p)
+    p.set_defaults(func=cmd_repl)
+
+    p = sub.add_parser("flash", help="copy device/ and protocol/ to a board with mpremote, reset")
+    _add_port(p)
+    p.add_argument("--mpy", action="store_true", help="compile to .mpy with mpy-cross (less RAM)")
+    p.set_defaults(func=cmd_flash)
+
+
+def _target(text: str) -> str | tuple[float, float, float]:
+    if "," in text:
+        try:
+            x, y, z = (float(v) for v in text.split(","))
+        except ValueError:
+            raise UserError(f"--target {text!r}: expected a name (P1..P8) or x,y,z") from None
+        return (x, y, z)
+    return text
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    duration: str | float = args.duration
+    if duration != "auto":
+        try:
+            duration = float(duration)
+        except ValueError:
+            raise UserError(f"--duration {args.duration!r}: expected seconds or auto") from None
+    opts = RunOptions(
+        port=args.port,
+        target=_target(args.target),
+        imu=args.imu,
+        rig=args.rig,
+        log_dir=args.log,
+        duration=duration,
+        settle_s=args.settle,
+        hold_s=args.hold,
+        baudrate=args.baud,
+        capture=args.capture,
+    )
+    result = run(opts)
+    print_summary(result)
+    return result.exit_code
+
+
+def _open(args: argparse.Namespace) -> tuple[Link, Session]:
+    link = Link(args.port, args.baud)
+    return link, Session(link, load_rig(None))
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    link, s = _open(args)
+    with link:
+        info = s.hello(check=False)
+        tel = s.status().fields
+        report: dict[str, Any] = info.as_dict()
+        report["host_proto_hash"] = f"0x{codec.protocol_hash():08x}"
+        report["protocol_match"] = info.proto_hash == codec.protocol_hash()
+        report["state"] = codec.STATE_NAMES.get(tel["state"], tel["state"])
+        report["faults"] = codec.fault_names(tel["faults"])
+        report["counters"] = {
+            k: tel[k] for k in ("rx_frames", "rx_bad", "rx_refused", "overruns", "tick_us")
+        }
+        report["pump_pct"] = list(tel["pump"])
+        report["vent_pct"] = list(tel["vent"])
+        report["host_bad_frames"] = link.bad
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"board {report['board_id']} firmware {report['fw_version']} boot {report['boot_id']}")
+    match = "matches" if report["protocol_match"] else "DIFFERS from this host's"
+    print(
+        f"protocol v{report['proto_version']} hash {report['proto_hash']} ({match} "
+        f"{report['host_proto_hash']})"
+    )
+    print(f"state {report['state']}; faults: {', '.join(report['faults']) or 'none'}")
+    print("capabilities: " + (", ".join(report["capabilities"]) or "none"))
+    c = report["counters"]
+    print(
+        f"frames accepted {c['rx_frames']}, dropped {c['rx_bad']}, refused {c['rx_refused']}; "
+        f"tick overruns {c['overruns']}; longest tick {c['tick_us']} us"
+    )
+    print("pump % " + " ".join(f"{d:.1f}" for d in report["pump_pct"]))
+    print("vent % " + " ".join(f"{d:.1f}" for d in report["vent_pct"]))
+    return 0
+
+
+def cmd_disarm(args: argparse.Namespace) -> int:
+    link, s = _open(args)
+    with link:
+        if not s.disarm(timeout=1.0):
+            raise BoardError(f"the board on {args.port} did not confirm DISARM")
+        tel = s.status().fields
+    print(f"disarmed: state {codec.STATE_NAMES.get(tel['state'])}, outputs safe")
+    return 0
+
+
+def cmd_ports(args: argparse.Namespace) -> int:
+    from serial.tools import list_ports
+
+    ports = sorted(list_ports.comports(), key=lambda p: p.device)
+    if not ports:
+        print("no serial ports found")
+        return 0
+    for p in ports:
+        ids = f"{p.vid:04x}:{p.pid:04x}" if p.vid is not None and p.pid is not None else "-"
+        mark = _MICROPYTHON_VIDS.get(p.vid or -1)
+        tag = f"  <- likely MicroPython ({mark})" if mark else ""
+        print(f"{p.device:24s} {ids:10s} {p.description or ''}{tag}")
+    return 0
+
+
+def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
+    """Ask running firmware for the REPL; return what happened ('firmware', 'repl')."""
+    with Link(port, baud) as link:
+        seq = link.send("REPL", {"magic": table.REPL_MAGIC})
+        rec = link.wait_for(lambda f: f.msg == "ACK" and f.fields["ack_seq"] == seq, 1.0)
+    if rec is None:
+        # not our firmware, or already at the REPL: the escape bytes also work for a person
+        return "repl"
+    return "firmware"
+
+
+def cmd_repl(args: argparse.Namespace) -> int:
+    how = escape_to_repl(args.port, args.baud)
+    if how == "firmware":
+        print(f"the firmware on {args.port} left for the MicroPython REPL")
+    else:
+        print(f"no firmware answered on {args.port}; it is probably at the REPL already")
+    return 0
+
+
+def _wait_for_port(port: str, timeout: float) -> None:
+    if "://" in port:
+        return
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if Path(port).exists():
+            return
+        time.sleep(0.1)
+    raise UserError(f"the port {port} did not come back after the reset")
+
+
+def flash_files(mpy: bool, build: Path) -> list[tuple[Path, str]]:
+    """(local file, board path) pairs that make up a flashed board."""
+    pairs: list[tuple[Path, str]] = []
+    for folder in ("protocol", "device"):
+        for f in sorted((REPO / folder).glob("*.py")):
+            if folder == "protocol" and f.name in ("__main__.py", "dump.py", "spec.py"):
+                continue  # host-only tools
+            if mpy and f.name != "main.py":
+                out = build / folder / (f.stem + ".mpy")
+                out.parent.mkdir(parents=True, exist_ok=True)
+                subprocess.run(
+                    [sys.executable, "-m", "mpy_cross", "-march=armv6m", "-o", str(out), str(f)],
+                    check=True,
+                )
+                pairs.append((out, f":{folder}/{out.name}"))
+            else:
+                pairs.append((f, f":{folder}/{f.name}"))
+    pairs.append((REPO / "device" / "main.py", ":main.py"))
+    return pairs
+
+
+def cmd_flash(args: argparse.Namespace) -> int:
+    how = escape_to_repl(args.port, args.baud)
+    if how == "firmware":
+        print("firmware stopped; waiting for the REPL")
+        time.sleep(1.0)
+        _wait_for_port(args.port, 10.0)
+    build = REPO / "build" / "flash"
+    pairs = flash_files(args.mpy, build)
+    base = [sys.executable, "-m", "mpremote", "connect", args.port]
+    for folder in (":protocol", ":device"):
+        # fails harmlessly (EEXIST) when the folder is there already
+        subprocess.run(base + ["fs", "mkdir", folder], capture_output=True, timeout=60)
+    copy = list(base)
+    for local, remote in pairs:
+        copy += ["fs", "cp", str(local), remote, "+"]
+    copy += ["reset"]
+    res = subprocess.run(copy, timeout=180)
+    if res.returncode != 0:
+        raise UserError(
+            f"mpremote could not flash {args.port} (exit {res.returncode}); if the firmware "
+            "is running, press Ctrl-C twice in a terminal on the port, or hold the REPL pin "
+            "low while resetting, then try again"
+        )
+    print(f"flashed {len(pairs)} files to {args.port} and reset the board")
+    return 0

@@ -1,0 +1,233 @@
+"""The serial link to a board: framing, a reader thread, request/response.
+
+Any port pyserial can open works the same way: a device path, a
+pseudo-terminal, or a URL (``loop://``, ``socket://``) through
+``serial.serial_for_url``. The reader thread splits the byte stream on 0x00,
+decodes with the ``cobs`` C extension (via ``protocol.codec``), counts bad
+frames and resynchronises at the next delimiter. A lone 0x00 is sent first,
+so whatever a REPL session left in the board's buffer ends as one bad frame.
+
+    with Link("/dev/ttyACM0") as link:
+        reply = link.request("PING", {"token": 1}, "PONG")
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import serial
+
+from host.errors import BoardError, LinkLost, UserError
+from protocol import codec
+from protocol.dump import error_target
+
+
+@dataclass(frozen=True)
+class Received:
+    """A decoded frame and the host's monotonic time of its arrival."""
+
+    t_s: float
+    frame: codec.Frame
+
+
+def open_serial(port: str, baudrate: int = 115200) -> serial.SerialBase:
+    """Open a port by path or pyserial URL; UserError naming the port if that fails."""
+    try:
+        return serial.serial_for_url(port, baudrate=baudrate, timeout=0.02, write_timeout=1.0)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise UserError(f"cannot open port {port}: {exc}") from None
+
+
+def describe_error(frame: codec.Frame) -> str:
+    """'OUT_OF_RANGE on STREAM.setpoint[1] (value 1.7)': an ERROR frame in words."""
+    f = frame.fields
+    code = codec.ERROR_NAMES.get(f["code"], f"code {f['code']}")
+    text = f"{code} on {error_target(f)} seq {f['ref_seq']}"
+    if f["field"] != 255:
+        text += f" (value {f['value']:.6g})"
+    return text
+
+
+class Link:
+    """A board on a serial port. Thread-safe ``send``; frames arrive on the reader thread."""
+
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = 115200,
+        capture: str | None = None,
+        on_telemetry: Callable[[Received], None] | None = None,
+    ) -> None:
+        self.port = port
+        self.ser = open_serial(port, baudrate)
+        self._lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._queue: collections.deque[Received] = collections.deque(maxlen=256)
+        self.telemetry: collections.deque[Received] = collections.deque(maxlen=4096)
+        self.telemetry_count = 0
+        self.on_telemetry = on_telemetry
+        self.seq = 0
+        self.sent = 0
+        self.received = 0
+        self.bad = 0
+        self.bad_kinds: dict[str, int] = {}
+        self.errors: collections.deque[Received] = collections.deque(maxlen=64)
+        self.lost: BaseException | None = None
+        self._stop = threading.Event()
+        self._capture = open(capture, "ab") if capture else None
+        self._decoder = codec.FrameDecoder()
+        self._write(b"\x00")  # resync: end whatever is in the board's receive buffer
+        self._thread = threading.Thread(target=self._reader, name=f"link {port}", daemon=True)
+        self._thread.start()
+
+    # --- lifecycle -------------------------------------------------------------
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        try:
+            self.ser.close()
+        except (serial.SerialException, OSError):
+            pass
+        if self._capture:
+            self._capture.close()
+            self._capture = None
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def check(self) -> None:
+        """Raise LinkLost if the port went away."""
+        if self.lost is not None:
+            raise LinkLost(f"lost the serial port {self.port}: {self.lost}")
+
+    # --- sending ---------------------------------------------------------------
+
+    def _write(self, data: bytes) -> None:
+        try:
+            with self._lock:
+                self.ser.write(data)
+        except (serial.SerialException, OSError) as exc:
+            self.lost = exc
+            raise LinkLost(f"lost the serial port {self.port}: {exc}") from None
+
+    def send(self, name: str, fields: dict[str, Any] | None = None, **options: Any) -> int:
+        """Encode and send one frame; returns its sequence number."""
+        self.check()
+        with self._lock:
+            self.seq = (self.seq + 1) & 0xFFFF
+            seq = self.seq
+        wire = codec.encode_frame(name, seq, _host_ms(), fields or {}, **options)
+        self._write(wire)
+        self.sent += 1
+        return seq
+
+    def write_raw(self, data: bytes) -> None:
+        """Bytes as they are (tests, REPL escape)."""
+        self._write(data)
+
+    # --- receiving -------------------------------------------------------------
+
+    def _reader(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.ser.read(max(1, self.ser.in_waiting))
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                if not self._stop.is_set():
+                    self.lost = exc if isinstance(exc, Exception) else RuntimeError(str(exc))
+                with self._cond:
+                    self._cond.notify_all()
+                return
+            if not data:
+                continue
+            now = time.monotonic()
+            if self._capture:
+                self._capture.write(data)
+            for item in self._decoder.feed(data):
+                if isinstance(item, codec.ProtocolError):
+                    self.bad += 1
+                    self.bad_kinds[item.code] = self.bad_kinds.get(item.code, 0) + 1
+                    continue
+                self.received += 1
+                rec = Received(now, item)
+                if item.msg == "TELEMETRY":
+                    self.telemetry.append(rec)
+                    self.telemetry_count += 1
+                    if self.on_telemetry is not None:
+                        try:
+                            self.on_telemetry(rec)
+                        except Exception:  # a callback bug must not kill the reader
+                            pass
+                    continue
+                if item.msg == "ERROR":
+                    self.errors.append(rec)
+                with self._cond:
+                    self._queue.append(rec)
+                    self._cond.notify_all()
+
+    def wait_for(self, predicate: Callable[[codec.Frame], bool], timeout: float) -> Received | None:
+        """Remove and return the oldest queued frame matching ``predicate``; None on timeout."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for rec in list(self._queue):
+                    if predicate(rec.frame):
+                        self._queue.remove(rec)
+                        return rec
+                if self.lost is not None:
+                    break
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+        self.check()
+        return None
+
+    def drain(self) -> None:
+        with self._cond:
+            self._queue.clear()
+
+    def request(
+        self,
+        name: str,
+        fields: dict[str, Any] | None,
+        expect: str | Iterable[str],
+        timeout: float = 1.0,
+        retries: int = 0,
+    ) -> codec.Frame:
+        """Send a command and wait for its reply (or an ERROR naming its seq)."""
+        want = {expect} if isinstance(expect, str) else set(expect)
+        ref_type = codec.BY_NAME[name].type_id
+        for _attempt in range(retries + 1):
+            seq = self.send(name, fields)
+
+            def match(f: codec.Frame, seq: int = seq) -> bool:
+                if f.msg == "ERROR":
+                    return f.fields["ref_type"] == ref_type and f.fields["ref_seq"] == seq
+                if f.msg == "ACK":
+                    return "ACK" in want and f.fields["ack_seq"] == seq
+                return f.msg in want
+
+            rec = self.wait_for(match, timeout)
+            if rec is None:
+                continue
+            if rec.frame.msg == "ERROR":
+                raise BoardError(f"the board refused {name}: {describe_error(rec.frame)}")
+            return rec.frame
+        self.check()
+        raise BoardError(
+            f"no answer to {name} from the board on {self.port} within {timeout:.1f} s "
+            "(is the firmware running? try: python -m host status --port PORT)"
+        )
+
+
+def _host_ms() -> int:
+    return int(time.monotonic() * 1000) & 0xFFFFFFFF

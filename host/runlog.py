@@ -1,0 +1,142 @@
+"""One folder per run: a CSV row per control tick and a JSON sidecar describing the run.
+
+The CSV is written as the run goes and flushed to disk at least once a
+second, so a crash or a power cut leaves a readable file with everything up
+to the last second. The sidecar is written at the start (exit reason
+"running") and replaced atomically at the end.
+
+    with RunLog.create(Path("runs"), "P5", meta) as log:
+        log.row({...})
+        log.finish("completed", summary)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from host.errors import UserError
+
+COLUMNS = [
+    "t_host_s",
+    "t_board_ms",
+    "seq",
+    "setpoint_s_rad",
+    "setpoint_e_rad",
+    "measured_s_rad",
+    "measured_e_rad",
+    "valid_s",
+    "valid_e",
+    "telemetry_seq",
+    "last_seq",
+    "pump0_pct",
+    "pump1_pct",
+    "pump2_pct",
+    "pump3_pct",
+    "vent0_pct",
+    "vent1_pct",
+    "vent2_pct",
+    "vent3_pct",
+    "u_s_pct",
+    "u_e_pct",
+    "state",
+    "faults",
+    "rtt_ms",
+]
+
+
+def git_commit(root: Path) -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+class RunLog:
+    def __init__(self, folder: Path, meta: dict[str, Any]) -> None:
+        self.folder = folder
+        self.meta = dict(meta)
+        self.csv_path = folder / "telemetry.csv"
+        self.json_path = folder / "run.json"
+        self._fh = open(self.csv_path, "w", newline="", encoding="utf-8")
+        self._csv = csv.writer(self._fh)
+        self._csv.writerow(COLUMNS)
+        self._last_sync = time.monotonic()
+        self.rows = 0
+        self._write_json(dict(self.meta, exit_reason="running"))
+
+    @classmethod
+    def create(cls, root: Path, label: str, meta: dict[str, Any]) -> RunLog:
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            for i in range(100):
+                folder = root / (f"{stamp}-{label}" + (f"-{i}" if i else ""))
+                try:
+                    folder.mkdir()
+                    break
+                except FileExistsError:
+                    continue
+            return cls(folder, meta)
+        except OSError as exc:
+            raise UserError(f"cannot create the log folder in {root}: {exc.strerror}") from None
+
+    def row(self, values: dict[str, Any]) -> None:
+        self._csv.writerow([_fmt(values.get(c)) for c in COLUMNS])
+        self.rows += 1
+        now = time.monotonic()
+        if now - self._last_sync >= 0.5:
+            self.sync()
+            self._last_sync = now
+
+    def sync(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def _write_json(self, data: dict[str, Any]) -> None:
+        tmp = self.json_path.with_suffix(".json.tmp")
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=1, default=str)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.json_path)
+
+    def finish(self, exit_reason: str, summary: dict[str, Any]) -> None:
+        if self._fh.closed:
+            return
+        self.sync()
+        self._fh.close()
+        self._write_json(
+            dict(
+                self.meta,
+                exit_reason=exit_reason,
+                end_time=datetime.now(UTC).isoformat(),
+                rows=self.rows,
+                summary=summary,
+            )
+        )
+
+    def __enter__(self) -> RunLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.finish("aborted", {})
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "1" if v else "0"
+    if isinstance(v, float):
+        return f"{v:.6f}"
+    return str(v)

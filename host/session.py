@@ -1,0 +1,148 @@
+"""A session with a board: HELLO and the protocol check, CONFIG and its read-back, ARM, DISARM.
+
+link = Link(port)
+s = Session(link, rig)
+info = s.hello()          # BoardError if the board speaks another protocol
+s.configure()             # BoardError naming the first field the board holds differently
+s.arm()
+s.stream(theta_rad, valid, setpoint_rad)
+s.disarm()                # returns once the board confirms the safe state
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from host.configure import check_readback, config_fields
+from host.errors import BoardError
+from host.link import Link
+from host.rig import Rig
+from protocol import codec, table
+
+
+@dataclass(frozen=True)
+class BoardInfo:
+    proto_hash: int
+    proto_version: int
+    fw_version: str
+    board_id: str
+    boot_id: int
+    capabilities: int
+    state: str
+    faults: list[str]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "proto_hash": f"0x{self.proto_hash:08x}",
+            "proto_version": self.proto_version,
+            "fw_version": self.fw_version,
+            "board_id": self.board_id,
+            "boot_id": f"0x{self.boot_id:08x}",
+            "capabilities": [n for bit, n, _d in table.CAPABILITIES if self.capabilities & bit],
+            "state": self.state,
+            "faults": self.faults,
+        }
+
+
+def board_info(frame: codec.Frame) -> BoardInfo:
+    f = frame.fields
+    return BoardInfo(
+        proto_hash=f["proto_hash"],
+        proto_version=f["proto_version"],
+        fw_version=".".join(str(x) for x in f["fw_version"]),
+        board_id=bytes(f["board_id"]).hex(),
+        boot_id=f["boot_id"],
+        capabilities=f["capabilities"],
+        state=codec.STATE_NAMES.get(f["state"], str(f["state"])),
+        faults=codec.fault_names(f["faults"]),
+    )
+
+
+class Session:
+    def __init__(self, link: Link, rig: Rig) -> None:
+        self.link = link
+        self.rig = rig
+        self.info: BoardInfo | None = None
+        self.sent_config: dict[str, Any] | None = None
+        self.send_times: dict[int, float] = {}
+
+    def hello(self, check: bool = True) -> BoardInfo:
+        reply = self.link.request(
+            "HELLO",
+            {"proto_hash": codec.protocol_hash(), "proto_version": table.PROTOCOL_VERSION},
+            "HELLO_REPLY",
+            timeout=1.0,
+            retries=2,
+        )
+        info = board_info(reply)
+        if check and (info.proto_hash != codec.protocol_hash() or not reply.fields["hash_ok"]):
+            raise BoardError(
+                f"protocol mismatch: the board speaks protocol version {info.proto_version} "
+                f"hash 0x{info.proto_hash:08x} (firmware {info.fw_version}), this host speaks "
+                f"version {table.PROTOCOL_VERSION} hash 0x{codec.protocol_hash():08x}; "
+                "re-flash the board with this checkout: make flash PORT=..."
+            )
+        self.info = info
+        return info
+
+    def configure(self) -> dict[str, Any]:
+        fields = config_fields(self.rig)
+        self.link.drain()
+        reply = self.link.request("CONFIG", fields, "CONFIG_REPLY", timeout=1.0)
+        raw = codec.decode_payload(
+            codec.encode_payload("CONFIG_REPLY", 0, 0, reply.fields), raw=True
+        ).fields
+        check_readback(fields, raw)
+        self.sent_config = fields
+        return raw
+
+    def clear_faults(self) -> None:
+        self.link.request("CLEAR_FAULTS", {"mask": 0xFFFF}, "ACK")
+
+    def arm(self, joint_mask: int = (1 << table.N_JOINTS) - 1) -> None:
+        ack = self.link.request("ARM", {"joint_mask": joint_mask}, "ACK")
+        if ack.fields["state"] != codec.STATE_CODES["ARMED"]:
+            raise BoardError(f"ARM acknowledged in state {ack.fields['state']}")
+
+    def stream(
+        self,
+        theta_rad: tuple[float, float],
+        valid: tuple[bool, bool],
+        setpoint_rad: tuple[float, float],
+    ) -> int:
+        mask = sum(1 << j for j, v in enumerate(valid) if v)
+        meas = tuple(
+            (t if v and abs(t) < 3.14 else 0.0) for t, v in zip(theta_rad, valid, strict=True)
+        )
+        seq = self.link.send("STREAM", {"meas": meas, "valid": mask, "setpoint": setpoint_rad})
+        self.send_times[seq] = time.monotonic()
+        if len(self.send_times) > 4096:
+            for k in list(self.send_times)[:2048]:
+                del self.send_times[k]
+        return seq
+
+    def disarm(self, timeout: float = 0.5) -> bool:
+        """DISARM and wait (bounded) for the board's ACK; True if it confirmed the safe state."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                self.link.request(
+                    "DISARM", {}, "ACK", timeout=max(0.05, deadline - time.monotonic())
+                )
+                return True
+            except BoardError:
+                continue
+        return False
+
+    def status(self) -> codec.Frame:
+        start = self.link.telemetry_count
+        self.link.send("STATUS", {})
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            self.link.check()
+            if self.link.telemetry_count > start:
+                return self.link.telemetry[-1].frame
+            time.sleep(0.005)
+        raise BoardError(f"no TELEMETRY from the board on {self.link.port} after STATUS")
