@@ -32,7 +32,7 @@ from host.link import Link, Received, describe_error
 from host.rig import Rig, load_rig
 from host.runlog import RunLog, git_commit
 from host.session import Session
-from host.trajectory import plan
+from host.trajectory import QuinticTrajectory, plan
 from protocol import codec
 
 REPO = Path(__file__).resolve().parent.parent
@@ -154,12 +154,12 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
             "settle_s": opts.settle_s,
             "hold_s": opts.hold_s,
         }
-        log = RunLog.create(Path(opts.log_dir), str(label), meta)
         source.start()
+        schedule = Schedule(rig, trajectory, _first_valid(source, opts.imu), opts)
+        meta["return_to_start_s"] = schedule.return_s
+        log = RunLog.create(Path(opts.log_dir), str(label), meta)
         session.arm()
-        exit_reason, code = _loop(
-            opts, rig, session, link, tele, source, trajectory, log, stop, out
-        )
+        exit_reason, code = _loop(opts, rig, session, link, tele, source, schedule, log, stop, out)
     except LinkLost as exc:
         exit_reason, code = f"error: {exc}", exc.exit_code
     except (BoardError, UserError) as exc:
@@ -186,6 +186,56 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
     return RunResult(code, exit_reason, log.folder if log else None, summary)
 
 
+def _first_valid(source: AngleSource, what: str, timeout_s: float = 2.0) -> tuple[float, float]:
+    """The first sample with both joints valid (the arm's pose before the run)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        sample = source.read()
+        if all(sample.valid):
+            return sample.theta_rad
+        time.sleep(0.01)
+    raise UserError(f"no valid joint angles from the IMU source {what} within {timeout_s:.0f} s")
+
+
+class Schedule:
+    """Setpoints over time: back to the start pose, settle there, the trajectory, hold."""
+
+    def __init__(
+        self, rig: Rig, trajectory: Any, measured: tuple[float, float], opts: RunOptions
+    ) -> None:
+        self.start = np.asarray(rig.start_pose(), dtype=float)
+        lo = [j.min_rad for j in rig.joint_list]
+        hi = [j.max_rad for j in rig.joint_list]
+        here = np.clip(np.asarray(measured, dtype=float), lo, hi)
+        self.back: Any = None
+        self.return_s = 0.0
+        if float(np.max(np.abs(here - self.start))) > math.radians(2.0):
+            self.back = QuinticTrajectory(here, self.start, _return_duration(rig, here, self.start))
+            self.return_s = self.back.duration_s
+        self.trajectory = trajectory
+        self.t_traj = self.return_s + opts.settle_s
+        self.end_s = self.t_traj + trajectory.duration_s + opts.hold_s
+
+    def setpoint(self, t: float) -> tuple[float, float]:
+        if self.back is not None and t < self.return_s:
+            q = self.back.sample(t)[0]
+        elif t < self.t_traj:
+            q = self.start
+        else:
+            q = self.trajectory.sample(min(t - self.t_traj, self.trajectory.duration_s))[0]
+        return (float(q[0]), float(q[1]))
+
+
+def _return_duration(rig: Rig, q0: np.ndarray, q1: np.ndarray) -> float:
+    # quintic peaks: velocity 15/8 * d / T, acceleration 10/sqrt(3) * d / T^2
+    t = 0.2
+    for j, d in zip(rig.joint_list, np.abs(q1 - q0), strict=True):
+        t = max(
+            t, 1.875 * d / j.max_velocity_rad_s, math.sqrt(5.7735 * d / j.max_acceleration_rad_s2)
+        )
+    return t
+
+
 def _summary(link: Link, tele: _Telemetry | None, confirmed: bool) -> dict[str, Any]:
     rtts = tele.rtt_ms if tele else []
     last = tele.last.frame.fields if tele and tele.last else {}
@@ -210,14 +260,13 @@ def _loop(
     link: Link,
     tele: _Telemetry,
     source: AngleSource,
-    trajectory: Any,
+    schedule: Schedule,
     log: RunLog,
     stop: _Stop,
     out: Any,
 ) -> tuple[str, int]:
     period = 1.0 / rig.control.stream_hz
-    start = np.asarray(rig.start_pose(), dtype=float)
-    end_t = opts.settle_s + trajectory.duration_s + opts.hold_s
+    end_t = schedule.end_s
     silence = rig.control.board_silence_s
     boot_id = session.info.boot_id if session.info else None
     t0 = time.monotonic()
@@ -230,11 +279,7 @@ def _loop(
             return stop.reason, stop.code
         if t >= end_t:
             return "completed", 0
-        if t < opts.settle_s:
-            sp = start
-        else:
-            sp = trajectory.sample(min(t - opts.settle_s, trajectory.duration_s))[0]
-        sp_t = (float(sp[0]), float(sp[1]))
+        sp_t = schedule.setpoint(t)
         sample = source.read()
         seq = session.stream(sample.theta_rad, sample.valid, sp_t)
         last = tele.last
