@@ -324,3 +324,20 @@ def test_step_is_cheap_enough_for_1khz_real_time(rig: Rig) -> None:
     per_step_us = (time.perf_counter() - t0) / n * 1e6
     print(f"PlantSim.step: {per_step_us:.1f} us per step")
     assert per_step_us < 300.0  # a 1 kHz thread needs < 1000 us; generous for a shared CI box
+
+
+def test_jittered_real_time_steps_match_fixed_steps_and_hit_the_cache(rig: Rig) -> None:
+    rng = np.random.default_rng(4)
+    fixed, jittered = PlantSim.from_rig(rig), PlantSim.from_rig(rig)
+    for sim in (fixed, jittered):
+        sim.reset((math.pi / 4, 0.0))
+    run(fixed, 0.001, 1500, (0.6, 0.0, 0.9, 0.0), CLOSED)
+    dts = rng.uniform(0.0006, 0.0014, size=3000)
+    dts *= 1.5 / dts.sum()  # the same 1.5 s in total
+    for dt in dts:
+        jittered.step(float(dt), (0.6, 0.0, 0.9, 0.0), CLOSED)
+    assert jittered.t_s == pytest.approx(1.5, abs=1e-5)
+    diff = np.degrees(np.max(np.abs(np.subtract(jittered.theta_rad, fixed.theta_rad))))
+    print(f"jittered vs fixed 1 ms steps after 1.5 s: {diff:.1e} deg")
+    assert diff < 0.01
+    assert jittered.cached_step_sizes <= 81  # a 10 us grid over 0.6..1.4 ms

@@ -42,8 +42,9 @@ effect does not depend on the step size.
 
 *Integration.* Each TF is realised in controllable canonical form and
 discretised exactly for a zero-order-hold input (matrix exponential of the
-augmented state matrix, cached per step size). The held input over a step is
-the step's mean pressure (exact for the exponential pressure curve), so the
+augmented state matrix, cached per step size; step sizes are rounded to 10 us
+with the remainder carried over, so a jittering real-time dt hits the cache).
+The held input over a step is the step's mean pressure (exact for the exponential pressure curve), so the
 result does not depend on the step size to first order. Duty and vent inputs
 saturate at 0..1 like a PWM output.
 
@@ -73,7 +74,11 @@ from host.rig import JOINT_NAMES, N_CHANNELS, Rig, RigError
 
 _IN_SCALE = {"pct": 100.0, "fraction": 1.0}  # TF input units per unit pressure fraction
 _OUT_TO_RAD = {"deg": math.pi / 180.0, "rad": 1.0}
-_CACHE_MAX = 256  # distinct step sizes kept (a real-time thread jitters its dt)
+_CACHE_MAX = 256  # distinct step sizes kept
+# A real-time thread passes its measured dt, different every step. Steps are
+# taken on a 10 us grid (the remainder carries to the next step, so time stays
+# exact) so that a few cached discretisations serve them all.
+_DT_QUANTUM_S = 1e-5
 
 
 def _strip(coeffs: Sequence[float]) -> list[float]:
@@ -156,6 +161,10 @@ class JointModel:
             self._cache.clear()
         self._cache[dt_s] = res
         return res
+
+    @property
+    def cached_step_sizes(self) -> int:
+        return len(self._cache)
 
     @property
     def y(self) -> float:
@@ -247,6 +256,7 @@ class PlantSim:
         self._noise = [0.0] * len(self._specs)
         self._p = [0.0] * N_CHANNELS
         self._u_pct: tuple[float, ...] = (0.0,) * len(self._specs)
+        self._carry_s = 0.0
         self.t_s = 0.0
         self.reset()
 
@@ -312,6 +322,11 @@ class PlantSim:
         return self._p_out
 
     @property
+    def cached_step_sizes(self) -> int:
+        """Most discretisations any joint holds (one per distinct 10 us step size seen)."""
+        return max(m.cached_step_sizes for m in self._models)
+
+    @property
     def input_pct(self) -> tuple[float, ...]:
         """Effective TF input of each joint over the last step, PWM % (noise included)."""
         return self._u_pct
@@ -357,6 +372,7 @@ class PlantSim:
         self._rng = random.Random(self._seed)
         self._noise = [0.0] * len(self._specs)
         self._u_pct = (0.0,) * len(self._specs)
+        self._carry_s = 0.0
         self.t_s = 0.0
         self._update_theta()
 
@@ -378,6 +394,11 @@ class PlantSim:
                 f"expected {N_CHANNELS} pump duties and {N_CHANNELS} vent openings, got "
                 f"{len(pump_duty)} and {len(vent_open)}"
             )
+        total = dt_s + self._carry_s
+        dt_s = round(total / _DT_QUANTUM_S) * _DT_QUANTUM_S
+        self._carry_s = total - dt_s
+        if dt_s <= 0.0:
+            return  # under half a quantum so far: taken with the next step
         p_max = self._p_max
         p_mean = [0.0] * N_CHANNELS
         p_new = [0.0] * N_CHANNELS
