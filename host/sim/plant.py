@@ -44,9 +44,9 @@ effect does not depend on the step size.
 discretised exactly for a zero-order-hold input (matrix exponential of the
 augmented state matrix, cached per step size; step sizes are rounded to 10 us
 with the remainder carried over, so a jittering real-time dt hits the cache).
-The held input over a step is the step's mean pressure (exact for the exponential pressure curve), so the
-result does not depend on the step size to first order. Duty and vent inputs
-saturate at 0..1 like a PWM output.
+The held input over a step is the step's mean pressure (exact for the
+exponential pressure curve), so the result does not depend on the step size to
+first order. Duty and vent inputs saturate at 0..1 like a PWM output.
 
 *Joint stops.* ``rig.joints[j].min_rad``/``max_rad`` are mechanical stops: an
 angle beyond one is put back onto it and the velocity into the stop is zeroed
