@@ -837,7 +837,10 @@ class Board:
         if not host.is_file():
             return 1
         self.trace.event("run", detail=name)
-        return self.execute(host.read_bytes(), name, "exec", False)
+        ret = self.execute(host.read_bytes(), name, "exec", False)
+        outcome = {1: "returned", 0: "raised"}.get(ret, "soft reset")
+        self.trace.event("run_end", detail="%s %s" % (name, outcome))
+        return ret
 
     # resets --------------------------------------------------------------------
     def request_hard_reset(self, cause: str) -> None:
@@ -995,7 +998,7 @@ class Board:
                     heapq.heappush(self._timers, (nxt, tid, handle))
 
     def _housekeeping_thread(self) -> None:
-        while not self._stopping.wait(0.002):
+        while not self._stopping.wait(0.002 if self._timers or self._wdt_deadline else 0.01):
             now = time.monotonic()
             deadline = self._wdt_deadline
             if deadline is not None and now > deadline and self._pending_reset is None:
@@ -1014,23 +1017,28 @@ class Board:
             self.trace.flush_if_due(1.0)
 
     def _plant_thread(self) -> None:
+        """Step the plant in fixed steps of 1/plant_hz, keeping up with the wall clock.
+
+        Fixed steps keep the plant's discretisation cached; after a stall
+        (loaded machine) at most 50 steps are caught up, the rest is dropped.
+        """
         assert self.plant is not None
         period = 1.0 / self.plant_hz
-        last = time.monotonic()
-        next_t = last + period
+        next_t = time.monotonic() + period
         failed = False
         while not self._stopping.is_set():
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            now = time.monotonic()
-            dt = min(max(now - last, 1e-6), 50 * period)
-            last = now
-            next_t = max(next_t + period, now)
-            try:
-                self.plant.step(dt, self.io)
-            except Exception as exc:  # a plant error must not take the board down
-                if not failed:
-                    sys.stderr.write("emulator: plant step failed: %r\n" % (exc,))
-                    self.trace.event("plant_error", detail=repr(exc)[:200])
-                failed = True
+            behind = int((time.monotonic() - next_t) / period)
+            steps = 1 + min(max(behind, 0), 49)
+            next_t += period * (1 + max(behind, 0))
+            for _ in range(steps):
+                try:
+                    self.plant.step(period, self.io)
+                except Exception as exc:  # a plant error must not take the board down
+                    if not failed:
+                        sys.stderr.write("emulator: plant step failed: %r\n" % (exc,))
+                        self.trace.event("plant_error", detail=repr(exc)[:200])
+                    failed = True
+                    break

@@ -119,9 +119,12 @@ class FrameSniffer:
         return self._codec is not None
 
     def reset(self) -> None:
-        """Forget a partial frame (at reset, or when REPL traffic ends)."""
+        """Forget a partial frame and the sync (when code starts or stops running)."""
         if self._codec is not None:
             self._decoder = self._codec.FrameDecoder()
+        # Until a first good frame, bad ones are REPL text, not link errors.
+        self._synced = False
+        self.ignored_errors = 0
 
     def feed(self, data: bytes) -> None:
         if self._decoder is None or not data:
@@ -134,9 +137,23 @@ class FrameSniffer:
             return
         for item in items:
             if isinstance(item, Exception):
-                self._trace.event("frame_error", dir=self._dir, detail=str(item))
+                if self._synced:
+                    self._trace.event("frame_error", dir=self._dir, detail=str(item))
+                else:
+                    self.ignored_errors += 1
                 continue
+            self._synced = True
             self._frame(item)
+
+    def _state_text(self, state: Any) -> str:
+        names = getattr(self._codec, "STATE_NAMES", {})
+        return "%s" % names.get(state, state)
+
+    def _faults_text(self, faults: Any) -> str:
+        fn = getattr(self._codec, "fault_names", None)
+        if fn is None or not isinstance(faults, int):
+            return "%s" % faults
+        return "|".join(fn(faults)) or "none"
 
     def _frame(self, frame: Any) -> None:
         msg = str(getattr(frame, "msg", "?"))
@@ -147,7 +164,10 @@ class FrameSniffer:
             state = _first(fields, STATE_FIELDS)
             faults = _first(fields, FAULT_FIELDS)
             if state is not None or faults is not None:
-                detail = "state=%s faults=%s" % (state, faults)
+                detail = "state=%s faults=%s" % (
+                    self._state_text(state),
+                    self._faults_text(faults) if faults is not None else "",
+                )
         self._trace.event("frame", dir=self._dir, msg=msg, seq=seq, detail=detail)
         if self._dir != "tx":
             return
@@ -156,7 +176,13 @@ class FrameSniffer:
         state = _first(fields, STATE_FIELDS)
         if state is not None and state != self._last_state:
             self._trace.event(
-                "state", dir="tx", value=state, msg=msg, seq=seq, detail="was=%s" % self._last_state
+                "state",
+                dir="tx",
+                value=state,
+                msg=msg,
+                seq=seq,
+                detail="%s (was %s)"
+                % (self._state_text(state), self._state_text(self._last_state)),
             )
             self._last_state = state
         faults = _first(fields, FAULT_FIELDS)
@@ -167,7 +193,8 @@ class FrameSniffer:
                 value=faults,
                 msg=msg,
                 seq=seq,
-                detail="was=%s" % self._last_faults,
+                detail="%s (was %s)"
+                % (self._faults_text(faults), self._faults_text(self._last_faults)),
             )
             self._last_faults = faults
 
