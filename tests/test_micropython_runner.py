@@ -248,6 +248,14 @@ def test_heap_lock_catches_small_int_overflow(runner: Path, sample_root: Path) -
     assert proc.returncode == 1 and proc.stderr.rstrip().endswith("MemoryError:")
 
 
+def test_exception_escaping_a_locked_section_is_reported(runner: Path) -> None:
+    # Without the runner's cleanup MicroPython cannot format the traceback and hangs.
+    code = "import micropython\nmicropython.heap_lock()\nraise ValueError('never formatted')\n"
+    proc = run_micropython_process(code, dirs=(), timeout=20)
+    assert proc.returncode == 1
+    assert proc.stderr.strip() == "ValueError:"  # no heap for the message or the frames
+
+
 # Properties of this port that the firmware's no-allocation tests depend on. If an update
 # of the pinned package changes one, these fail and tools/micropython/README.md needs updating.
 PORT_PROBE = """
@@ -342,6 +350,12 @@ def test_mpy_cross_compiles_and_names_a_bad_file(tmp_path: Path) -> None:
         "device/bad.py",
         "device/loop.py",
         "protocol/frame.py",
+    ]
+    (root / "protocol" / "dump.py").write_text("import argparse\n")  # host-only: skipped
+    assert cd.python_sources(root, ["protocol"]) == [root / "protocol" / "frame.py"]
+    assert len(cd.python_sources(root, ["protocol"], exclude=())) == 2
+    assert cd.python_sources(root, ["device"], exclude=["device/b*.py"]) == [
+        root / "device" / "loop.py"
     ]
     problems = cd.compile_mpy(root, files, tmp_path / "out")
     assert [p.path for p in problems] == ["device/bad.py"]

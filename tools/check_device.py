@@ -30,6 +30,7 @@ import sys
 import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from fnmatch import fnmatch
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -41,6 +42,8 @@ STUB_REQUIREMENTS = TOOLS / "stubs" / "requirements.txt"
 MYPY_CONFIG = TOOLS / "stubs" / "mypy.ini"
 DEFAULT_STUBS_DIR = REPO_ROOT / "build" / "stubs"
 DEFAULT_DIRS = ("device", "protocol")
+# Host-only tools that live in protocol/ but are never flashed (they use argparse, json...).
+DEFAULT_EXCLUDE = ("protocol/__main__.py", "protocol/dump.py")
 # RP2040 is a Cortex-M0+; only @native/@viper functions depend on it (the RP2350 is armv7emsp).
 DEFAULT_MARCH = "armv6m"
 # Bump when the typeshed merge below changes, so an old build/stubs is rebuilt.
@@ -198,14 +201,25 @@ def _merge_typeshed(site: Path, typeshed: Path) -> None:
 # ---------------------------------------------------------------- the checks
 
 
-def python_sources(root: Path, dirs: Iterable[str]) -> list[Path]:
-    """Every ``.py`` under ``root/<dir>`` for each dir, sorted; ToolError for a missing dir."""
+def python_sources(
+    root: Path, dirs: Iterable[str], exclude: Iterable[str] = DEFAULT_EXCLUDE
+) -> list[Path]:
+    """Every ``.py`` under ``root/<dir>`` for each dir, sorted, less the ``exclude`` globs.
+
+    Globs are matched against repo-relative POSIX paths (``protocol/dump.py``,
+    ``device/test_*.py``). A missing dir is a ToolError.
+    """
+    patterns = list(exclude)
     files: list[Path] = []
     for d in dirs:
         base = root / d
         if not base.is_dir():
             raise ToolError(f"{d}/: no such directory under {root}")
-        files.extend(p for p in base.rglob("*.py") if "__pycache__" not in p.parts)
+        for path in base.rglob("*.py"):
+            rel = path.relative_to(root).as_posix()
+            if "__pycache__" in path.parts or any(fnmatch(rel, pat) for pat in patterns):
+                continue
+            files.append(path)
     return sorted(files)
 
 
@@ -247,10 +261,20 @@ def compile_mpy(
     return problems
 
 
-def run_typecheck(root: Path, dirs: Sequence[str], stubs_dir: Path = DEFAULT_STUBS_DIR) -> int:
-    """Run mypy on root/<dirs> against the MicroPython stubs; prints the report, returns status."""
+def run_typecheck(
+    root: Path,
+    dirs: Sequence[str],
+    stubs_dir: Path = DEFAULT_STUBS_DIR,
+    exclude: Iterable[str] = DEFAULT_EXCLUDE,
+) -> int:
+    """Run mypy on the board files under root/<dirs> against the MicroPython stubs.
+
+    Prints mypy's report and returns its exit status (0 clean, 1 errors found).
+    """
     typeshed = ensure_stubs(stubs_dir)
-    python_sources(root, dirs)  # a missing dir is a ToolError, not a mypy usage message
+    files = python_sources(root, dirs, exclude)
+    if not files:
+        raise ToolError(f"no .py files to type-check under {', '.join(d + '/' for d in dirs)}")
     env = {k: v for k, v in os.environ.items() if k != "MYPYPATH"}
     cmd = [
         sys.executable,
@@ -265,7 +289,7 @@ def run_typecheck(root: Path, dirs: Sequence[str], stubs_dir: Path = DEFAULT_STU
         "--no-site-packages",
         "--cache-dir",
         str(stubs_dir / "mypy-cache"),
-        *dirs,
+        *(f.relative_to(root).as_posix() for f in files),
     ]
     try:
         proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
@@ -349,6 +373,14 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="folder to check, relative to --root (repeatable; default: device, protocol)",
     )
+    p.add_argument(
+        "--exclude",
+        action="append",
+        metavar="GLOB",
+        help="repo-relative glob of host-only files to skip (repeatable; default: "
+        + ", ".join(DEFAULT_EXCLUDE)
+        + ")",
+    )
     p.add_argument("--march", default=DEFAULT_MARCH, help="mpy-cross -march (default: armv6m)")
     p.add_argument("--out", type=Path, help="keep the .mpy files here (default: a temp dir)")
     p.add_argument(
@@ -361,6 +393,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     root: Path = args.root.resolve()
     dirs: list[str] = args.dirs or list(DEFAULT_DIRS)
+    exclude: list[str] = args.exclude if args.exclude is not None else list(DEFAULT_EXCLUDE)
     everything = args.what == "all" or not (args.mpy_cross or args.typecheck or args.micropython)
     try:
         if args.what == "setup":
@@ -370,7 +403,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         failed = False
         if everything or args.mpy_cross:
-            files = python_sources(root, dirs)
+            files = python_sources(root, dirs, exclude)
             if not files:
                 raise ToolError(f"no .py files under {', '.join(d + '/' for d in dirs)}")
             with tempfile.TemporaryDirectory(prefix="mpy-cross-") as tmp:
@@ -381,7 +414,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"mpy-cross: {len(files) - len(problems)}/{len(files)} files compiled")
             failed |= bool(problems)
         if everything or args.typecheck:
-            status = run_typecheck(root, dirs, args.stubs_dir)
+            status = run_typecheck(root, dirs, args.stubs_dir, exclude)
             failed |= status != 0
         if everything or args.micropython:
             problems = check_runner()

@@ -188,7 +188,15 @@ async function main() {
     "    _src = _f.read()",
     `_code = compile(_src, ${JSON.stringify(opts.script === "-" ? "<stdin>" : opts.script)}, "exec")`,
     "del _f, _src, _p",
-    `exec(_code, {"__name__": "__main__", "__file__": ${JSON.stringify(scriptPath)}})`,
+    "import micropython as _mp",
+    "try:",
+    `    exec(_code, {"__name__": "__main__", "__file__": ${JSON.stringify(scriptPath)}})`,
+    "finally:",
+    // An exception escaping a heap_lock() section leaves the heap locked, and MicroPython
+    // then cannot format the traceback (the interpreter hangs): unlock fully first.
+    "    _mp.heap_lock()",
+    "    while _mp.heap_unlock():",
+    "        pass",
   ].join("\n");
 
   let status = 0;
