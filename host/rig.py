@@ -58,6 +58,7 @@ _FIXED_SCHEMA: dict[str, dict[str, tuple[Any, ...]]] = {
         "upper_arm_mac": (str, None),
         "forearm_mac": (str, None),
         "calibration_pose": (str, ("start", "rest")),
+        "calibration_samples": (int, 1, 1000),
         "stall_timeout_s": (_NUM, 0.01, 5.0),
     },
     "sim": {
@@ -70,6 +71,7 @@ _FIXED_SCHEMA: dict[str, dict[str, tuple[Any, ...]]] = {
         "burst_loss_probability": (_NUM, 0.0, 0.5),
         "burst_length_s": (_NUM, 0.0, 5.0),
         "plant_input_noise_pct": (_NUM, 0.0, 50.0),
+        "plant_input_noise_time_constant_s": (_NUM, 0.001, 10.0),
     },
 }
 _JOINT_SCHEMA: dict[str, tuple[Any, ...]] = {

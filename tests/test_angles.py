@@ -22,17 +22,18 @@ from host.imu.angles import (
 )
 from host.imu.metawear import parse_quaternion
 from host.kinematics import link_frames
-from host.rig import Rig, load_rig, parse_rig
+from host.rig import Rig, parse_rig
 from host.sim.imu import SAMPLE_PERIOD_S, SimulatedImus
 from host.targets import get_target
 from host.trajectory import plan
+from tests.rigs import start_calibrated_rig
 
 RNG_SEED = 20240611
 
 
 @pytest.fixture(scope="module")
 def rig() -> Rig:
-    return load_rig()
+    return start_calibrated_rig()
 
 
 def changed(rig: Rig, section: str, **values: Any) -> Rig:
@@ -183,7 +184,7 @@ def test_calibration_at_the_rest_pose(rig: Rig) -> None:
 
 def paper_runs() -> list[tuple[str, np.ndarray, np.ndarray]]:
     """P0 -> Pi -> P0 for i = 1..8 (Table III), quintic, holds at both ends; 100 Hz."""
-    rig = load_rig()
+    rig = start_calibrated_rig()
     runs = []
     for i in range(1, 9):
         target = get_target(f"P{i}")

@@ -19,7 +19,7 @@ import pytest
 from host.errors import UserError
 from host.imu import metawear as mw
 from host.imu.ble import MetaWearFeed, check_address, open_metawear_source, parse_macs
-from host.rig import load_rig
+from tests.rigs import start_calibrated_rig
 
 START_FUSION = bytes([0x19, 0x01, 0x01])
 STOP_FUSION = bytes([0x19, 0x01, 0x00])
@@ -119,7 +119,7 @@ def _wait(cond: Callable[[], bool], timeout_s: float = 3.0) -> None:
 
 @pytest.fixture()
 def rig() -> Any:
-    return load_rig()
+    return start_calibrated_rig()
 
 
 def test_connect_writes_sdk_sequence_and_close_sends_stop(rig: Any) -> None:

@@ -20,7 +20,7 @@ from host.imu.replay import (
 )
 from host.imu.sources import open_source
 from host.kinematics import link_frames
-from host.rig import load_rig
+from tests.rigs import start_calibrated_rig
 
 DATA = Path(__file__).parent / "data" / "metabase"
 VARIANTS = ["android.csv", "ios_legacy.csv", "metabase2.csv", "shuffled.csv"]
@@ -109,7 +109,7 @@ def test_replay_specs() -> None:
     assert split_replay_paths(" a.csv , b.csv ") == ("a.csv", "b.csv")
     with pytest.raises(UserError, match="expected two MetaBase CSV files"):
         split_replay_paths("a.csv")
-    rig = load_rig()
+    rig = start_calibrated_rig()
     with pytest.raises(UserError, match="sim:<address>, replay:UPPER.csv,FOREARM.csv"):
         open_source("serial:/dev/ttyACM0", rig)
     with pytest.raises(UserError, match="expected one of"):
@@ -124,7 +124,9 @@ def test_recordings_that_do_not_overlap(tmp_path: Path) -> None:
         tmp_path, ANDROID_HEADER + ROW.replace("1556113611123", "1556113699000"), "late.csv"
     )
     with pytest.raises(RecordingError, match="do not overlap"):
-        angles_from_recordings(load_metabase(DATA / "android.csv"), load_metabase(late), load_rig())
+        angles_from_recordings(
+            load_metabase(DATA / "android.csv"), load_metabase(late), start_calibrated_rig()
+        )
 
 
 # --- angles from a synthesised recording -------------------------------------------
@@ -173,7 +175,7 @@ def _write_android(path: Path, t: np.ndarray, q: np.ndarray, keep: np.ndarray) -
 
 
 def test_replay_angles_match_the_synthesised_joint_angles(tmp_path: Path) -> None:
-    rig = load_rig()
+    rig = start_calibrated_rig()
     t, theta_true, q_upper, q_fore = _synthesise(rig)
     n = t.shape[0]
     keep_u = np.ones(n, bool)
@@ -212,7 +214,7 @@ def test_replay_angles_match_the_synthesised_joint_angles(tmp_path: Path) -> Non
 
 
 def test_real_time_replay_agrees_with_offline(tmp_path: Path) -> None:
-    rig = load_rig()
+    rig = start_calibrated_rig()
     t, _, q_upper, q_fore = _synthesise(rig, seed=3)
     keep = np.ones(t.shape[0], bool)
     _write_android(tmp_path / "u.csv", t, q_upper, keep)
@@ -249,7 +251,7 @@ def test_open_source_dispatches_on_the_kind() -> None:
     from host.imu.ble import MetaWearSource
     from host.imu.sim_source import SimImuSource
 
-    rig = load_rig()
+    rig = start_calibrated_rig()
     assert isinstance(open_source("sim:127.0.0.1:40123", rig), SimImuSource)
     mw_src = open_source("metawear:C4:7A:61:0D:7E:01,D2:11:9A:5B:33:02", rig)
     assert isinstance(mw_src, MetaWearSource)

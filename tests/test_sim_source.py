@@ -23,16 +23,17 @@ from host.imu.sim_source import (
 )
 from host.imu.source import QuaternionSample
 from host.kinematics import link_frames
-from host.rig import Rig, load_rig, parse_rig
+from host.rig import Rig, parse_rig
 from host.sim.imu import SAMPLE_PERIOD_S
 from host.sim.imu_server import ImuServer
 from host.targets import get_target
 from host.trajectory import plan
+from tests.rigs import start_calibrated_rig
 
 
 @pytest.fixture(scope="module")
 def rig() -> Rig:
-    return load_rig()
+    return start_calibrated_rig()
 
 
 def sim_rig(rig: Rig, **sim: Any) -> Rig:

@@ -298,6 +298,7 @@ class PlantSim:
             fill_time_constant_s=rig.pressure["fill_time_constant_s"],
             vent_time_constant_s=rig.pressure["vent_time_constant_s"],
             input_noise_pct=rig.sim["plant_input_noise_pct"],
+            noise_time_constant_s=rig.sim["plant_input_noise_time_constant_s"],
             seed=rig.sim["seed"] if seed is None else seed,
             start_rad=rig.start_pose(),
         )
