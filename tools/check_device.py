@@ -12,7 +12,7 @@ Three independent checks, each installing what it needs on first use (fast after
 Use::
 
     python tools/check_device.py all          # or any of --mpy-cross --typecheck --micropython
-    python tools/check_device.py setup        # only install (npm ci, stubs)
+    python tools/check_device.py setup        # only install (npm ci, stubs, mypy/mpy-cross)
 
 Exit status 0 when every requested check passed, 1 when one found a problem, 2 when a
 tool is missing or the command line is wrong.
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import json
 import os
 import shutil
@@ -41,6 +42,10 @@ NODE_PACKAGE = "@micropython/micropython-webassembly-pyscript"
 STUB_REQUIREMENTS = TOOLS / "stubs" / "requirements.txt"
 MYPY_CONFIG = TOOLS / "stubs" / "mypy.ini"
 DEFAULT_STUBS_DIR = REPO_ROOT / "build" / "stubs"
+# When this Python lacks them (no dev extras installed), the checks install these into
+# build/pytools; the ranges are those of the project's dev extra.
+PYTHON_TOOLS = {"mypy": "mypy>=1.10,<3", "mpy_cross": "mpy-cross>=1.22,<2"}
+PYTOOLS_DIR = REPO_ROOT / "build" / "pytools"
 DEFAULT_DIRS = ("device", "protocol")
 # Host-only tools that live in protocol/ but are never flashed (they use argparse, json...).
 DEFAULT_EXCLUDE = ("protocol/__main__.py", "protocol/dump.py")
@@ -115,6 +120,42 @@ def ensure_micropython(project: Path = NODE_PROJECT) -> Path:
         if not micropython_installed(project):
             raise ToolError(f"npm ci ran but {NODE_PACKAGE} is still not installed in {project}")
     return project / "run.mjs"
+
+
+def _origin(module: str) -> Path | None:
+    spec = importlib.util.find_spec(module)
+    if spec is None:
+        return None
+    if spec.origin:
+        return Path(spec.origin)
+    locations = list(spec.submodule_search_locations or ())
+    return Path(locations[0]) if locations else None
+
+
+def ensure_python_tool(module: str) -> dict[str, str]:
+    """Make ``module`` (mypy or mpy_cross) importable; returns the environment to run it with.
+
+    Uses this Python's copy when there is one; otherwise installs it once with
+    ``pip install --target build/pytools`` and puts that folder on sys.path and PYTHONPATH.
+    """
+    env = {k: v for k, v in os.environ.items() if k != "MYPYPATH"}
+    target = str(PYTOOLS_DIR)
+    origin = _origin(module)
+    if origin is None:
+        if target not in sys.path:
+            sys.path.append(target)
+            importlib.invalidate_caches()
+        origin = _origin(module)
+    if origin is None:
+        cmd = [sys.executable, "-m", "pip", "install", "--quiet", "--disable-pip-version-check"]
+        _run([*cmd, "--target", target, PYTHON_TOOLS[module]], f"pip install {module}")
+        importlib.invalidate_caches()
+        origin = _origin(module)
+        if origin is None:
+            raise ToolError(f"{module} still not importable after installing it in {target}")
+    if origin.is_relative_to(PYTOOLS_DIR):
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (target, env.get("PYTHONPATH")) if p)
+    return env
 
 
 def _stub_stamp() -> str:
@@ -224,12 +265,9 @@ def python_sources(
 
 
 def _mpy_cross_binary() -> str:
-    try:
-        import mpy_cross  # type: ignore[import-untyped]
-    except ImportError as exc:
-        raise ToolError(
-            "mpy-cross is not installed in this Python (pip install mpy-cross)"
-        ) from exc
+    ensure_python_tool("mpy_cross")
+    import mpy_cross  # type: ignore[import-untyped]
+
     mpy_cross.fix_perms()
     return str(mpy_cross.mpy_cross)
 
@@ -275,7 +313,7 @@ def run_typecheck(
     files = python_sources(root, dirs, exclude)
     if not files:
         raise ToolError(f"no .py files to type-check under {', '.join(d + '/' for d in dirs)}")
-    env = {k: v for k, v in os.environ.items() if k != "MYPYPATH"}
+    env = ensure_python_tool("mypy")
     cmd = [
         sys.executable,
         "-m",
@@ -295,8 +333,6 @@ def run_typecheck(
         proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
     except FileNotFoundError as exc:
         raise ToolError(f"cannot run {sys.executable}") from exc
-    if "No module named mypy" in proc.stderr:
-        raise ToolError("mypy is not installed in this Python (pip install mypy)")
     sys.stdout.write(proc.stdout)
     sys.stderr.write(proc.stderr)
     return proc.returncode
@@ -358,7 +394,7 @@ def _parser() -> argparse.ArgumentParser:
         "what",
         nargs="?",
         choices=("all", "setup"),
-        help="all: every check; setup: only install the runner and the stubs",
+        help="all: every check; setup: only install what the checks need",
     )
     p.add_argument("--mpy-cross", action="store_true", help="compile with mpy-cross")
     p.add_argument("--typecheck", action="store_true", help="mypy against micropython-rp2-stubs")
@@ -397,6 +433,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     everything = args.what == "all" or not (args.mpy_cross or args.typecheck or args.micropython)
     try:
         if args.what == "setup":
+            ensure_python_tool("mpy_cross")
+            ensure_python_tool("mypy")
             ensure_micropython()
             print(f"typeshed: {ensure_stubs(args.stubs_dir)}")
             print(f"runner: {RUNNER}")
