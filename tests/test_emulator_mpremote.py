@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from host.emulator import start_emulator
-from tests.emulator_fixtures import MPREMOTE, run_mpremote
+from host.emulator import REPO, start_emulator
+from tests.emulator_fixtures import MPREMOTE, read_csv, run_mpremote
 
 pytestmark = pytest.mark.skipif(not MPREMOTE.exists(), reason="mpremote not installed")
 
@@ -162,3 +162,30 @@ def test_hard_reset_runs_main_py(emu):
 def test_df_reports_pico_flash(emu):
     out = mp(emu, "df").stdout.splitlines()
     assert out[1].split()[:2] == ["<VfsLfs2>", str(352 * 4096)]
+
+
+@pytest.mark.skipif(not (REPO / "device" / "main.py").exists(), reason="no firmware yet")
+def test_default_flash_runs_the_repo_firmware(tmp_path):
+    """What ``make flash`` copies is what boots; mpremote still gets the REPL from it."""
+    import serial
+
+    from protocol import codec
+
+    trace = tmp_path / "trace.csv"
+    with start_emulator(tmp_path, trace=trace) as emu:
+        with serial.Serial(emu.port, timeout=0.2) as s:
+            time.sleep(0.3)
+            s.reset_input_buffer()
+            s.write(codec.encode_frame("STATUS", 5, 0))
+            deadline = time.monotonic() + 3
+            frames: list = []
+            dec = codec.FrameDecoder()
+            while not frames and time.monotonic() < deadline:
+                frames = [f for f in dec.feed(s.read(512)) if isinstance(f, codec.Frame)]
+        assert frames and frames[0].msg == "TELEMETRY"
+        listing = mp(emu, "fs", "ls").stdout.split()
+        assert {"main.py", "device/", "protocol/"} <= set(listing)
+        assert (emu.flash / "main.py").read_bytes() == (REPO / "device" / "main.py").read_bytes()
+    rows = read_csv(trace)
+    assert ("rx", "STATUS", "5") in {(r["dir"], r["msg"], r["seq"]) for r in rows}
+    assert rows[-1]["event"] == "stop"

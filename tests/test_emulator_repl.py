@@ -265,6 +265,20 @@ def test_watchdog_resets_an_unfed_board(emu, repl):
     assert off and off[-1]["value"] == "0.000000" and float(off[-1]["t_s"]) <= t_reset
 
 
+def test_timer_calls_back_periodically(repl):
+    out, err = repl.exec(
+        "import machine, time\nn = [0]\n"
+        "def tick(t):\n    n[0] += 1\n"
+        "t = machine.Timer(period=20, mode=machine.Timer.PERIODIC, callback=tick)\n"
+        "time.sleep_ms(400)\nt.deinit()\nk = n[0]\ntime.sleep_ms(100)\nprint(k, n[0] - k)",
+        timeout_s=3.0,
+    )
+    assert err == ""
+    fired, after = (int(v) for v in out.split())
+    assert 12 <= fired <= 21  # 400 ms / 20 ms, with scheduling slack
+    assert after <= 1  # deinit stops it
+
+
 def test_trace_sniffs_frames_both_ways(emu, repl):
     request = codec.encode_frame("STATUS", 41, 1000)
     reply = codec.encode_frame("ACK", 9, 1234, {"ack_type": 0x0A, "ack_seq": 41, "state": 2})
