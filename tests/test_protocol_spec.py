@@ -19,7 +19,8 @@ from pathlib import Path
 import pytest
 from cobs import cobs as c_cobs
 
-from protocol import spec, table
+from device import board_config, firmware
+from protocol import codec, spec, table
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "protocol" / "README.md"
@@ -223,3 +224,21 @@ def test_spec_module_compiles_with_mpy_cross(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert out.stat().st_size > 0
+
+
+def test_hand_written_numbers_match_the_code():
+    claims = [
+        "`MAX_FRAME` = %d decoded bytes" % table.MAX_FRAME,
+        "`MAX_ENCODED` = %d" % codec.MAX_ENCODED,
+        "%d at most" % (codec.MAX_ENCODED + 1),
+        "header + checksum = %d bytes" % codec.OVERHEAD,
+        "for more than %d ms is dropped with `INCOMPLETE`" % firmware._RX_IDLE_MS,
+        "at most %d ERROR frames per second" % firmware._ERRORS_PER_S,
+        "TELEMETRY for %g s more" % (firmware._LINGER_MS / 1000),
+        "`WDT_TIMEOUT_MS` = %g s" % (board_config.WDT_TIMEOUT_MS / 1000),
+        "GPIO %s in `device/board_config.py`" % board_config.REPL_PIN,
+        "bound the buffer to %d bytes" % codec.MAX_ENCODED,
+    ]
+    prose = " ".join(TEXT.split())  # line breaks in the markdown do not matter
+    missing = [c for c in claims if c not in prose]
+    assert missing == []
