@@ -14,6 +14,15 @@ like any other assertion. Each call is a fresh interpreter (about 0.1 s to start
 
 from __future__ import annotations
 
+if __name__ == "micropython":
+    # pytest puts tests/ on sys.path, so device code's `import micropython` under CPython
+    # would land here: behave as CPython does without the board module.
+    raise ImportError(
+        "no module named 'micropython' (tests/micropython.py is the runner helper; "
+        "import it as tests.micropython)",
+        name="micropython",
+    )
+
 import importlib.util
 import os
 import shutil

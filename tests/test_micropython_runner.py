@@ -107,6 +107,19 @@ def sample_root(tmp_path: Path) -> Path:
     return tmp_path
 
 
+def test_helper_does_not_pose_as_the_micropython_module() -> None:
+    # tests/ is on sys.path under pytest; CPython code importing `micropython` must fail as
+    # it would without this file, so its ImportError fallbacks still run.
+    saved = sys.modules.pop("micropython", None)
+    try:
+        with pytest.raises(ImportError, match="(?i)no module named 'micropython'"):
+            importlib.import_module("micropython")
+        assert "micropython" not in sys.modules
+    finally:
+        if saved is not None:
+            sys.modules["micropython"] = saved
+
+
 def test_available_after_install(runner: Path) -> None:
     assert runner.is_file()
     assert micropython_available()
