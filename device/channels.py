@@ -18,7 +18,7 @@ try:
     from micropython import const
 except ImportError:  # CPython
 
-    def const(x):
+    def const(x):  # type: ignore[misc]  # same behaviour, simpler signature
         return x
 
 
@@ -86,17 +86,15 @@ class ChannelMap:
                 vent[b] = 0
 
     def check(self, n_channels=4):
-        """Return (joint, message) of the first inconsistency, or None."""
+        """Return (joint, field, channel) of the first channel used twice or missing, or None."""
         used = [False] * n_channels
         for j in range(len(self.kind)):
             kind = self.kind[j]
             if kind == NONE:
                 continue
-            chans = (self.a[j],) if kind == SINGLE else (self.a[j], self.b[j])
-            for ch in chans:
-                if ch >= n_channels:
-                    return j, "channel %d does not exist" % ch
-                if used[ch]:
-                    return j, "channel %d is used twice" % ch
+            for field in ("act_a", "act_b") if kind == BIDIRECTIONAL else ("act_a",):
+                ch = self.a[j] if field == "act_a" else self.b[j]
+                if ch >= n_channels or used[ch]:
+                    return j, field, ch
                 used[ch] = True
         return None

@@ -27,7 +27,7 @@ try:
     from micropython import const
 except ImportError:  # CPython
 
-    def const(x):
+    def const(x):  # type: ignore[misc]  # same behaviour, simpler signature
         return x
 
 
@@ -93,9 +93,8 @@ class Firmware:
         self.capabilities = capabilities | 0x0004 | 0x0008  # OPEN_LOOP, REPL_ESCAPE
         self.proto_hash = codec.protocol_hash()
         self.state = IDLE
+        # informational: the board is safe after any boot, so this does not block ARM
         self.faults = F_WDT if wdt_reset else 0
-        if self.faults:
-            self.state = FAULT
         self.hello_ok = False
         self.exit_requested = False
         self.seq = 0
@@ -217,7 +216,8 @@ class Firmware:
         self._error(code, t, seq, field, element, value, now)
 
     def _error(self, code, ref_type, ref_seq, field, element, value, now):
-        if ticks_diff(now, self.err_window) >= 1000:
+        d = ticks_diff(now, self.err_window)
+        if d >= 1000 or d < 0:  # d < 0: the window start is more than 2**29 ms old
             self.err_window = now
             self.err_budget = _ERRORS_PER_S
         if self.err_budget <= 0:
@@ -313,10 +313,10 @@ class Firmware:
             self._ack(t, seq, now)
         elif t == T_REPL:
             if f["magic"] != table.REPL_MAGIC:
-                self._refuse(E["OUT_OF_RANGE"], t, seq, now, 0, 0, 0.0)
+                self._refuse(E["OUT_OF_RANGE"], t, seq, now, 0, 0, f["magic"])
                 return
-            self._ack(t, seq, now)
             self.request_repl()
+            self._ack(t, seq, now)
         elif t == T_CLEAR:
             self.faults &= ~f["mask"]
             if self.state == FAULT and not self.faults:
@@ -375,7 +375,7 @@ class Firmware:
         trial.configure(f["act_kind"], f["act_a"], f["act_b"], f["max_duty"])
         bad = trial.check(NC)
         if bad is not None:
-            self._refuse(E["BAD_CONFIG"], t, seq, now, index["act_a"], bad[0], 0.0)
+            self._refuse(E["BAD_CONFIG"], t, seq, now, index[bad[1]], bad[0], bad[2])
             return
         # accepted: apply everything at once
         self.config = f

@@ -18,7 +18,7 @@ try:
     from micropython import const
 except ImportError:  # CPython
 
-    def const(x):
+    def const(x):  # type: ignore[misc]  # same behaviour, simpler signature
         return x
 
 

@@ -13,17 +13,20 @@ except ImportError:  # CPython without the emulator's stand-ins
     _PERIOD = 1 << 30
     _HALF = 1 << 29
 
-    def ticks_diff(a, b):
+    # The stubs type MicroPython's time module; these are CPython's stand-ins.
+    _ns = getattr(_time, "monotonic_ns")  # noqa: B009
+
+    def ticks_diff(a, b):  # type: ignore[no-redef]
         return ((a - b + _HALF) & (_PERIOD - 1)) - _HALF
 
-    def ticks_add(a, delta):
+    def ticks_add(a, delta):  # type: ignore[misc]
         return (a + delta) & (_PERIOD - 1)
 
     def ticks_ms():
-        return _time.monotonic_ns() // 1000000 & (_PERIOD - 1)
+        return _ns() // 1000000 & (_PERIOD - 1)
 
-    def ticks_us():
-        return _time.monotonic_ns() // 1000 & (_PERIOD - 1)
+    def ticks_us():  # type: ignore[misc]
+        return _ns() // 1000 & (_PERIOD - 1)
 
 
 __all__ = ["ticks_add", "ticks_diff", "ticks_ms", "ticks_us"]

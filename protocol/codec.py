@@ -218,6 +218,8 @@ def _to_wire(f, v):
     if f[1] == "f":
         return float(v)
     if scale != 1:
+        if v != v or v in (float("inf"), float("-inf")):
+            raise ProtocolError("NOT_FINITE", "%s = %r: not a finite number" % (f[0], v))
         return int(round(v / scale))
     if isinstance(v, float):
         if v != v or v != int(v):

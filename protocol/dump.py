@@ -139,11 +139,15 @@ def dump(data, out, as_json=False):
 def _jsonable(fields):
     res = {}
     for k, v in fields.items():
-        vals = list(v) if isinstance(v, tuple) else v
-        if isinstance(vals, float) and vals != vals:
-            vals = None  # JSON has no NaN
-        res[k] = vals
+        res[k] = [_finite(x) for x in v] if isinstance(v, tuple) else _finite(v)
     return res
+
+
+def _finite(x):
+    # JSON has no NaN or infinity
+    if isinstance(x, float) and (x != x or x in (float("inf"), float("-inf"))):
+        return None
+    return x
 
 
 def main(argv=None):

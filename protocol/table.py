@@ -40,7 +40,8 @@ STATES = (
     (5, "FAULT", "a sticky fault is set; outputs safe until CLEAR_FAULTS"),
 )
 
-# Sticky fault flags (bit values). Any fault forces the safe state.
+# Sticky fault flags (bit values), cleared only by CLEAR_FAULTS. Any fault but
+# WATCHDOG_RESET forces the safe state and the FAULT state.
 FAULTS = (
     (
         0x0001,
@@ -50,15 +51,19 @@ FAULTS = (
     (0x0002, "STALE_SETPOINT", "the freshest setpoint is older than the timeout"),
     (0x0004, "OVERPRESSURE", "a channel's pressure sensor read above its cap"),
     (0x0008, "INTERNAL", "an exception was caught in the control loop"),
-    (0x0010, "WATCHDOG_RESET", "the board booted from a watchdog reset"),
-    (0x0020, "OPEN_LOOP_BAD", "an OPEN_LOOP run could not continue safely"),
+    (
+        0x0010,
+        "WATCHDOG_RESET",
+        "the board booted from a watchdog reset (informational: the board boots safe, ARM is allowed; "
+        "on rp2 machine.reset() also reports it)",
+    ),
 )
 
 # ERROR codes.
 ERRORS = (
     (1, "BAD_COBS", "the bytes between two 0x00 are not valid COBS"),
     (2, "BAD_CHECKSUM", "checksum mismatch"),
-    (3, "TOO_LONG", "more than MAX_FRAME bytes before a 0x00"),
+    (3, "TOO_LONG", "more than MAX_FRAME + 1 encoded bytes before a 0x00"),
     (4, "TOO_SHORT", "shorter than header + checksum"),
     (5, "BAD_VERSION", "header protocol version differs"),
     (6, "UNKNOWN_TYPE", "no message with that type id"),
@@ -67,10 +72,9 @@ ERRORS = (
     (9, "NOT_FINITE", "a float field is NaN or infinite"),
     (10, "BAD_STATE", "the command is not allowed in the current state"),
     (11, "NO_HELLO", "no HELLO with a matching protocol hash since boot"),
-    (12, "HASH_MISMATCH", "HELLO carried another protocol hash"),
     (13, "BAD_CONFIG", "the CONFIG is inconsistent (detail names the field)"),
     (14, "WRONG_DIRECTION", "a board->host message was sent to the board"),
-    (15, "INCOMPLETE", "a partial frame got no 0x00 within 100 ms and was dropped"),
+    (15, "INCOMPLETE", "a partial frame's last byte is over 100 ms old with no 0x00: dropped"),
 )
 
 # Capability bits in HELLO_REPLY.
@@ -325,7 +329,16 @@ MESSAGES = (
                 None,
                 "pressure per channel; 65535 = no sensor",
             ),
-            ("rx_frames", "H", 1, "", 1, None, None, "frames accepted (wraps)"),
+            (
+                "rx_frames",
+                "H",
+                1,
+                "",
+                1,
+                None,
+                None,
+                "well-formed frames received, refused ones included (wraps)",
+            ),
             (
                 "rx_bad",
                 "H",

@@ -286,13 +286,35 @@ def test_overpressure_faults_and_vents():
     assert b.hw.last == SAFE
 
 
-def test_watchdog_reset_boots_into_fault():
+def test_watchdog_reset_is_reported_until_cleared_but_does_not_block():
     b = Bench(wdt_reset=True)
-    assert b.fw.state == fwm.FAULT and b.fw.faults == codec.FAULT_BITS["WATCHDOG_RESET"]
-    b.hello()
+    assert b.fw.state == fwm.IDLE and b.fw.faults == codec.FAULT_BITS["WATCHDOG_RESET"]
+    assert b.hw.last == SAFE
+    assert _one(b.hello(), "HELLO_REPLY").fields["faults"] == codec.FAULT_BITS["WATCHDOG_RESET"]
     b.configure()
-    err = _one(b.send("ARM", {"joint_mask": 3}), "ERROR")
-    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_STATE"
+    _one(b.send("ARM", {"joint_mask": 3}), "ACK")
+    _one(b.send("CLEAR_FAULTS", {"mask": 0xFFFF}), "ACK")
+    assert b.fw.faults == 0
+
+
+def test_error_replies_are_rate_limited_per_second_across_the_tick_wrap():
+    b = Bench()
+    garbage = b"\x05\x01\x02\x00" * 50
+    b.feed(garbage)
+    assert sum(f.msg == "ERROR" for f in b.frames()) == 20
+    assert b.fw.rx_bad == 50  # all counted, only 20 answered
+    b.advance(1010)  # past the 2**30 tick wrap
+    b.feed(garbage)
+    assert sum(f.msg == "ERROR" for f in b.frames()) == 20
+
+
+def test_channel_used_twice_names_the_field_and_channel():
+    b = Bench()
+    b.hello()
+    err = _one(_bad_config(b, {"act_a": (0, 1)}), "ERROR")
+    names = [f[0] for f in codec.BY_NAME["CONFIG"].fields]
+    assert names[err.fields["field"]] == "act_a" and err.fields["element"] == 1
+    assert err.fields["value"] == 1.0
 
 
 def test_disarm_is_immediate_and_telemetry_lingers():

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from protocol import codec
-from tests.micropython import ensure_micropython, run_micropython
+from tests.mpy_runner import ensure_micropython, run_micropython
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = json.loads((ROOT / "tests" / "golden" / "frames.json").read_text())

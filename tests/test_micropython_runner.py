@@ -20,7 +20,7 @@ from types import ModuleType
 
 import pytest
 
-from tests.micropython import (
+from tests.mpy_runner import (
     ensure_micropython,
     load_check_device,
     micropython_available,

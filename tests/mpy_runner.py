@@ -5,7 +5,7 @@ The interpreter is MicroPython's own WebAssembly port (npm package
 under Node. Repository folders are copied into its filesystem under ``/repo``, which is
 on ``sys.path``, so device and protocol code imports as it does on the board::
 
-    from tests.micropython import run_micropython
+    from tests.mpy_runner import run_micropython
     out = run_micropython("from protocol import cobs\\nprint(cobs.encode(b'ab'))")
 
 A failing script raises AssertionError carrying MicroPython's traceback, so a test reads
@@ -13,15 +13,6 @@ like any other assertion. Each call is a fresh interpreter (about 0.1 s to start
 """
 
 from __future__ import annotations
-
-if __name__ == "micropython":
-    # pytest puts tests/ on sys.path, so device code's `import micropython` under CPython
-    # would land here: behave as CPython does without the board module.
-    raise ImportError(
-        "no module named 'micropython' (tests/micropython.py is the runner helper; "
-        "import it as tests.micropython)",
-        name="micropython",
-    )
 
 import importlib.util
 import os
