@@ -54,8 +54,8 @@ FAULTS = (
     (
         0x0010,
         "WATCHDOG_RESET",
-        "the board booted from a watchdog reset (informational: the board boots safe, ARM is allowed; "
-        "on rp2 machine.reset() also reports it)",
+        "the board booted from a watchdog reset (informational: it boots safe, ARM is "
+        "allowed; on rp2 machine.reset() also reports it)",
     ),
 )
 
