@@ -671,7 +671,12 @@ class Board:
 
     # lifecycle -------------------------------------------------------------
     def start(self) -> Board:
-        self.trace.event("start", detail="port=%s flash=%s" % (self.port_path, self.vfs.root))
+        # t0_monotonic lets other processes (the host, tests) put their clocks on the trace's
+        self.trace.event(
+            "start",
+            detail="port=%s flash=%s t0_monotonic=%.6f"
+            % (self.port_path, self.vfs.root, self.trace.t0),
+        )
         self._port.start()
         for target, name in (
             (self._firmware_thread, "firmware"),
@@ -1026,7 +1031,14 @@ class Board:
         period = 1.0 / self.plant_hz
         next_t = time.monotonic() + period
         failed = False
+        next_truth = 0.0
         while not self._stopping.is_set():
+            if self.trace.enabled and time.monotonic() >= next_truth:
+                # the simulated truth at 100 Hz, for comparing estimated angles with it
+                next_truth = time.monotonic() + 0.01
+                theta = self.plant_angles
+                if theta is not None:
+                    self.trace.event("plant", value="%.6f %.6f" % (theta[0], theta[1]))
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
