@@ -1,0 +1,202 @@
+"""The firmware on the emulated board, through the real pseudo-terminal with pyserial.
+
+These are the board's safety rules measured end to end: the emulator's trace
+(its own clock, every PWM change) is the ground truth.
+"""
+
+from __future__ import annotations
+
+import csv
+import random
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from cobs import cobs as ref_cobs
+
+from host.emulator import start_emulator
+from host.link import Link
+from host.rig import load_rig
+from host.session import Session
+from protocol import codec
+
+PUMPS = (2, 3, 4, 5)
+VENTS = (6, 7, 8, 9)  # normally-open: duty 0 = vent open
+
+
+def read_trace(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def duties_over_time(rows):
+    """[(t, {pin: duty})] after every PWM change."""
+    state: dict[int, float] = {}
+    out = []
+    for r in rows:
+        if r["event"] == "pwm":
+            state[int(r["pin"])] = float(r["value"])
+            out.append((float(r["t_s"]), dict(state)))
+    return out
+
+
+def is_safe(duties: dict[int, float]) -> bool:
+    return all(duties.get(p, 0.0) == 0.0 for p in PUMPS + VENTS)
+
+
+def ready_session(port: str) -> tuple[Link, Session]:
+    link = Link(port)
+    s = Session(link, load_rig())
+    s.hello()
+    s.configure()
+    return link, s
+
+
+def test_mpremote_flashes_a_blank_board_and_the_firmware_answers_hello(tmp_path):
+    with start_emulator(tmp_path, extra_args=["--blank"]) as emu:
+        res = subprocess.run(
+            [sys.executable, "-m", "host", "flash", "--port", emu.port],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert (emu.flash / "main.py").is_file() and (emu.flash / "protocol" / "codec.py").is_file()
+        assert not (emu.flash / "protocol" / "dump.py").exists()  # host-only tools stay home
+        time.sleep(0.5)  # the reset boots the flashed main.py
+        with Link(emu.port) as link:
+            info = Session(link, load_rig()).hello()
+        assert info.proto_hash == codec.protocol_hash() and info.state == "IDLE"
+
+
+def test_flash_reaches_the_repl_of_a_board_running_the_firmware(tmp_path):
+    with start_emulator(tmp_path) as emu:  # default flash: the firmware is running
+        with Link(emu.port) as link:
+            Session(link, load_rig()).hello()
+        res = subprocess.run(
+            [sys.executable, "-m", "host", "flash", "--port", emu.port],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "firmware stopped" in res.stdout
+        time.sleep(0.5)
+        with Link(emu.port) as link:
+            assert Session(link, load_rig()).hello().state == "IDLE"
+
+
+def test_outputs_go_safe_within_timeout_plus_one_tick_after_the_stream_stops(tmp_path):
+    trace = tmp_path / "trace.csv"
+    with start_emulator(tmp_path, trace=trace) as emu:
+        link, s = ready_session(emu.port)
+        with link:
+            s.arm()
+            for _ in range(50):  # elbow far from its setpoint: its pump runs
+                s.stream((1.2, 0.1), (True, True), (1.2, 0.9))
+                time.sleep(0.01)
+            time.sleep(0.6)
+            tel = s.status().fields
+        assert codec.fault_names(tel["faults"]) == ["STALE_MEASUREMENT", "STALE_SETPOINT"]
+    rows = read_trace(trace)
+    last = max(float(r["t_s"]) for r in rows if r["event"] == "frame" and r["msg"] == "STREAM")
+    timeline = duties_over_time(rows)
+    assert any(d.get(4, 0) > 0.5 for t, d in timeline if t < last)  # it was driving
+    t_safe = min(t for t, d in timeline if t > last and is_safe(d))
+    delay_ms = (t_safe - last) * 1000
+    print("safe %.1f ms after the last STREAM (timeout 200 ms, tick 10 ms)" % delay_ms)
+    assert 200.0 < delay_ms <= 210.0 + 5.0  # + the emulator's scheduling of one tick
+
+
+@pytest.mark.parametrize(
+    "make, code",
+    [
+        (lambda: b"\x05\x01\x02\x00", "BAD_COBS"),
+        (
+            lambda: (
+                ref_cobs.encode(codec.encode_payload("PING", 1, 0, {"token": 1})[:-1] + b"\x00")
+                + b"\x00"
+            ),
+            "BAD_CHECKSUM",
+        ),
+        (lambda: codec.encode_frame("PING", 1, 0, {"token": 1})[:6] + b"\x00", "TOO_SHORT"),
+        (lambda: b"\x11" * 300 + b"\x00", "TOO_LONG"),
+        (lambda: _unknown_type(), "UNKNOWN_TYPE"),
+        (
+            lambda: codec.encode_frame(
+                "STREAM", 9, 0, {"meas": (1.0, 0.1), "valid": 3, "setpoint": (1.0, 2.0)}
+            ),
+            "OUT_OF_RANGE",
+        ),
+        (lambda: codec.encode_frame("ARM", 9, 0, {"joint_mask": 7}, check=False), "OUT_OF_RANGE"),
+    ],
+)
+def test_bad_frames_get_error_replies_and_counts_while_outputs_stay_safe(tmp_path, make, code):
+    with start_emulator(tmp_path) as emu:
+        link, s = ready_session(emu.port)
+        with link:
+            s.arm()
+            s.stream((1.0, 0.1), (True, True), (1.0, 0.1))
+            before = s.status().fields
+            link.write_raw(make())
+            err = link.wait_for(lambda f: f.msg == "ERROR", 2.0)
+            after = s.status().fields
+    assert err is not None and codec.ERROR_NAMES[err.frame.fields["code"]] == code
+    bumped = after["rx_bad"] - before["rx_bad"] + after["rx_refused"] - before["rx_refused"]
+    assert bumped == 1
+    assert all(p == 0.0 for p in after["pump"])  # on target: no pump runs
+
+
+def _unknown_type() -> bytes:
+    payload = bytearray(codec.encode_payload("PING", 3, 0, {"token": 1}))
+    payload[1] = 0x7E
+    codec.seal(payload, len(payload))
+    return ref_cobs.encode(bytes(payload)) + b"\x00"
+
+
+def test_100000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
+    rnd = random.Random(20261213)
+    templates = [
+        codec.encode_frame(
+            "STREAM", 1, 0, {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4)}
+        ),
+        codec.encode_frame("ARM", 2, 0, {"joint_mask": 3}),
+        codec.encode_frame(
+            "OPEN_LOOP", 3, 0, {"pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}
+        ),
+        codec.encode_frame("CLEAR_FAULTS", 4, 0, {"mask": 0xFFFF}),
+    ]
+    chunks = []
+    for i in range(100_000):
+        if i % 3 == 0:
+            chunks.append(
+                bytes(rnd.randrange(1, 256) for _ in range(rnd.randrange(1, 40))) + b"\x00"
+            )
+        else:
+            b = bytearray(rnd.choice(templates))
+            for _ in range(rnd.randint(1, 3)):
+                b[rnd.randrange(len(b) - 1)] = rnd.randrange(256)
+            chunks.append(bytes(b))
+    data = b"".join(chunks).replace(b"\x03\x03", b"\x03\x04").replace(b"\x0d\x03", b"\x0d\x04")
+    with start_emulator(tmp_path) as emu:
+        link, s = ready_session(emu.port)
+        with link:
+            for i in range(0, len(data), 65536):
+                link.write_raw(data[i : i + 65536])
+            deadline = time.monotonic() + 90
+            info = None
+            while info is None and time.monotonic() < deadline:
+                try:
+                    info = s.hello()
+                except Exception:
+                    time.sleep(0.5)
+            assert info is not None, "no HELLO_REPLY after the flood"
+            tel = s.status().fields
+        assert emu.proc.poll() is None
+    # the board dropped exactly the frames the host's own decoder calls bad (counters wrap)
+    host_bad = sum(isinstance(x, codec.ProtocolError) for x in codec.FrameDecoder().feed(data))
+    assert host_bad > 50_000
+    assert tel["rx_bad"] == host_bad % 65536
+    assert info.state in ("CONFIGURED", "FAULT", "IDLE")
