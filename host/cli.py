@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "host.cmd_imu",
     "host.cmd_emulate",
     "host.cmd_board",
+    "host.demo",
 )
 
 

@@ -111,7 +111,12 @@ def _percentile(values: list[float], q: float) -> float | None:
 
 
 def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) -> RunResult:
-    """Run one trajectory; never raises for a user or board problem (see RunResult)."""
+    """Run one trajectory; never raises for a user or board problem (see RunResult).
+
+    A ``source`` passed in is used as it is (already started and calibrated)
+    and left open; otherwise one is opened from ``opts.imu`` and closed.
+    """
+    own_source = source is None
     out = out or sys.stderr
     stop = _Stop()
     rig = load_rig(opts.rig)
@@ -154,7 +159,8 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
             "settle_s": opts.settle_s,
             "hold_s": opts.hold_s,
         }
-        source.start()
+        if own_source:
+            source.start()
         schedule = Schedule(rig, trajectory, _first_valid(source, opts.imu), opts)
         meta["return_to_start_s"] = schedule.return_s
         log = RunLog.create(Path(opts.log_dir), str(label), meta)
@@ -174,10 +180,11 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
         if link is not None:
             summary = _summary(link, tele, confirmed)
             link.close()
-        try:
-            source.close()
-        except Exception:  # closing a source must not mask the run's outcome
-            pass
+        if own_source:
+            try:
+                source.close()
+            except Exception:  # closing a source must not mask the run's outcome
+                pass
         if stop.reason and code == 0:  # a signal during connect or configure
             exit_reason, code = stop.reason, stop.code
         if log is not None:
@@ -270,6 +277,9 @@ def _loop(
     silence = rig.control.board_silence_s
     boot_id = session.info.boot_id if session.info else None
     t0 = time.monotonic()
+    # so a run can be laid over other processes' records (the emulator's trace)
+    log.meta["t0_monotonic"] = t0
+    log.meta["trajectory_start_s"] = schedule.t_traj
     next_t = t0
     last_status = 0.0
     while True:
@@ -295,7 +305,12 @@ def _loop(
         fields = last.frame.fields if last else {}
         if fields and fields["state"] == codec.STATE_CODES["FAULT"]:
             names = ", ".join(codec.fault_names(fields["faults"]))
-            raise BoardError(f"the board faulted: {names} (outputs safe)")
+            why = (
+                f"; its last refusal: {describe_error(link.errors[-1].frame)}"
+                if link.errors
+                else ""
+            )
+            raise BoardError(f"the board faulted: {names} (outputs safe){why}")
         row: dict[str, Any] = {
             "t_host_s": t,
             "seq": seq,
