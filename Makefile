@@ -1,11 +1,12 @@
 # Soft wearable controller: board firmware, host supervisor, emulator.
+# `make demo` runs the paper's targets on the emulated board; `make test` runs every test.
 PY      ?= python3
 VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 PORT    ?= /dev/ttyACM0
 
-.PHONY: setup test lint check-device demo flash bench clean
+.PHONY: setup test lint typecheck check-device demo emulate flash flash-mpy bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -14,25 +15,39 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 setup: $(STAMP)
+	$(VPY) tools/check_device.py setup
 
 lint: $(STAMP)
 	$(VPY) -m ruff check .
 	$(VPY) -m ruff format --check .
 
+typecheck: $(STAMP)
+	$(VPY) -m mypy
+
+# mpy-cross on every board file, mypy against the rp2 stubs, the runner under MicroPython
 check-device: $(STAMP)
 	$(VPY) tools/check_device.py all
 
-test: $(STAMP) lint check-device
+test: $(STAMP) lint typecheck check-device
 	$(VPY) -m pytest -q
 
 demo: $(STAMP)
 	$(VPY) -m host demo
 
+emulate: $(STAMP)
+	$(VPY) -m host emulate --trace build/emulator-trace.csv
+
 flash: $(STAMP)
 	$(VPY) -m host flash --port $(PORT)
 
+flash-mpy: $(STAMP)
+	$(VPY) -m host flash --port $(PORT) --mpy
+
 bench: $(STAMP)
 	$(VPY) bench/bench_codec.py
+	$(VPY) bench/bench_angles.py
+	$(VPY) bench/bench_tick.py
+	$(VPY) bench/bench_emulator.py
 
 clean:
-	rm -rf $(VENV) build .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) build .pytest_cache .mypy_cache .ruff_cache tools/micropython/node_modules

@@ -1,0 +1,120 @@
+"""Cost of the board's control tick under a genuine MicroPython interpreter.
+
+Runs the firmware (device/) under MicroPython's WebAssembly port: per
+iteration, one STREAM frame fed byte by byte plus one control tick with
+TELEMETRY, against an empty loop of the same shape. Prints the medians of
+several runs, in microseconds on this machine and as a ratio to the empty
+loop (the ratio carries over to a board better than the absolute figure).
+
+    python bench/bench_tick.py [--iterations 3000] [--runs 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tests.mpy_runner import ensure_micropython, run_micropython  # noqa: E402
+
+SCRIPT = r"""
+import time
+from device.firmware import Firmware
+from protocol import codec
+
+class Hw:
+    def write(self, pump, vent):
+        pass
+    def pressure(self, ch):
+        return -1
+
+class Out:
+    def __init__(self):
+        self.n = 0
+    def send(self, b):
+        self.n += 1
+
+CONFIG = %(config)r
+N = %(n)d
+hw = Hw()
+out = Out()
+fw = Firmware(hw, out.send, b"ABCDEFGH", 1)
+now = 1000
+def feed(data, now):
+    for i in range(len(data)):
+        fw.rx_byte(data[i], now)
+feed(codec.encode_frame("HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": 1}), now)
+feed(codec.encode_frame("CONFIG", 2, 0, CONFIG, raw=True), now)
+feed(codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}), now)
+frame = codec.encode_frame("STREAM", 4, 0, {"meas": (15000, 3000), "valid": 3, "setpoint": (15500, 3500)}, raw=True)
+feed(frame, now)
+fw.tick(now)
+assert fw.state == 3, fw.state
+
+def empty(data, now):
+    for i in range(len(data)):
+        pass
+
+t0 = time.ticks_us()
+for k in range(N):
+    now += 10
+    empty(frame, now)
+t_empty = time.ticks_diff(time.ticks_us(), t0)
+
+t0 = time.ticks_us()
+for k in range(N):
+    now += 10
+    feed(frame, now)
+t_rx = time.ticks_diff(time.ticks_us(), t0)
+
+out.n = 0
+t0 = time.ticks_us()
+for k in range(N):
+    now += 10
+    feed(frame, now)
+    fw.tick(now)
+t_both = time.ticks_diff(time.ticks_us(), t0)
+assert fw.state == 3, fw.state
+print(t_empty, t_rx, t_both - t_rx, out.n)
+"""
+
+CONFIG = {
+    "loop_hz": 100, "telemetry_div": 1, "kp": (12089.4, 12204.0), "kd": (859.44, 1546.99),
+    "angle_min": (0, 0), "angle_max": (15708, 15708), "meas_margin": (3500, 3500),
+    "timeout_ms": (200, 200), "d_filter_ms": (0, 30), "rate_limit": (0.0, 5000.0),
+    "d_on_meas": (0, 1), "act_kind": (2, 1), "act_a": (0, 2), "act_b": (1, 255),
+    "max_duty": (10000, 10000, 10000, 0), "pressure_cap": (0, 0, 0, 0), "open_loop_max_ms": 10000,
+}  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=3000)
+    ap.add_argument("--runs", type=int, default=5)
+    args = ap.parse_args()
+    ensure_micropython()
+    results = []
+    for _ in range(args.runs):
+        out = run_micropython(SCRIPT % {"config": CONFIG, "n": args.iterations}, timeout=300)
+        t_empty, t_rx, t_tick, sent = (int(x) for x in out.split())
+        assert sent == args.iterations  # one TELEMETRY per tick: the firmware stayed STREAMING
+        results.append((t_empty, t_rx, t_tick))
+    n = args.iterations
+    empty = statistics.median(r[0] for r in results) / n
+    rx = statistics.median(r[1] for r in results) / n
+    tick = statistics.median(r[2] for r in results) / n
+    print(f"MicroPython (webassembly port) firmware cost, median of {args.runs} x {n} iterations")
+    print(f"  empty loop over a STREAM frame's bytes : {empty:8.1f} us")
+    print(f"  receive one STREAM frame (byte by byte): {rx:8.1f} us  ({rx / empty:5.1f} x empty)")
+    print(
+        f"  control tick incl. TELEMETRY           : {tick:8.1f} us  ({tick / empty:5.1f} x empty)"
+    )
+    print(f"  receive + tick per 10 ms period        : {rx + tick:8.1f} us")
+
+
+if __name__ == "__main__":
+    main()
