@@ -13,37 +13,25 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-from protocol import cobs as pure_cobs
-from protocol import codec, table
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from protocol import cobs as pure_cobs  # noqa: E402
+from protocol import codec, table  # noqa: E402
+from tests.golden.make_frames import SAMPLES  # noqa: E402
 
 BITS_PER_BYTE = 10  # UART 8N1: start bit, 8 data bits, stop bit
 BAUDS = (115200, 921600)
 
 # One control tick's data, physical units (what the host hands the codec).
 STREAM_FIELDS = {"meas": (1.2345, 0.6789), "valid": 3, "setpoint": (1.3, 0.7)}
-# A busy TELEMETRY frame in wire units (what the board fills in), as in tests/golden.
-TELEMETRY_RAW = {
-    "last_seq": 65535,
-    "state": 3,
-    "faults": 0,
-    "armed_mask": 3,
-    "pump": (10000, 0, 2500, 0),
-    "vent": (0, 10000, 0, 10000),
-    "u": (10000, -2500),
-    "error": (-12, 300),
-    "meas_age_ms": (9, 12),
-    "sp_age_ms": 7,
-    "pressure": (65535, 65535, 65535, 65535),
-    "rx_frames": 1234,
-    "rx_bad": 3,
-    "rx_refused": 1,
-    "overruns": 0,
-    "tick_us": 812,
-}
+# A busy TELEMETRY frame in wire units (what the board fills in): the golden vector's.
+TELEMETRY_RAW = SAMPLES["TELEMETRY"]
 
 
 def per_call_us(fn: Callable[[], Any], iterations: int, runs: int) -> float:

@@ -19,6 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from tests.golden.make_frames import SAMPLES  # noqa: E402
 from tests.mpy_runner import ensure_micropython, run_micropython  # noqa: E402
 
 SCRIPT = r"""
@@ -82,13 +83,7 @@ assert fw.state == 3, fw.state
 print(t_empty, t_rx, t_both - t_rx, out.n)
 """
 
-CONFIG = {
-    "loop_hz": 100, "telemetry_div": 1, "kp": (12089.4, 12204.0), "kd": (859.44, 1546.99),
-    "angle_min": (0, 0), "angle_max": (15708, 15708), "meas_margin": (3500, 3500),
-    "timeout_ms": (200, 200), "d_filter_ms": (0, 30), "rate_limit": (0.0, 5000.0),
-    "d_on_meas": (0, 1), "act_kind": (2, 1), "act_a": (0, 2), "act_b": (1, 255),
-    "max_duty": (10000, 10000, 10000, 0), "pressure_cap": (0, 0, 0, 0), "open_loop_max_ms": 10000,
-}  # fmt: skip
+CONFIG = SAMPLES["CONFIG"]  # the golden vector's CONFIG, in wire units
 
 
 def main() -> None:
