@@ -8,16 +8,21 @@ mpremote's ``\\r\\x03`` at a frame start); if the watchdog is already running
 stays in the REPL once. Holding REPL_PIN low at reset also skips the firmware.
 """
 
-import os
-import sys
-
-import machine
 import micropython
 
-from device import board_config as cfg
-from device import hal
-from device.firmware import F_INTERNAL, Firmware
-from device.ticks import ticks_add, ticks_diff, ticks_ms, ticks_us
+# First of all: a host may still be streaming binary frames (full of 0x03) at a
+# board that has just reset; Ctrl-C must not interrupt the boot.
+micropython.kbd_intr(-1)
+
+import os  # noqa: E402
+import sys  # noqa: E402
+
+import machine  # noqa: E402
+
+from device import board_config as cfg  # noqa: E402
+from device import hal  # noqa: E402
+from device.firmware import F_INTERNAL, Firmware  # noqa: E402
+from device.ticks import ticks_add, ticks_diff, ticks_ms, ticks_us  # noqa: E402
 
 REPL_FLAG = "/repl_next_boot"
 
@@ -80,13 +85,13 @@ def loop(fw, link):
 def main():
     hw = hal.Hardware(cfg)  # outputs safe before anything else
     if _skip_firmware():
+        micropython.kbd_intr(3)
         print("firmware skipped: staying in the REPL")
         return
     wdt_reset = machine.reset_cause() == machine.WDT_RESET
     caps = 0x0001 | (0x0002 if hw.has_pressure else 0)
     link = hal.open_link(cfg)
     fw = Firmware(hw, link.write, machine.unique_id(), _boot_id(), wdt_reset, caps)
-    micropython.kbd_intr(-1)  # frames contain 0x03; Ctrl-C must not interrupt the loop
     try:
         watchdog_running = loop(fw, link)
     finally:

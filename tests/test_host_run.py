@@ -109,3 +109,40 @@ def test_emulator_killed_mid_run_ends_the_host_with_a_clear_error(tmp_path):
     assert time.monotonic() - t0 < 4.0
     meta = json.loads((result.log_folder / "run.json").read_text())
     assert meta["exit_reason"] == result.exit_reason
+
+
+def test_a_board_that_reboots_mid_run_stops_the_run_by_name(tmp_path):
+    flash = make_flash(
+        tmp_path / "flash",
+        {
+            "device/firmware.py": (
+                "    def tick(self, now):\n",
+                "    def tick(self, now):\n        if self.tick_n == 150 and self.armed:\n            import machine\n\n            machine.reset()\n",
+            )
+        },
+    )
+    with start_emulator(tmp_path, extra_args=["--flash", str(flash)]) as emu:
+        result = run(_opts(emu, tmp_path, "P6", hold_s=5.0))
+    assert result.exit_code == 3
+    assert result.exit_reason == "error: the board rebooted during the run (boot id changed)"
+
+
+def test_a_board_that_goes_silent_mid_run_stops_the_run(tmp_path):
+    flash = make_flash(
+        tmp_path / "flash",
+        {
+            "device/firmware.py": (
+                "    def _telemetry(self, now):\n",
+                "    def _telemetry(self, now):\n        if self.tick_n > 150:\n            return\n",
+            )
+        },
+    )
+    with start_emulator(tmp_path, extra_args=["--flash", str(flash)]) as emu:
+        t0 = time.monotonic()
+        result = run(_opts(emu, tmp_path, "P6", hold_s=5.0))
+    assert result.exit_code == 3
+    assert (
+        "the board stopped sending TELEMETRY" in result.exit_reason
+        or "went silent" in result.exit_reason
+    )
+    assert time.monotonic() - t0 < 8.0
