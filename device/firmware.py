@@ -9,7 +9,7 @@ per channel) and ``pressure(ch)`` (0.1 kPa, or -1 without a sensor);
     fw.rx_byte(b, now_ms)     # for every byte from the host
     fw.tick(now_ms)           # once per control period
 
-The safety rules (protocol/README.md, "Safety"): outputs are safe on boot,
+The safety rules (protocol/README.md, section 15): outputs are safe on boot,
 DISARM, any fault, and whenever an armed joint's freshest valid measurement
 or setpoint is older than its timeout; faults are sticky; refused commands
 leave the last good state in force; ``tick`` and the STREAM path allocate

@@ -157,7 +157,13 @@ def main(argv=None):
     d.add_argument("file", nargs="?", default="-", help="capture file, or - for stdin (default)")
     d.add_argument("--json", action="store_true", help="one JSON object per frame")
     sub.add_parser("hash", help="print the protocol hash and version")
+    sp = sub.add_parser("spec", help="check (default) or rewrite protocol/README.md's tables")
+    sp.add_argument("--write", action="store_true", help="rewrite the generated blocks")
     args = parser.parse_args(argv)
+    if args.command == "spec":
+        from protocol import spec
+
+        return spec.main(["--write" if args.write else "--check"])
     if args.command == "hash":
         print("protocol version %d hash 0x%08x" % (table.PROTOCOL_VERSION, codec.protocol_hash()))
         return 0
