@@ -1,0 +1,43 @@
+"""``status``, ``disarm``, ``ports`` and ``repl`` against the emulated board."""
+
+from __future__ import annotations
+
+import json
+
+from host.cli import main
+from host.emulator import start_emulator
+from protocol import codec
+
+
+def test_status_json_and_disarm(tmp_path, capsys):
+    with start_emulator(tmp_path) as emu:
+        assert main(["status", "--port", emu.port, "--json"]) == 0
+        report = json.loads(capsys.readouterr().out)
+        assert report["protocol_match"] is True
+        assert report["proto_hash"] == report["host_proto_hash"] == "0x%08x" % codec.protocol_hash()
+        assert report["state"] == "IDLE" and report["vent_pct"] == [100.0] * 4
+        assert main(["disarm", "--port", emu.port]) == 0
+        assert "outputs safe" in capsys.readouterr().out
+        assert main(["status", "--port", emu.port]) == 0
+        text = capsys.readouterr().out
+        assert "state IDLE; faults: none" in text and "matches" in text
+        assert main(["repl", "--port", emu.port]) == 0
+        assert "left for the MicroPython REPL" in capsys.readouterr().out
+
+
+def test_status_of_a_missing_port_is_one_line(capsys):
+    assert main(["status", "--port", "/dev/does-not-exist"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: cannot open port /dev/does-not-exist") and err.count("\n") == 1
+
+
+def test_status_of_a_port_without_firmware_says_so(tmp_path, capsys):
+    with start_emulator(tmp_path, extra_args=["--blank"]) as emu:
+        assert main(["status", "--port", emu.port]) == 3
+    err = capsys.readouterr().err
+    assert "no answer to HELLO" in err and err.count("\n") == 1
+
+
+def test_ports_lists_without_error(capsys):
+    assert main(["ports"]) == 0
+    assert capsys.readouterr().out.strip()
