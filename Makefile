@@ -48,6 +48,7 @@ bench: $(STAMP)
 	$(VPY) bench/bench_angles.py
 	$(VPY) bench/bench_tick.py
 	$(VPY) bench/bench_emulator.py
+	$(VPY) bench/latency_sweep.py
 
 clean:
 	rm -rf $(VENV) build .pytest_cache .mypy_cache .ruff_cache tools/micropython/node_modules
