@@ -4,8 +4,8 @@ The loop never returns on its own and never raises out: a stray exception
 becomes the sticky INTERNAL fault with outputs safe. It leaves for the
 MicroPython REPL only when asked (the REPL command, or Ctrl-C Ctrl-C /
 mpremote's ``\\r\\x03`` at a frame start); if the watchdog is already running
-(it starts at the first ARM and cannot be stopped) it resets into a boot that
-stays in the REPL once. Holding REPL_PIN low at reset also skips the firmware.
+(it starts at the first ARM and cannot be stopped), a timer keeps feeding it
+while the REPL runs. Holding REPL_PIN low at reset skips the firmware.
 """
 
 import micropython
@@ -24,16 +24,8 @@ from device import hal  # noqa: E402
 from device.firmware import F_INTERNAL, Firmware  # noqa: E402
 from device.ticks import ticks_add, ticks_diff, ticks_ms, ticks_us  # noqa: E402
 
-REPL_FLAG = "/repl_next_boot"
-
 
 def _skip_firmware():
-    try:
-        os.stat(REPL_FLAG)
-        os.remove(REPL_FLAG)
-        return True
-    except OSError:
-        pass
     if cfg.REPL_PIN is not None:
         if machine.Pin(cfg.REPL_PIN, machine.Pin.IN, machine.Pin.PULL_UP).value() == 0:
             return True
@@ -49,7 +41,10 @@ def _boot_id():
 
 
 def loop(fw, link):
-    """Run ticks on time and feed received bytes in between, until the REPL is asked for."""
+    """Run ticks on time and feed received bytes in between, until the REPL is asked for.
+
+    Returns the watchdog if it was started (at the first ARM), else None.
+    """
     wdt = None
     next_t = ticks_add(ticks_us(), fw.period_us)
     while not fw.exit_requested:
@@ -79,7 +74,7 @@ def loop(fw, link):
                 fw.fault(F_INTERNAL, ticks_ms())
             except Exception:
                 pass
-    return wdt is not None
+    return wdt
 
 
 def main():
@@ -93,16 +88,25 @@ def main():
     link = hal.open_link(cfg)
     fw = Firmware(hw, link.write, machine.unique_id(), _boot_id(), wdt_reset, caps)
     try:
-        watchdog_running = loop(fw, link)
+        wdt = loop(fw, link)
     finally:
         hw.safe()
         micropython.kbd_intr(3)
-    if watchdog_running:
-        # The watchdog cannot be stopped: reset into a boot that stays in the REPL.
-        with open(REPL_FLAG, "w") as f:
-            f.write("1")
-        machine.reset()
+    if wdt is not None:
+        # The watchdog cannot be stopped: a timer keeps feeding it while the REPL
+        # runs (the outputs are safe). A soft reset stops the timer, and the
+        # watchdog then resets the board into the firmware.
+        global _feeder
+        _feeder = machine.Timer(
+            -1,
+            period=cfg.WDT_TIMEOUT_MS // 4,
+            mode=machine.Timer.PERIODIC,
+            callback=lambda t: wdt.feed(),
+        )
     sys.stdout.write("\r\nfirmware stopped: MicroPython REPL\r\n")
+
+
+_feeder = None
 
 
 main()

@@ -233,7 +233,7 @@ def cmd_flash(args: argparse.Namespace) -> int:
     how = escape_to_repl(args.port, args.baud)
     if how == "firmware":
         print("firmware stopped; waiting for the REPL")
-        time.sleep(1.0)
+        time.sleep(0.3)
         _wait_for_port(args.port, 10.0)
     build = REPO / "build" / "flash"
     pairs = flash_files(args.mpy, build)

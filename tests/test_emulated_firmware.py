@@ -88,6 +88,30 @@ def test_flash_reaches_the_repl_of_a_board_running_the_firmware(tmp_path):
             assert Session(link, load_rig()).hello().state == "IDLE"
 
 
+def test_after_arming_the_repl_stays_up_past_the_watchdog_timeout(tmp_path):
+    from tests.emulator_fixtures import RawRepl
+
+    trace = tmp_path / "trace.csv"
+    with start_emulator(tmp_path, trace=trace) as emu:
+        link, s = ready_session(emu.port)
+        with link:
+            s.arm()  # starts the hardware watchdog
+            s.stream((1.0, 0.1), (True, True), (1.0, 0.1))
+            time.sleep(0.1)
+            link.request("REPL", {"magic": 0x4C504552}, "ACK")
+        time.sleep(2.5)  # more than WDT_TIMEOUT_MS: a timer must be feeding it
+        repl = RawRepl(emu.port)
+        try:
+            repl.enter()
+            out, err = repl.exec("import machine; print(machine.reset_cause())")
+        finally:
+            repl.close()
+        assert err == "" and out.strip() != ""
+    events = [r["event"] for r in read_trace(trace)]
+    assert "wdt_start" in events
+    assert "wdt_timeout" not in events and events.count("reset") == 1  # only the power-on reset
+
+
 def test_outputs_go_safe_within_timeout_plus_one_tick_after_the_stream_stops(tmp_path):
     trace = tmp_path / "trace.csv"
     with start_emulator(tmp_path, trace=trace) as emu:
