@@ -135,6 +135,8 @@ class Firmware:
         self.ol_pump = [0] * NC
         self.ol_vent = [0] * NC
         self.ol_end = 0
+        self.host_ms = 0
+        self.ol_timeout = 200
         self.tick_n = 0
         self.linger_until = 0
         self.lingering = False
@@ -163,26 +165,34 @@ class Firmware:
                 self._frame(n, now)
             return 1 if self.exit_requested else 0
         n = self.rx_n
-        if n == 1 and b == 0x03 and (self.rx[0] == 0x03 or self.rx[0] == 0x0D):
+        if (
+            n == 1
+            and b == 0x03
+            and not self.rx_overflow
+            and (self.rx[0] == 0x03 or self.rx[0] == 0x0D)
+        ):
             # Ctrl-C Ctrl-C or mpremote's "\r\x03" at a frame start: never a valid
             # frame (the version byte is not 3), so it is a person or mpremote
             # asking for the REPL.
             self.rx_n = 0
             self.request_repl()
             return ESCAPE
+        self.rx_ms = now
+        if self.rx_overflow:
+            return 0  # dropping until the next 0x00
         if n >= len(self.rx):
             self.rx_overflow = True
             self.rx_n = 0
-            n = 0
+            return 0
         self.rx[n] = b
         self.rx_n = n + 1
-        self.rx_ms = now
         return 0
 
     def rx_idle(self, now):
         """Drop a partial frame that has waited too long for its delimiter."""
-        if self.rx_n and ticks_diff(now, self.rx_ms) > _RX_IDLE_MS:
+        if (self.rx_n or self.rx_overflow) and ticks_diff(now, self.rx_ms) > _RX_IDLE_MS:
             self.rx_n = 0
+            self.rx_overflow = False
             self._bad(E["INCOMPLETE"], now)
 
     def _frame(self, n, now):
@@ -201,6 +211,7 @@ class Firmware:
             self._bad(code, now, ref_type, ref_seq)
             return
         self.rx_frames = (self.rx_frames + 1) & 0xFFFF
+        self.host_ms = now  # the host is alive (OPEN_LOOP needs it)
         t = buf[1]
         if t == T_STREAM:
             self._on_stream(buf, now)
@@ -371,6 +382,19 @@ class Firmware:
             if f["act_kind"][j] == channels.BIDIRECTIONAL and f["act_b"][j] >= NC:
                 self._refuse(E["BAD_CONFIG"], t, seq, now, index["act_b"], j, f["act_b"][j])
                 return
+        for ch in range(NC):
+            if f["pressure_cap"][ch] and self.hw.pressure(ch) < 0:
+                # a cap the board cannot measure would never trip
+                self._refuse(
+                    E["BAD_CONFIG"],
+                    t,
+                    seq,
+                    now,
+                    index["pressure_cap"],
+                    ch,
+                    f["pressure_cap"][ch] * 0.1,
+                )
+                return
         trial = ChannelMap(NJ, NC)
         trial.configure(f["act_kind"], f["act_a"], f["act_b"], f["max_duty"])
         bad = trial.check(NC)
@@ -453,6 +477,11 @@ class Firmware:
             self.ol_pump[ch] = f["pump"][ch]
             self.ol_vent[ch] = f["vent"][ch]
         self.ol_end = ticks_add(now, f["duration_ms"])
+        # the host must keep talking (PING or STATUS) within the shortest joint timeout
+        self.ol_timeout = self.timeout[0]
+        for j in range(NJ):
+            if self.timeout[j] < self.ol_timeout:
+                self.ol_timeout = self.timeout[j]
         self.state = OPEN_LOOP
         self.lingering = False
         self.wants_watchdog = True
@@ -517,7 +546,9 @@ class Firmware:
                         self.u[j] = 0
                 self.map.apply(self.u, self.armed, self.pump, self.vent)
         elif st == OPEN_LOOP:
-            if ticks_diff(now, self.ol_end) >= 0:
+            if ticks_diff(now, self.host_ms) > self.ol_timeout:
+                self.fault(F_STALE_SP, now)  # the host went away mid-run
+            elif ticks_diff(now, self.ol_end) >= 0:
                 self._leave_active(now)
                 self.state = CONFIGURED
             else:

@@ -4,8 +4,9 @@ The loop never returns on its own and never raises out: a stray exception
 becomes the sticky INTERNAL fault with outputs safe. It leaves for the
 MicroPython REPL only when asked (the REPL command, or Ctrl-C Ctrl-C /
 mpremote's ``\\r\\x03`` at a frame start); if the watchdog is already running
-(it starts at the first ARM and cannot be stopped), a timer keeps feeding it
-while the REPL runs. Holding REPL_PIN low at reset skips the firmware.
+(it starts at the first ARM and cannot be stopped), the board resets into a
+boot that stays in the REPL once. Holding REPL_PIN low at reset skips the
+firmware.
 """
 
 import micropython
@@ -24,8 +25,16 @@ from device import hal  # noqa: E402
 from device.firmware import F_INTERNAL, Firmware  # noqa: E402
 from device.ticks import ticks_add, ticks_diff, ticks_ms, ticks_us  # noqa: E402
 
+REPL_FLAG = "/repl_next_boot"
+
 
 def _skip_firmware():
+    try:
+        os.stat(REPL_FLAG)
+        os.remove(REPL_FLAG)
+        return True
+    except OSError:
+        pass
     if cfg.REPL_PIN is not None:
         if machine.Pin(cfg.REPL_PIN, machine.Pin.IN, machine.Pin.PULL_UP).value() == 0:
             return True
@@ -93,20 +102,13 @@ def main():
         hw.safe()
         micropython.kbd_intr(3)
     if wdt is not None:
-        # The watchdog cannot be stopped: a timer keeps feeding it while the REPL
-        # runs (the outputs are safe). A soft reset stops the timer, and the
-        # watchdog then resets the board into the firmware.
-        global _feeder
-        _feeder = machine.Timer(
-            -1,
-            period=cfg.WDT_TIMEOUT_MS // 4,
-            mode=machine.Timer.PERIODIC,
-            callback=lambda t: wdt.feed(),
-        )
+        # The watchdog cannot be stopped, and a timer feeding it would die with the
+        # soft reset mpremote does on entering the raw REPL: reset instead, into a
+        # boot that stays in the REPL once (a hard reset stops the watchdog).
+        with open(REPL_FLAG, "w") as f:
+            f.write("1")
+        machine.reset()
     sys.stdout.write("\r\nfirmware stopped: MicroPython REPL\r\n")
-
-
-_feeder = None
 
 
 main()

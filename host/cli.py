@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from host import __version__
 from host.errors import UserError
 from host.rig import RigError
+from protocol.codec import ProtocolError
 
 COMMAND_MODULES = (
     "host.cmd_geometry",
@@ -54,7 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (UserError, RigError) as exc:
+    except (UserError, RigError, ProtocolError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", 2)
     except KeyboardInterrupt:

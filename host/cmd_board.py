@@ -44,7 +44,9 @@ def register(sub: Any) -> None:
     _add_port(p)
     p.add_argument("--target", required=True, help="P1..P8, or x,y,z in metres")
     p.add_argument(
-        "--imu", default="sim:", help="IMU source: sim:ADDR, replay:U.csv,F.csv, metawear:MAC1,MAC2"
+        "--imu",
+        required=True,
+        help="IMU source: sim:ADDR (from emulate), replay:U.csv,F.csv, metawear:MAC1,MAC2",
     )
     p.add_argument("--rig", help="rig TOML file (default: the paper's rig)")
     p.add_argument("--log", default="runs", help="folder for run logs (default: runs)")
@@ -233,7 +235,7 @@ def cmd_flash(args: argparse.Namespace) -> int:
     how = escape_to_repl(args.port, args.baud)
     if how == "firmware":
         print("firmware stopped; waiting for the REPL")
-        time.sleep(0.3)
+        time.sleep(1.0)  # an armed board resets into the REPL (and re-enumerates on USB)
         _wait_for_port(args.port, 10.0)
     build = REPO / "build" / "flash"
     pairs = flash_files(args.mpy, build)

@@ -79,7 +79,11 @@ class Link:
         self.errors: collections.deque[Received] = collections.deque(maxlen=64)
         self.lost: BaseException | None = None
         self._stop = threading.Event()
-        self._capture = open(capture, "ab") if capture else None
+        try:
+            self._capture = open(capture, "ab") if capture else None
+        except OSError as exc:
+            self.ser.close()
+            raise UserError(f"cannot write the capture file {capture}: {exc.strerror}") from None
         self._decoder = codec.FrameDecoder()
         self._write(b"\x00")  # resync: end whatever is in the board's receive buffer
         self._thread = threading.Thread(target=self._reader, name=f"link {port}", daemon=True)
@@ -95,7 +99,10 @@ class Link:
         except (serial.SerialException, OSError):
             pass
         if self._capture:
-            self._capture.close()
+            try:
+                self._capture.close()
+            except OSError:
+                pass  # already reported by the reader
             self._capture = None
 
     def __enter__(self) -> Link:
@@ -125,7 +132,10 @@ class Link:
         with self._lock:
             self.seq = (self.seq + 1) & 0xFFFF
             seq = self.seq
-        wire = codec.encode_frame(name, seq, _host_ms(), fields or {}, **options)
+        try:
+            wire = codec.encode_frame(name, seq, _host_ms(), fields or {}, **options)
+        except codec.ProtocolError as exc:
+            raise UserError(f"cannot send {name}: {exc}") from None
         self._write(wire)
         self.sent += 1
         return seq
@@ -150,11 +160,23 @@ class Link:
                 continue
             now = time.monotonic()
             if self._capture:
-                self._capture.write(data)
+                try:
+                    self._capture.write(data)
+                except OSError as exc:  # e.g. disk full: stop the run, say why
+                    self.lost = OSError(f"cannot write the capture file: {exc.strerror}")
+                    with self._cond:
+                        self._cond.notify_all()
+                    return
             for item in self._decoder.feed(data):
                 if isinstance(item, codec.ProtocolError):
                     self.bad += 1
                     self.bad_kinds[item.code] = self.bad_kinds.get(item.code, 0) + 1
+                    continue
+                try:
+                    codec.validate(item)  # the host rejects out-of-range board->host fields
+                except codec.ProtocolError as exc:
+                    self.bad += 1
+                    self.bad_kinds[exc.code] = self.bad_kinds.get(exc.code, 0) + 1
                     continue
                 self.received += 1
                 rec = Received(now, item)

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from protocol import codec
+
 DEFAULT_RIG = Path(__file__).resolve().parent.parent / "config" / "paper-rig.toml"
 
 JOINT_NAMES = ("shoulder", "elbow")
@@ -74,14 +76,19 @@ _FIXED_SCHEMA: dict[str, dict[str, tuple[Any, ...]]] = {
         "plant_input_noise_time_constant_s": (_NUM, 0.001, 10.0),
     },
 }
+# Gains the wire can carry (CONFIG kp/kd are in %/rad and %*s/rad there).
+_WIRE_CONFIG = {f[0]: f for f in codec.BY_NAME["CONFIG"].fields}
+_KP_MAX_PCT_PER_DEG = _WIRE_CONFIG["kp"][6] * math.pi / 180.0
+_KD_MAX_PCT_S_PER_DEG = _WIRE_CONFIG["kd"][6] * math.pi / 180.0
+
 _JOINT_SCHEMA: dict[str, tuple[Any, ...]] = {
     "min_rad": (_NUM, -math.pi, math.pi),
     "max_rad": (_NUM, -math.pi, math.pi),
     "start_rad": (_NUM, -math.pi, math.pi),
     "max_velocity_rad_s": (_NUM, 0.01, 100.0),
     "max_acceleration_rad_s2": (_NUM, 0.01, 10000.0),
-    "kp_pct_per_deg": (_NUM, 0.0, 1000.0),
-    "kd_pct_s_per_deg": (_NUM, 0.0, 1000.0),
+    "kp_pct_per_deg": (_NUM, 0.0, round(_KP_MAX_PCT_PER_DEG, 1)),
+    "kd_pct_s_per_deg": (_NUM, 0.0, round(_KD_MAX_PCT_S_PER_DEG, 1)),
     "derivative": (str, ("error", "measurement")),
     "derivative_filter_s": (_NUM, 0.0, 10.0),
     "rate_limit_pct_per_s": (_NUM, 0.0, 100000.0),

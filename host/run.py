@@ -87,6 +87,15 @@ class _Stop:
         self.code = 130 if signum == signal.SIGINT else 143
 
 
+class _Stopped(Exception):
+    """A signal arrived while connecting: do not go on to ARM."""
+
+
+def _check_stop(stop: _Stop) -> None:
+    if stop.reason:
+        raise _Stopped()
+
+
 class _Telemetry:
     """Round-trip times and the freshest TELEMETRY, fed from the link's reader thread."""
 
@@ -139,10 +148,12 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
         tele = _Telemetry(session)
         link.on_telemetry = tele
         info = session.hello()
+        _check_stop(stop)
         if info.faults:
             print(f"note: the board reports {', '.join(info.faults)}; clearing", file=out)
             session.clear_faults()
         session.configure()
+        _check_stop(stop)
         meta = {
             "target": label,
             "trajectory_duration_s": trajectory.duration_s,
@@ -161,34 +172,47 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
         }
         if own_source:
             source.start()
+        _check_stop(stop)
         schedule = Schedule(rig, trajectory, _first_valid(source, opts.imu), opts)
         meta["return_to_start_s"] = schedule.return_s
         log = RunLog.create(Path(opts.log_dir), str(label), meta)
+        _check_stop(stop)
         session.arm()
         exit_reason, code = _loop(opts, rig, session, link, tele, source, schedule, log, stop, out)
+    except _Stopped:
+        exit_reason, code = stop.reason or "stopped", stop.code
     except LinkLost as exc:
         exit_reason, code = f"error: {exc}", exc.exit_code
     except (BoardError, UserError) as exc:
         exit_reason, code = f"error: {exc}", exc.exit_code
+    except codec.ProtocolError as exc:  # a value the wire cannot carry
+        exit_reason, code = f"error: {exc}", 2
     finally:
         confirmed = False
         if link is not None and link.lost is None:
             try:
                 confirmed = Session(link, rig).disarm(timeout=0.5)  # also when hello failed
-            except (BoardError, LinkLost):
+            except (BoardError, LinkLost, UserError):
                 confirmed = False
         if link is not None:
             summary = _summary(link, tele, confirmed)
-            link.close()
-        if own_source:
-            try:
-                source.close()
-            except Exception:  # closing a source must not mask the run's outcome
-                pass
         if stop.reason and code == 0:  # a signal during connect or configure
             exit_reason, code = stop.reason, stop.code
+        if code == 0 and link is not None and not confirmed:
+            exit_reason, code = "error: the board did not confirm DISARM (check it: status)", 3
         if log is not None:
-            log.finish(exit_reason, summary)
+            try:
+                log.finish(exit_reason, summary)
+            except OSError as exc:  # the log's disk went away: still release the rest
+                exit_reason = f"{exit_reason}; the log could not be finished ({exc.strerror})"
+                code = code or 2
+        for close in ([link.close] if link is not None else []) + (
+            [source.close] if own_source else []
+        ):
+            try:
+                close()
+            except Exception:  # closing must not mask the run's outcome
+                pass
         stop.restore()
     return RunResult(code, exit_reason, log.folder if log else None, summary)
 

@@ -11,6 +11,7 @@ s.disarm()                # returns once the board confirms the safe state
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +21,9 @@ from host.errors import BoardError
 from host.link import Link
 from host.rig import Rig
 from protocol import codec, table
+
+_MEAS = codec.BY_NAME["STREAM"].fields[0]
+_MEAS_LO, _MEAS_HI = _MEAS[5], _MEAS[6]
 
 
 @dataclass(frozen=True)
@@ -112,12 +116,17 @@ class Session:
         valid: tuple[bool, bool],
         setpoint_rad: tuple[float, float],
     ) -> int:
-        mask = sum(1 << j for j, v in enumerate(valid) if v)
-        meas = tuple(
-            (t if v and abs(t) < 3.14 else 0.0) for t, v in zip(theta_rad, valid, strict=True)
-        )
+        # An angle the wire cannot carry (NaN, inf, beyond +/-pi) is sent as invalid:
+        # never a stand-in value with its valid bit set.
+        ok = [
+            bool(v) and math.isfinite(t) and _MEAS_LO <= t <= _MEAS_HI
+            for t, v in zip(theta_rad, valid, strict=True)
+        ]
+        mask = sum(1 << j for j, v in enumerate(ok) if v)
+        meas = tuple(t if v else 0.0 for t, v in zip(theta_rad, ok, strict=True))
+        sent = time.monotonic()
         seq = self.link.send("STREAM", {"meas": meas, "valid": mask, "setpoint": setpoint_rad})
-        self.send_times[seq] = time.monotonic()
+        self.send_times[seq] = sent
         if len(self.send_times) > 4096:
             for k in list(self.send_times)[:2048]:
                 del self.send_times[k]

@@ -88,7 +88,7 @@ def test_flash_reaches_the_repl_of_a_board_running_the_firmware(tmp_path):
             assert Session(link, load_rig()).hello().state == "IDLE"
 
 
-def test_after_arming_the_repl_stays_up_past_the_watchdog_timeout(tmp_path):
+def test_after_arming_the_repl_command_resets_into_a_repl_without_watchdog(tmp_path):
     from tests.emulator_fixtures import RawRepl
 
     trace = tmp_path / "trace.csv"
@@ -99,17 +99,20 @@ def test_after_arming_the_repl_stays_up_past_the_watchdog_timeout(tmp_path):
             s.stream((1.0, 0.1), (True, True), (1.0, 0.1))
             time.sleep(0.1)
             link.request("REPL", {"magic": 0x4C504552}, "ACK")
-        time.sleep(2.5)  # more than WDT_TIMEOUT_MS: a timer must be feeding it
+        time.sleep(2.5)  # more than WDT_TIMEOUT_MS
         repl = RawRepl(emu.port)
         try:
-            repl.enter()
-            out, err = repl.exec("import machine; print(machine.reset_cause())")
+            repl.enter(soft_reset=True)  # as mpremote may: a soft reset must not matter
+            time.sleep(1.5)
+            out, err = repl.exec("print('at the REPL')")
         finally:
             repl.close()
-        assert err == "" and out.strip() != ""
-    events = [r["event"] for r in read_trace(trace)]
-    assert "wdt_start" in events
-    assert "wdt_timeout" not in events and events.count("reset") == 1  # only the power-on reset
+        assert err == "" and out.strip() == "at the REPL"
+        assert not (emu.flash / "repl_next_boot").exists()  # one boot only
+    events = [(r["event"], r["detail"]) for r in read_trace(trace)]
+    assert ("wdt_timeout", "") not in events
+    hard = [d for e, d in events if e == "reset" and d != "soft"]
+    assert hard == ["power_on", "machine.reset"]  # then no watchdog reset, even after a soft reset
 
 
 def test_outputs_go_safe_within_timeout_plus_one_tick_after_the_stream_stops(tmp_path):

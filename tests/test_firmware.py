@@ -245,10 +245,47 @@ def test_open_loop_runs_for_its_duration_then_goes_safe():
     )
     b.tick()
     assert b.hw.last[0] == (0, 0, 6000, 0)
-    b.advance(280)
+    for _ in range(2):  # the host keeps talking during the run
+        b.advance(140)
+        b.send("PING", {"token": 1})
     assert b.fw.state == fwm.OPEN_LOOP
     b.advance(10)
     assert b.fw.state == fwm.CONFIGURED and b.hw.last == SAFE
+
+
+def test_open_loop_faults_safe_when_the_host_goes_quiet():
+    b = Bench()
+    b.hello()
+    b.configure()
+    _one(
+        b.send("OPEN_LOOP", {"pump": (0, 0, 60.0, 0), "vent": (0, 0, 0, 0), "duration_ms": 5000}),
+        "ACK",
+    )
+    b.advance(190)
+    assert b.fw.state == fwm.OPEN_LOOP and b.hw.last[0][2] == 6000
+    b.advance(20)
+    assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
+    assert b.fw.faults == codec.FAULT_BITS["STALE_SETPOINT"]
+
+
+def test_a_pressure_cap_on_a_channel_without_sensor_is_refused():
+    b = Bench()
+    b.hello()
+    err = _one(b.configure(pressure_cap=(0.0, 0.0, 50.0, 0.0)), "ERROR")
+    names = [f[0] for f in codec.BY_NAME["CONFIG"].fields]
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_CONFIG"
+    assert (names[err.fields["field"]], err.fields["element"]) == ("pressure_cap", 2)
+    assert b.fw.state == fwm.IDLE
+
+
+def test_partial_frame_overflow_recovers_after_idle_and_noise_is_no_escape():
+    b = Bench()
+    b.feed(b"\x11" * 200)  # noise, no delimiter: overflows the receive buffer
+    b.feed(b"\x03\x03")  # inside the overflowed run: data, not the REPL escape
+    assert not b.fw.exit_requested
+    b.advance(150)
+    b.fw.rx_idle(b.now)
+    assert _one(b.send("PING", {"token": 9}), "PONG").fields["token"] == 9
 
 
 def test_open_loop_refuses_both_channels_of_a_bidirectional_actuator():
@@ -275,6 +312,7 @@ def test_open_loop_longer_than_allowed_is_refused():
 
 def test_overpressure_faults_and_vents():
     b = Bench()
+    b.hw.pressures = [0, 0, 0, -1]  # sensors on the three used channels
     b.hello()
     b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0))
     b.send("ARM", {"joint_mask": 3})

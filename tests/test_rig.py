@@ -47,7 +47,7 @@ def test_paper_rig_holds_the_paper_numbers():
         (
             "kd_pct_s_per_deg = 27.0",
             "kd_pct_s_per_deg = 2700.0",
-            "[joints.elbow] kd_pct_s_per_deg = 2700.0: out of range, allowed 0.0 to 1000.0",
+            "[joints.elbow] kd_pct_s_per_deg = 2700.0: out of range, allowed 0.0 to 174.5",
         ),
         ("loop_hz = 100", "loop_hz = 100.5", "[control] loop_hz = 100.5: expected an integer"),
         (
