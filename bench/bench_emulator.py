@@ -4,8 +4,9 @@ Starts ``python -m host emulate``, configures and arms it, and streams STREAM
 frames at the rig's rate for ``--seconds`` (default 60) with the measured
 angle equal to the setpoint (so the board keeps streaming). Prints:
 
-- round trip host -> board -> host: from sending a STREAM to the first
-  TELEMETRY that echoes its seq (p50, p99, max);
+- STREAM to the first TELEMETRY that echoes its seq (p50, p99, max): what the
+  run log's rtt_ms holds; it includes the wait for the board's next tick;
+- PING/PONG round trip host -> board -> host (the board answers at once);
 - the host's CPU time per tick (process time, encode + send + bookkeeping);
 - the emulated board's control-loop period (from the trace's TELEMETRY
   send times): median and p99 of |period - 10 ms|, and its overrun count.
@@ -76,6 +77,12 @@ def main() -> None:
                     time.sleep(delay)
             cpu = time.process_time() - cpu0
             tel = s.status().fields
+            # PING/PONG: the board answers as soon as the frame's 0x00 arrives
+            pings = []
+            for k in range(500):
+                t0 = time.monotonic()
+                link.request("PING", {"token": k}, "PONG", timeout=1.0)
+                pings.append((time.monotonic() - t0) * 1000)
             s.disarm()
             link.close()
         with open(trace, newline="") as f:
@@ -91,8 +98,13 @@ def main() -> None:
         f"emulated board at {rig.control.stream_hz} Hz for {args.seconds:.0f} s ({ticks} STREAM frames)"
     )
     print(
-        f"  round trip host->board->host: p50 {np.percentile(r, 50):.2f} ms, "
+        f"  STREAM -> echoing TELEMETRY (includes the wait for the next tick): p50 {np.percentile(r, 50):.2f} ms, "
         f"p99 {np.percentile(r, 99):.2f} ms, max {r.max():.2f} ms ({len(r)} samples)"
+    )
+    p = np.asarray(pings)
+    print(
+        f"  PING/PONG round trip: p50 {np.percentile(p, 50):.2f} ms, p99 {np.percentile(p, 99):.2f} ms, "
+        f"max {p.max():.2f} ms ({len(p)} samples)"
     )
     print(f"  host CPU per tick: {cpu / ticks * 1e6:.0f} us (process time)")
     print(

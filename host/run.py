@@ -417,7 +417,7 @@ def print_summary(result: RunResult, out: Any = None) -> None:
         err = ", ".join(f"{math.degrees(e):+.2f}" for e in s.get("final_error_rad", []))
         print(
             f"frames sent {s['frames_sent']}, received {s['frames_received']}, bad "
-            f"{s['frames_bad']}; round trip p50/p99 {rtt}; faults "
+            f"{s['frames_bad']}; stream-to-telemetry p50/p99 {rtt}; faults "
             f"{', '.join(s['faults']) or 'none'}; final error [{err}] deg; "
             f"disarm {'confirmed' if s.get('disarm_confirmed') else 'NOT confirmed'}",
             file=out,

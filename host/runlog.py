@@ -1,5 +1,12 @@
 """One folder per run: a CSV row per control tick and a JSON sidecar describing the run.
 
+Columns: host time since the run started, the board's time (ticks_ms) and
+the seq of the freshest TELEMETRY, setpoints and measured angles (rad) with
+their validity, applied duties per channel (%), controller outputs (%),
+board state and fault bits, and ``rtt_ms``: from sending a STREAM to the
+first TELEMETRY that echoes its seq (it includes the wait for the board's
+next control tick).
+
 The CSV is written as the run goes and flushed to disk at least once a
 second, so a crash or a power cut leaves a readable file with everything up
 to the last second. The sidecar is written at the start (exit reason
