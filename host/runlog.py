@@ -79,6 +79,10 @@ class RunLog:
         self._csv.writerow(COLUMNS)
         self._last_sync = time.monotonic()
         self.rows = 0
+        self._closed = False  # the CSV (closed early when a write failed)
+        self._finished = False
+        self._good = (0, 0)  # (bytes, rows) on disk at the last sync: whole rows only
+        self.sync()
         self._write_json(dict(self.meta, exit_reason="running"))
 
     @classmethod
@@ -98,16 +102,39 @@ class RunLog:
             raise UserError(f"cannot create the log folder in {root}: {exc.strerror}") from None
 
     def row(self, values: dict[str, Any]) -> None:
-        self._csv.writerow([_fmt(values.get(c)) for c in COLUMNS])
-        self.rows += 1
-        now = time.monotonic()
-        if now - self._last_sync >= 0.5:
-            self.sync()
-            self._last_sync = now
+        if self._closed:
+            raise UserError(f"the log {self.csv_path} is closed")
+        try:
+            self._csv.writerow([_fmt(values.get(c)) for c in COLUMNS])
+            self.rows += 1
+            now = time.monotonic()
+            if now - self._last_sync >= 0.5:
+                self.sync()
+                self._last_sync = now
+        except OSError as exc:
+            self._fail(exc)
 
     def sync(self) -> None:
         self._fh.flush()
         os.fsync(self._fh.fileno())
+        self._good = (os.fstat(self._fh.fileno()).st_size, self.rows)
+
+    def _fail(self, exc: OSError) -> None:
+        """A write failed (disk full, disk gone): cut the CSV back to its last whole row."""
+        self._closed = True
+        try:
+            self._fh.close()
+        except OSError:
+            pass  # the buffered rest is what could not be written
+        try:
+            os.truncate(self.csv_path, self._good[0])
+        except OSError:
+            pass
+        self.rows = self._good[1]
+        raise UserError(
+            f"cannot write the log {self.csv_path}: {exc.strerror or exc}; "
+            f"it keeps the first {self.rows} rows"
+        ) from None
 
     def _write_json(self, data: dict[str, Any]) -> None:
         tmp = self.json_path.with_suffix(".json.tmp")
@@ -118,10 +145,14 @@ class RunLog:
         os.replace(tmp, self.json_path)
 
     def finish(self, exit_reason: str, summary: dict[str, Any]) -> None:
-        if self._fh.closed:
+        """Close the CSV and write the final sidecar (also after a failed row)."""
+        if self._finished:
             return
-        self.sync()
-        self._fh.close()
+        self._finished = True
+        if not self._closed:
+            self._closed = True
+            self.sync()
+            self._fh.close()
         self._write_json(
             dict(
                 self.meta,
