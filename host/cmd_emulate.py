@@ -135,8 +135,15 @@ def run(args: argparse.Namespace) -> int:
         flash = _flash_dir(args, cleanup)
         plant = make_plant(rig, flash)
         trace = Path(args.trace) if args.trace else None
-        if trace is not None and not trace.parent.is_dir():
-            raise UserError("--trace %s: folder %s does not exist" % (args.trace, trace.parent))
+        if trace is not None:
+            if not trace.parent.is_dir():
+                raise UserError(f"--trace {args.trace}: folder {trace.parent} does not exist")
+            if trace.is_dir():
+                raise UserError(f"--trace {args.trace}: is a folder, expected a CSV file name")
+            try:
+                trace.open("a").close()
+            except OSError as exc:
+                raise UserError(f"--trace {args.trace}: cannot write ({exc.strerror})") from None
         stop = threading.Event()
 
         def on_signal(signum: int, frame: Any) -> None:

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from host.argtypes import integer, positive, rate_hz
 from host.errors import UserError
 from host.kinematics import find_singularities, forward, manipulability
 from host.rig import Rig, load_rig
@@ -280,16 +281,6 @@ def cmd_trajectory(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number")
-    return v
-
-
 def register(subparsers: Any) -> None:
     """Add the geometry commands to the ``python -m host`` parser."""
 
@@ -305,10 +296,15 @@ def register(subparsers: Any) -> None:
 
     p = subparsers.add_parser("workspace", help="reachable wrist workspace (paper Fig. 3)")
     p.add_argument("--plot", metavar="FILE.png", help="write the workspace figure")
-    p.add_argument("--samples", type=int, default=31, help="joint samples per axis (default 31)")
+    p.add_argument(
+        "--samples",
+        type=integer(3, 101),
+        default=31,
+        help="joint samples per axis, 3 to 101 (default 31)",
+    )
     p.add_argument(
         "--tol-mm",
-        type=_positive,
+        type=positive,
         default=DEFAULT_TOL_M * 1e3,
         help="membership tolerance in mm (default %(default)g)",
     )
@@ -341,18 +337,18 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--max-wrist-speed-mm-s",
-        type=_positive,
+        type=positive,
         default=INFANT_PEAK_WRIST_SPEED_M_S * 1e3,
         help="peak wrist speed for 'auto' (default %(default)g, infant reaching)",
     )
     p.add_argument(
         "--tol-mm",
-        type=_positive,
+        type=positive,
         default=DEFAULT_TOL_M * 1e3,
         help="how far off the workspace an --xyz target may be (default %(default)g)",
     )
     p.add_argument("--plot", metavar="FILE.png", help="write the trajectory figure")
     p.add_argument("--csv", metavar="FILE", help="write the sampled trajectory as CSV")
-    p.add_argument("--rate", type=_positive, help="CSV sample rate in Hz (default: rig stream_hz)")
+    p.add_argument("--rate", type=rate_hz, help="CSV sample rate in Hz (default: rig stream_hz)")
     rig_option(p)
     p.set_defaults(func=cmd_trajectory)

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from host.argtypes import rate_hz
 from host.errors import UserError
 from host.imu.replay import angles_from_recordings, load_metabase, split_replay_paths
 from host.imu.sources import split_spec
@@ -102,7 +103,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", required=True, metavar="FILE", help="output CSV")
     p.add_argument(
         "--rate",
-        type=float,
+        type=rate_hz,
         default=None,
         metavar="HZ",
         help="output rate (default: the rig's [control] stream_hz)",

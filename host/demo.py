@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from host.argtypes import seconds
 from host.emulator import start_emulator
 from host.errors import UserError
 from host.imu.sources import open_source
@@ -33,9 +34,9 @@ def register(sub: Any) -> None:
     p.add_argument("--targets", default="P1,P2,P3,P4,P5,P6,P7,P8", help="comma-separated names")
     p.add_argument("--log", default="runs", help="folder for the demo's logs (default: runs)")
     p.add_argument("--rig", help="rig TOML file (default: the paper's rig)")
-    p.add_argument("--hold", type=float, default=2.0, help="hold each target for this long (s)")
+    p.add_argument("--hold", type=seconds, default=2.0, help="hold each target for this long (s)")
     p.add_argument(
-        "--settle-before", type=float, default=1.5, help="let the arm come to rest first (s)"
+        "--settle-before", type=seconds, default=1.5, help="let the arm come to rest first (s)"
     )
     p.set_defaults(func=cmd_demo)
 
@@ -77,6 +78,8 @@ def errors(folder: Path, truth: tuple[np.ndarray, np.ndarray]) -> dict[str, Any]
         out[f"final_{name}"] = e[-1]
         out[f"rms_{name}"] = np.sqrt(np.nanmean(e**2, axis=0))
     out["rms_estimation"] = np.sqrt(np.nanmean(np.degrees(est - true) ** 2, axis=0))
+    u_e = [float(r["u_e_pct"]) for r in rows[-10:] if r["u_e_pct"]]
+    out["elbow_saturated"] = bool(u_e) and min(abs(u) for u in u_e) >= 99.0
     return out
 
 
@@ -105,9 +108,14 @@ def _run_all(
 
 def cmd_demo(args: argparse.Namespace) -> int:
     names = [n.strip() for n in args.targets.split(",") if n.strip()]
+    if not names:
+        raise UserError(f"--targets {args.targets!r}: name at least one target, e.g. P1,P4")
     targets = [get_target(n) for n in names]
     log_root = Path(args.log) / time.strftime("demo-%Y%m%dT%H%M%S")
-    log_root.mkdir(parents=True, exist_ok=True)
+    try:
+        log_root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--log {args.log}: cannot create {log_root} ({exc.strerror})") from None
     trace = log_root / "emulator-trace.csv"
     print(f"starting the emulated board (firmware, plant, IMUs); logs in {log_root}")
     folders: list[tuple[Any, Path | None, str]] = []
@@ -133,6 +141,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"{'RMS true':>15s}{'IMU RMS err':>15s}"
     )
     ok = True
+    saturated: list[str] = []
     for target, folder, reason in folders:
         if folder is None:
             print(f"{target.name:7s}{target.type:5s}  {reason}")
@@ -145,19 +154,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
             ok = False
             continue
 
-        def pair(v: np.ndarray) -> str:
-            return f"{v[0]:+6.1f}/{v[1]:+6.1f}"
+        def pair(v: np.ndarray, sign: str = "+") -> str:
+            return f"{v[0]:{sign}6.1f}/{v[1]:{sign}6.1f}"
 
         print(
             f"{target.name:7s}{target.type:5s}{pair(e['final_est']):>15s}{pair(e['final_true']):>15s}"
-            f"{pair(e['rms_est']):>15s}{pair(e['rms_true']):>15s}{pair(e['rms_estimation']):>15s}"
+            f"{pair(e['rms_est'], ''):>15s}{pair(e['rms_true'], ''):>15s}"
+            f"{pair(e['rms_estimation'], ''):>15s}"
         )
+        if e["elbow_saturated"]:
+            saturated.append(target.name)
         ok = ok and reason == "completed"
     print()
-    print(
-        "The elbow cannot reach pi/2 (P2, P5, P8): its model settles near 44 deg at 100 % PWM,"
-        " as the paper observed."
-    )
+    if saturated:
+        print(
+            f"At {', '.join(saturated)} the elbow ended with its command at 100 % and still short"
+            " of the target: the actuator cannot bend further, as the paper observed at pi/2."
+        )
     print(f"logs: {log_root} (one folder per target: telemetry.csv, run.json; emulator-trace.csv)")
     return 0 if ok else 1
 

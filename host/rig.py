@@ -45,7 +45,7 @@ _FIXED_SCHEMA: dict[str, dict[str, tuple[Any, ...]]] = {
         "stream_hz": (int, 1, 1000),
         "telemetry_divider": (int, 1, 100),
         "open_loop_max_s": (_NUM, 0.1, 60.0),
-        "board_silence_s": (_NUM, 0.05, 10.0),
+        "board_silence_s": (_NUM, 0.25, 10.0),
     },
     "board": {
         "max_pressure_kpa": (_NUM, 1.0, 500.0),
@@ -323,6 +323,23 @@ def parse_rig(data: dict[str, Any], path: str = "<memory>") -> Rig:
             channel_directions=tuple(p["channel_directions"]),
         )
 
+    control = fixed["control"]
+    for joint in joints.values():
+        # two STREAMs per timeout at least, or one late frame faults the board
+        if 2.0 / control["stream_hz"] > joint.timeout_s:
+            need_hz = math.ceil(2.0 / joint.timeout_s)
+            raise RigError(
+                f"[control] stream_hz = {control['stream_hz']}: too slow for "
+                f"[joints.{joint.name}] timeout_s = {joint.timeout_s:g}, which needs at least "
+                f"{need_hz} Hz (two frames per timeout)"
+            )
+    tel_period = control["telemetry_divider"] / control["loop_hz"]
+    if 2.0 * tel_period > control["board_silence_s"]:
+        raise RigError(
+            f"[control] telemetry_divider = {control['telemetry_divider']}: TELEMETRY every "
+            f"{tel_period:g} s at loop_hz = {control['loop_hz']}, too rare for board_silence_s = "
+            f"{control['board_silence_s']:g} (at most {control['board_silence_s'] / 2:g} s)"
+        )
     if fixed["board"]["pressure_cap_kpa"] > fixed["board"]["max_pressure_kpa"]:
         raise RigError(
             f"[board] pressure_cap_kpa = {fixed['board']['pressure_cap_kpa']}: above "
@@ -352,6 +369,8 @@ def load_rig(path: str | Path | None = None) -> Rig:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise RigError(f"{p}: cannot read rig file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise RigError(f"{p}: not a UTF-8 text file (byte {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

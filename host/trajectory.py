@@ -35,6 +35,7 @@ from host.workspace import DEFAULT_TOL_M, Workspace
 INFANT_PEAK_WRIST_SPEED_M_S = 0.5654
 INFANT_AVERAGE_WRIST_SPEED_M_S = 0.283
 INFANT_REACH_DURATION_S = 1.0
+MAX_DURATION_S = 60.0  # infant reaching takes about 1 s; a minute is a slow, deliberate move
 
 # Peaks of the rest-to-rest quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 on [0, 1]:
 # s' peaks at tau = 1/2 (15/8); |s''| peaks at tau = 1/2 -+ sqrt(3)/6 (10/sqrt(3)).
@@ -255,13 +256,21 @@ def plan(
     if duration == "auto":
         limited_by = max(shortest, key=lambda k: shortest[k])
         t = shortest[limited_by]
+        if not t <= MAX_DURATION_S:
+            raise UserError(
+                f"the {limited_by} needs a trajectory of {t:.3g} s, longer than the "
+                f"{MAX_DURATION_S:g} s one may take: check the limits"
+            )
     else:
         try:
             t = float(duration)
         except (TypeError, ValueError):
             raise UserError(f"duration {duration!r}: expected seconds or 'auto'") from None
-        if not (math.isfinite(t) and t > 0):
-            raise UserError(f"duration {duration!r}: expected a positive number of seconds")
+        if not (math.isfinite(t) and 0 < t <= MAX_DURATION_S):
+            raise UserError(
+                f"duration {duration!r}: expected a positive number of seconds, "
+                f"at most {MAX_DURATION_S:g}"
+            )
         limited_by = "given"
         for j, d in zip(joints, dq, strict=True):
             v = PEAK_VELOCITY_FACTOR * d / t

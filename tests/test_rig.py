@@ -60,6 +60,18 @@ def test_paper_rig_holds_the_paper_numbers():
             "channels = [1]",
             "[actuators.elbow] channels: channel 1 is already used by shoulder",
         ),
+        (
+            "stream_hz = 100",
+            "stream_hz = 5",
+            "[control] stream_hz = 5: too slow for [joints.shoulder] timeout_s = 0.2, "
+            "which needs at least 10 Hz",
+        ),
+        (
+            "telemetry_divider = 1",
+            "telemetry_divider = 50",
+            "[control] telemetry_divider = 50: TELEMETRY every 0.5 s at loop_hz = 100, too rare "
+            "for board_silence_s = 0.5 (at most 0.25 s)",
+        ),
     ],
 )
 def test_one_clear_line_per_mistake(tmp_path, capsys, old, new, message):

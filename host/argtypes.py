@@ -1,0 +1,47 @@
+"""Bounded numbers for command-line options: a bad value is one argparse line, not a traceback."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+MAX_SECONDS = 3600.0  # settle/hold times: an hour is far beyond any session with a child
+MAX_RATE_HZ = 10_000.0  # sample rates of files written from a trajectory or recording
+
+
+def number(lo: float, hi: float, *, lo_open: bool = False, what: str = "a number") -> Callable:
+    """An argparse ``type`` accepting finite floats in [lo, hi] ((lo, hi] with ``lo_open``)."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {what}") from None
+        ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi
+        if not ok:
+            low = f"above {lo:g}" if lo_open else f"at least {lo:g}"
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {what} {low} and at most {hi:g}")
+        return v
+
+    return parse
+
+
+def integer(lo: int, hi: int) -> Callable:
+    """An argparse ``type`` accepting integers in [lo, hi]."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {lo} to {hi}")
+        return v
+
+    return parse
+
+
+seconds = number(0.0, MAX_SECONDS, what="seconds")
+rate_hz = number(0.0, MAX_RATE_HZ, lo_open=True, what="a rate in Hz")
+positive = number(0.0, 1e9, lo_open=True, what="a positive number")

@@ -1,0 +1,75 @@
+"""A user mistake on the command line is one line and a non-zero exit, never a traceback."""
+
+from __future__ import annotations
+
+import pytest
+
+from host.cli import main
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["run", "--port", "x", "--target", "P4", "--imu", "sim:h:1", "--hold", "nan"],
+            "--hold: 'nan'",
+        ),
+        (
+            ["run", "--port", "x", "--target", "P4", "--imu", "sim:h:1", "--settle", "-5"],
+            "--settle: '-5'",
+        ),
+        (
+            ["run", "--port", "x", "--target", "P4", "--imu", "sim:h:1", "--settle", "inf"],
+            "--settle: 'inf'",
+        ),
+        (["demo", "--hold", "-1"], "--hold: '-1'"),
+        (["workspace", "--samples", "0"], "--samples: '0': expected 3 to 101"),
+        (["workspace", "--samples", "100000000"], "--samples"),
+        (["angles", "--imu", "replay:a,b", "--out", "x", "--rate", "1e9"], "--rate: '1e9'"),
+        (["trajectory", "P5", "--rate", "0"], "--rate: '0'"),
+    ],
+)
+def test_out_of_range_options_are_refused_by_name(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["trajectory", "P5", "--duration", "1e308"], "at most 60"),
+        (["trajectory", "P5", "--max-wrist-speed-mm-s", "1e-300"], "longer than the 60 s"),
+        (["demo", "--targets", ","], "name at least one target"),
+    ],
+)
+def test_impossible_values_are_one_line(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_a_rig_file_that_is_not_text_is_one_line(tmp_path, capsys):
+    rig = tmp_path / "rig.toml"
+    rig.write_bytes(b"\xff\xfe[rig]\n")
+    assert main(["points", "--rig", str(rig)]) == 2
+    err = capsys.readouterr().err
+    assert "not a UTF-8 text file" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("where", ["folder", "missing"])
+def test_emulate_with_an_unusable_trace_is_one_line(tmp_path, capsys, where):
+    trace = tmp_path if where == "folder" else tmp_path / "nowhere" / "t.csv"
+    assert main(["emulate", "--blank", "--trace", str(trace)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --trace") and err.count("\n") == 1
+
+
+def test_demo_with_an_unusable_log_folder_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["demo", "--log", str(blocker / "sub"), "--targets", "P4"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --log") and err.count("\n") == 1
