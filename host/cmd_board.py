@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from host.argtypes import seconds
 from host.errors import BoardError, UserError
 from host.link import Link
 from host.rig import load_rig
@@ -51,8 +52,8 @@ def register(sub: Any) -> None:
     p.add_argument("--rig", help="rig TOML file (default: the paper's rig)")
     p.add_argument("--log", default="runs", help="folder for run logs (default: runs)")
     p.add_argument("--duration", default="auto", help="trajectory duration in s, or auto")
-    p.add_argument("--settle", type=float, default=1.0, help="hold the start pose first (s)")
-    p.add_argument("--hold", type=float, default=2.0, help="hold the target afterwards (s)")
+    p.add_argument("--settle", type=seconds, default=1.0, help="hold the start pose first (s)")
+    p.add_argument("--hold", type=seconds, default=2.0, help="hold the target afterwards (s)")
     p.add_argument("--capture", help="append every byte received to this file (protocol dump)")
     p.set_defaults(func=cmd_run)
 
@@ -179,14 +180,21 @@ def cmd_ports(args: argparse.Namespace) -> int:
     return 0
 
 
+ESCAPE = b"\r\x03"  # what mpremote sends first; the firmware's escape at a frame start
+
+
 def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
     """Ask running firmware for the REPL; return what happened ('firmware', 'repl')."""
     with Link(port, baud) as link:
         seq = link.send("REPL", {"magic": table.REPL_MAGIC})
         rec = link.wait_for(lambda f: f.msg == "ACK" and f.fields["ack_seq"] == seq, 1.0)
-    if rec is None:
-        # not our firmware, or already at the REPL: the escape bytes also work for a person
-        return "repl"
+        if rec is None:
+            # Not our firmware, or at the REPL already, where the frame's leading 0x04 is
+            # Ctrl-D: a soft reset that starts main.py. The escape takes a freshly started
+            # firmware back to the REPL and is a harmless Ctrl-C at the REPL itself.
+            link.write_raw(ESCAPE)
+            time.sleep(0.2)
+            return "repl"
     return "firmware"
 
 

@@ -23,7 +23,7 @@ from typing import Any
 import serial
 
 from host.errors import BoardError, LinkLost, UserError
-from protocol import codec
+from protocol import codec, table
 from protocol.dump import error_target
 
 
@@ -75,6 +75,7 @@ class Link:
         self.sent = 0
         self.received = 0
         self.bad = 0
+        self.peer_version: int | None = None  # the version of frames refused as BAD_VERSION
         self.bad_kinds: dict[str, int] = {}
         self.errors: collections.deque[Received] = collections.deque(maxlen=64)
         self.lost: BaseException | None = None
@@ -169,6 +170,8 @@ class Link:
                     return
             for item in self._decoder.feed(data):
                 if isinstance(item, codec.ProtocolError):
+                    if item.code == "BAD_VERSION":  # good checksum, another protocol version
+                        self.peer_version = int(item.value)
                     self.bad += 1
                     self.bad_kinds[item.code] = self.bad_kinds.get(item.code, 0) + 1
                     continue
@@ -245,9 +248,16 @@ class Link:
                 raise BoardError(f"the board refused {name}: {describe_error(rec.frame)}")
             return rec.frame
         self.check()
+        if self.peer_version is not None:
+            raise BoardError(
+                f"protocol mismatch: the board on {self.port} speaks protocol version "
+                f"{self.peer_version}, this host speaks version {table.PROTOCOL_VERSION}; "
+                "re-flash the board with this checkout: make flash PORT=..."
+            )
         raise BoardError(
             f"no answer to {name} from the board on {self.port} within {timeout:.1f} s "
-            "(is the firmware running? try: python -m host status --port PORT)"
+            "(is the firmware on it? python -m host ports lists the boards, "
+            "make flash PORT=... installs it)"
         )
 
 

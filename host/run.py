@@ -274,6 +274,7 @@ def _summary(link: Link, tele: _Telemetry | None, confirmed: bool) -> dict[str, 
         "frames_sent": link.sent,
         "frames_received": link.received,
         "frames_bad": link.bad,
+        "frames_bad_by_kind": dict(link.bad_kinds),
         "board_errors": [describe_error(r.frame) for r in list(link.errors)[-5:]],
         "rtt_p50_ms": _percentile(rtts, 50),
         "rtt_p99_ms": _percentile(rtts, 99),
@@ -319,7 +320,7 @@ def _loop(
         last = tele.last
         # the board's health: silence, reboot, faults
         quiet = now - (last.t_s if last else t0)
-        if quiet > max(silence, 0.25 if last else silence):
+        if quiet > silence:
             probe = _probe(session)
             if probe is None:
                 raise BoardError(f"the board went silent: no TELEMETRY for {quiet:.2f} s")
@@ -402,6 +403,10 @@ def _status_line(
     out.flush()
 
 
+def _kinds(kinds: dict[str, int] | None) -> str:
+    return f" ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})" if kinds else ""
+
+
 def print_summary(result: RunResult, out: Any = None) -> None:
     out = out or sys.stderr
     s = result.summary
@@ -417,7 +422,8 @@ def print_summary(result: RunResult, out: Any = None) -> None:
         err = ", ".join(f"{math.degrees(e):+.2f}" for e in s.get("final_error_rad", []))
         print(
             f"frames sent {s['frames_sent']}, received {s['frames_received']}, bad "
-            f"{s['frames_bad']}; stream-to-telemetry p50/p99 {rtt}; faults "
+            f"{s['frames_bad']}{_kinds(s.get('frames_bad_by_kind'))}; "
+            f"stream-to-telemetry p50/p99 {rtt}; faults "
             f"{', '.join(s['faults']) or 'none'}; final error [{err}] deg; "
             f"disarm {'confirmed' if s.get('disarm_confirmed') else 'NOT confirmed'}",
             file=out,

@@ -409,7 +409,8 @@ def decode_payload(data, raw=False):
         seq = None
         if code >= 5:
             seq = data[2] | (data[3] << 8)
-        raise ProtocolError(name, text, None, seq)
+        # BAD_VERSION carries the sender's version as its value: the host reports it
+        raise ProtocolError(name, text, None, seq, value=data[0] if code == 5 else 0.0)
     m = MESSAGES[data[1]]
     _v, _t, seq, t_ms = struct.unpack_from(HEADER_FMT, data, 0)
     flat = struct.unpack_from(m.fmt, data, HEADER_SIZE)

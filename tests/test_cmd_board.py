@@ -25,6 +25,17 @@ def test_status_json_and_disarm(tmp_path, capsys):
         assert "left for the MicroPython REPL" in capsys.readouterr().out
 
 
+def test_repl_on_a_board_at_the_repl_leaves_it_there(tmp_path, capsys):
+    # A frame's leading 0x04 is Ctrl-D at the REPL (a soft reset into main.py): repl must
+    # not bring the firmware back, however often it is run.
+    with start_emulator(tmp_path) as emu:
+        assert main(["repl", "--port", emu.port]) == 0
+        assert "left for the MicroPython REPL" in capsys.readouterr().out
+        for _ in range(2):
+            assert main(["repl", "--port", emu.port]) == 0
+            assert "no firmware answered" in capsys.readouterr().out
+
+
 def test_status_of_a_missing_port_is_one_line(capsys):
     assert main(["status", "--port", "/dev/does-not-exist"]) == 2
     err = capsys.readouterr().err
