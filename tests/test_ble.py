@@ -275,6 +275,19 @@ def test_source_start_fails_clearly_without_data(rig: Any) -> None:
     assert silent.connect_attempts >= 1
 
 
+def test_source_start_names_the_connection_error(rig: Any) -> None:
+    other = FakeMetaWear(mac=MAC2)
+
+    def factory(address: str, on_disconnect: Callable[[Any], None]) -> FakeClient:
+        if address == MAC:
+            raise FileNotFoundError(2, "No such file or directory")  # no BlueZ
+        return other.factory(address, on_disconnect)
+
+    src = open_metawear_source(f"{MAC},{MAC2}", rig, client_factory=factory, ready_timeout_s=0.5)
+    with pytest.raises(UserError, match=r"no quaternion within 0.5 s \(.*No such file"):
+        src.start()
+
+
 def test_imuplus_rig_configures_without_magnetometer(rig: Any) -> None:
     imuplus = dataclasses.replace(rig, imu={**rig.imu, "fusion_mode": "IMUPlus"})
     board = FakeMetaWear()

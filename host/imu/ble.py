@@ -394,10 +394,12 @@ class MetaWearSource:
         deadline = time.monotonic() + self._ready_timeout_s
         for name, feed in (("upper arm", self.upper), ("forearm", self.forearm)):
             if not feed.wait_for_sample(max(0.0, deadline - time.monotonic())):
+                # read before close(), after which the status says only "closed"
+                why = feed.errors[-1] if feed.errors else feed.status
                 self.close()
                 raise UserError(
                     f"MetaWear {name} sensor {feed.mac}: no quaternion within "
-                    f"{self._ready_timeout_s:g} s ({feed.status})"
+                    f"{self._ready_timeout_s:g} s ({why})"
                 )
         self._paired = PairedQuaternionSource(
             self.upper, self.forearm, self.rig, clock=self._clock, description=self.description
