@@ -115,6 +115,24 @@ def test_after_arming_the_repl_command_resets_into_a_repl_without_watchdog(tmp_p
     assert hard == ["power_on", "machine.reset"]  # then no watchdog reset, even after a soft reset
 
 
+def test_plain_mpremote_reaches_the_repl_of_an_armed_board_first_time(tmp_path):
+    # mpremote's own \r\x03 is the escape; the armed firmware resets into the REPL, and the
+    # emulated line, open across the reset, carries mpremote's Ctrl-A to the new boot.
+    with start_emulator(tmp_path) as emu:
+        link, s = ready_session(emu.port)
+        with link:
+            s.arm()
+            s.stream((1.0, 0.1), (True, True), (1.0, 0.1))
+            time.sleep(0.1)
+        res = subprocess.run(
+            [sys.executable, "-m", "mpremote", "connect", emu.port, "exec", "print(6 * 7)"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert res.returncode == 0 and res.stdout.strip() == "42", res.stdout + res.stderr
+
+
 def test_outputs_go_safe_within_timeout_plus_one_tick_after_the_stream_stops(tmp_path):
     trace = tmp_path / "trace.csv"
     with start_emulator(tmp_path, trace=trace) as emu:

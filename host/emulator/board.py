@@ -133,10 +133,6 @@ class StdinQueue:
         self._buf.clear()
         return data
 
-    def clear(self) -> None:
-        self._drain()
-        self._buf.clear()
-
 
 # --- hardware -----------------------------------------------------------------------
 
@@ -874,7 +870,9 @@ class Board:
             if self._fw_ident is not None:
                 _async_raise(self._fw_ident, None)
         self._stop_timers()
-        self.stdin.clear()
+        # The line stays open across a reset: what mpremote sends after the escape (Ctrl-A
+        # for the raw REPL) reaches the new boot. A real board drops off USB instead and
+        # the first mpremote fails; here it works first time.
         self._wdt_timeout_s = None
         self._wdt_deadline = None
         self.hw.power_on()
