@@ -5,8 +5,10 @@ Angles are in the wire's 1e-4 rad units, the output in 0.01 % PWM units
 on the heap, so the tick works in small integers only: each gain is a Q10
 fixed-point multiplier, and each term is limited to +/-LIMIT (26x full
 scale) before it is formed, so no product leaves MicroPython's small-int
-range. Options: derivative on measurement instead of on error, a first-order
-filter on the derivative term, and an output slew-rate limit.
+range. When a limited term meets an opposing one, the sum is formed again
+exactly (``_opposed``), so the output is eq. 7's, clipped. Options:
+derivative on measurement instead of on error, a first-order filter on the
+derivative term (its input is limited), and an output slew-rate limit.
 
     pd = PD()
     pd.configure(kp=12089.0, kd=859.4, loop_hz=100, d_filter_ms=0, rate_limit=0.0, d_on_meas=0)
@@ -26,6 +28,7 @@ U_MAX = const(10000)  # 100 % in 0.01 % units
 _SHIFT = const(10)  # Q10 gains
 _LIMIT = const(262144)  # 2**18: a term beyond ~26x full scale is saturated anyway
 _BIG = const(0x3FFFFFFF)
+_BOUND = const(0x10000000)  # 2**28: two exact terms up to this add within small ints
 
 
 def _q(gain):
@@ -38,6 +41,12 @@ def _lim(k_q):
     return ((_LIMIT << _SHIFT) // k_q) if k_q > 0 else _BIG
 
 
+def _exact(hi, lo, x):
+    # (k_q * x) >> _SHIFT for k_q = hi << _SHIFT | lo, without forming k_q * x:
+    # hi * x is a multiple of 2**_SHIFT away from k_q * x, so the floor is the same.
+    return hi * x + ((lo * x) >> _SHIFT)
+
+
 class PD:
     """One joint's PD loop; all state in small ints, no allocation in ``step``."""
 
@@ -46,6 +55,9 @@ class PD:
         self.kd_q = 0
         self.kp_lim = _BIG
         self.kd_lim = _BIG
+        # k_q split as hi << _SHIFT | lo, and the |x| up to which hi * x stays within _BOUND
+        self.kp_hi = self.kp_lo = self.kd_hi = self.kd_lo = 0
+        self.kp_big = self.kd_big = _BIG
         self.alpha_q = 1 << _SHIFT  # derivative filter coefficient, Q10 (1.0 = no filter)
         self.rate = 0  # max output change per tick (0.01 % units); 0 = off
         self.d_on_meas = 0
@@ -62,6 +74,10 @@ class PD:
         self.kd_q = _q(kd / 100.0 * loop_hz)
         self.kp_lim = _lim(self.kp_q)
         self.kd_lim = _lim(self.kd_q)
+        self.kp_hi, self.kp_lo = self.kp_q >> _SHIFT, self.kp_q & ((1 << _SHIFT) - 1)
+        self.kd_hi, self.kd_lo = self.kd_q >> _SHIFT, self.kd_q & ((1 << _SHIFT) - 1)
+        self.kp_big = (_BOUND // self.kp_hi) if self.kp_hi else _BIG
+        self.kd_big = (_BOUND // self.kd_hi) if self.kd_hi else _BIG
         if d_filter_ms > 0:
             dt = 1000.0 / loop_hz
             self.alpha_q = int(dt / (d_filter_ms + dt) * (1 << _SHIFT) + 0.5)
@@ -80,6 +96,18 @@ class PD:
         self.prev_m = measured
         self.d_f = 0
         self.u = 0
+
+    def _opposed(self, e, de, limited):
+        """p + d formed exactly when a limited term meets an opposing one (rare, no allocation).
+
+        The wire bounds kp to 1e5 %/rad and angles to +/-3.3 rad, so |P| < 2**26 always;
+        only D (kd up to 1e4 %*s/rad at up to 1 kHz) can pass 2**28, and then it wins.
+        """
+        if de > self.kd_big or de < -self.kd_big:
+            return U_MAX if de > 0 else -U_MAX
+        if e > self.kp_big or e < -self.kp_big:
+            return limited  # a gain beyond the wire's range
+        return _exact(self.kp_hi, self.kp_lo, e) + _exact(self.kd_hi, self.kd_lo, de)
 
     def step(self, setpoint, measured):
         """One tick; returns the output in 0.01 % units, clipped to +/-U_MAX."""
@@ -107,8 +135,13 @@ class PD:
         if self.alpha_q < (1 << _SHIFT):
             self.d_f += ((d - self.d_f) * self.alpha_q) >> _SHIFT
             d = self.d_f
-
-        u = p + d
+            if (p == _LIMIT or p == -_LIMIT) and (p ^ d) < 0 and -self.kp_big <= e <= self.kp_big:
+                p = _exact(self.kp_hi, self.kp_lo, e)  # the filtered D is limited; P need not be
+            u = p + d
+        elif (p ^ d) < 0 and (p == _LIMIT or p == -_LIMIT or d == _LIMIT or d == -_LIMIT):
+            u = self._opposed(e, de, p + d)
+        else:
+            u = p + d
         if u > U_MAX:
             u = U_MAX
         elif u < -U_MAX:

@@ -79,7 +79,8 @@ def errors(folder: Path, truth: tuple[np.ndarray, np.ndarray]) -> dict[str, Any]
         out[f"rms_{name}"] = np.sqrt(np.nanmean(e**2, axis=0))
     out["rms_estimation"] = np.sqrt(np.nanmean(np.degrees(est - true) ** 2, axis=0))
     u_e = [float(r["u_e_pct"]) for r in rows[-10:] if r["u_e_pct"]]
-    out["elbow_saturated"] = bool(u_e) and min(abs(u) for u in u_e) >= 99.0
+    # pushing at full duty over the last 0.1 s and still well short of the target
+    out["elbow_saturated"] = bool(u_e) and min(u_e) >= 99.0 and out["final_true"][1] > 5.0
     return out
 
 

@@ -96,8 +96,17 @@ def main():
                 "STREAM", 10 + k, 0, {"meas": meas, "valid": 3, "setpoint": sp}, raw=True
             )
         )
+    # a fast move against a large error: P and D both far beyond full scale, opposed
+    for k in range(6):
+        meas = (12708 + 500 * (k % 2), 4000 + 1000 * (k % 2))
+        frames.append(
+            codec.encode_frame(
+                "STREAM", 70 + k, 0, {"meas": meas, "valid": 3, "setpoint": (15708, 8000)},
+                raw=True,
+            )
+        )  # fmt: skip
     locked_ok = 0
-    for k in range(60):
+    for k in range(len(frames)):
         data = frames[k]
         now = (now + 10) & ((1 << 30) - 1)
         out.n = 0

@@ -80,8 +80,8 @@ def test_firmware_scenario_same_under_micropython_and_cpython_without_allocation
         env={"PYTHONPATH": str(ROOT)},
     ).stdout
     mp_lines, cp_lines = mp.splitlines(), cp.splitlines()
-    assert mp_lines[-1] == "locked ticks 60 micropython True"
-    assert cp_lines[-1] == "locked ticks 60 micropython False"
+    assert mp_lines[-1] == "locked ticks 66 micropython True"
+    assert cp_lines[-1] == "locked ticks 66 micropython False"
     assert mp_lines[:-1] == cp_lines[:-1]
     states = [int(line.split()[2]) for line in mp_lines if line.startswith("t ")]
     assert states[-1] == 3  # STREAMING

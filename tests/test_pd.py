@@ -10,7 +10,7 @@ from device.pd import PD, U_MAX
 DEG = 180.0 / math.pi
 
 
-TERM_LIMIT = 262144 / 100.0  # device.pd limits each term to 2**18 * 0.01 % before the sum
+TERM_LIMIT = 262144 / 100.0  # device.pd limits the derivative filter's input to 2**18 * 0.01 %
 
 
 def _lim(x):
@@ -21,8 +21,7 @@ def reference(kp, kd, hz, sps, ms, d_on_meas=False, tf_s=0.0, rate_pct_s=0.0):
     """u = Kp*e + Kd*de/dt in %, kp in %/rad, kd in %*s/rad, clipped to +/-100 %.
 
     Floating point throughout; the only fixed-point trait it shares is the
-    documented term limit (~26x full scale), which matters only when a huge
-    P and a huge opposing D meet.
+    documented limit (~26x full scale) on the derivative filter's input.
     """
     dt = 1.0 / hz
     out = []
@@ -36,9 +35,11 @@ def reference(kp, kd, hz, sps, ms, d_on_meas=False, tf_s=0.0, rate_pct_s=0.0):
         e = sp - m
         de = (prev_m - m) if d_on_meas else (e - prev_e)
         prev_e, prev_m = e, m
-        d = _lim(kd * de / dt)
-        d_f += alpha * (d - d_f)
-        u = max(-100.0, min(100.0, _lim(kp * e) + d_f))
+        d = kd * de / dt
+        if tf_s > 0:
+            d_f += alpha * (_lim(d) - d_f)
+            d = d_f
+        u = max(-100.0, min(100.0, kp * e + d))
         if rate_pct_s > 0:
             step = rate_pct_s * dt
             u = max(u_prev - step, min(u_prev + step, u))
@@ -71,6 +72,39 @@ def test_matches_float_reference_on_quantised_inputs(kp_deg, kd_deg, hz, sps, ms
     for r, g in zip(ref, got, strict=True):
         # 0.01 % output resolution plus the Q10 rounding of the gains
         assert abs(r - g) <= 0.02 + 1e-3 * abs(r) + 1e-3 * 100, (r, g)
+
+
+wide = st.lists(st.floats(-3.2, 3.2), min_size=2, max_size=30)
+
+
+@given(
+    # gains from 1 %/deg (coarser ones lose relative precision to the Q10 rounding) to the
+    # wire's maximum
+    st.one_of(st.just(0.0), st.floats(100, 1e5)), st.one_of(st.just(0.0), st.floats(10, 1e4)),
+    st.sampled_from([10, 100, 1000]), wide, wide,
+    st.booleans(), st.sampled_from([0.0, 0.03]),
+)  # fmt: skip
+@settings(max_examples=400, deadline=None)
+def test_huge_opposing_terms_sum_as_eq_7_says(kp, kd, hz, sps, ms, d_on_meas, tf_s):
+    # Both terms far beyond full scale and of opposite signs: the output is still the
+    # clipped sum of eq. 7, not a cancellation of two limited terms.
+    n = min(len(sps), len(ms))
+    sps = [round(x * 1e4) / 1e4 for x in sps[:n]]
+    ms = [round(x * 1e4) / 1e4 for x in ms[:n]]
+    ref = reference(kp, kd, hz, sps, ms, d_on_meas, tf_s)
+    got = run_fixed(kp, kd, hz, sps, ms, d_on_meas, tf_s)
+    for r, g in zip(ref, got, strict=True):
+        assert abs(r - g) <= 0.02 + 1e-3 * abs(r) + 1e-3 * 100, (r, g)
+
+
+def test_paper_gains_fast_return_is_not_cancelled_to_zero():
+    # As in the demo's returns to the start pose: the elbow 15 deg above its setpoint and
+    # falling at 286 deg/s. P = -3196 %, D = +5074 %: the sum is +100 %, not the 0 % that
+    # two opposing terms, each limited to 26x full scale, would cancel to.
+    kp, kd = 213 * DEG, 27 * DEG
+    sps, ms = [0.1078, 0.0906], [0.4025, 0.3525]
+    got = run_fixed(kp, kd, 100, sps, ms)
+    assert got[1] == 100.0 == reference(kp, kd, 100, sps, ms)[1]
 
 
 def test_paper_gains_small_error():
