@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -107,6 +108,14 @@ def _run_all(
     return folders
 
 
+def _full_duty_deg(rig_path: str | None) -> float:
+    """The elbow angle (deg) where its plant model settles at 100 % duty."""
+    plant = load_rig(rig_path).plant["elbow"]
+    full = 100.0 if plant.input_unit == "pct" else 1.0
+    y = plant.num[-1] / plant.den[-1] * full
+    return math.degrees(plant.rest_rad) + (y if plant.output_unit == "deg" else math.degrees(y))
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     names = [n.strip() for n in args.targets.split(",") if n.strip()]
     if not names:
@@ -169,8 +178,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print()
     if saturated:
         print(
-            f"At {', '.join(saturated)} the elbow ended with its command at 100 % and still short"
-            " of the target: the actuator cannot bend further, as the paper observed at pi/2."
+            f"At {', '.join(saturated)} the elbow ended pushing at 100 % and still short of its "
+            f"target: at full duty the rig's elbow model settles at {_full_duty_deg(args.rig):.1f}"
+            " deg (the paper saw its pi/2 targets fall short)."
         )
     print(f"logs: {log_root} (one folder per target: telemetry.csv, run.json; emulator-trace.csv)")
     return 0 if ok else 1
