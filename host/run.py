@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -165,7 +166,7 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
             "board": info.as_dict(),
             "software_version": __version__,
             "git_commit": git_commit(REPO),
-            "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "start_time": datetime.now(UTC).isoformat(),
             "stream_hz": rig.control.stream_hz,
             "settle_s": opts.settle_s,
             "hold_s": opts.hold_s,

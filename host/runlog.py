@@ -88,6 +88,8 @@ class RunLog:
     @classmethod
     def create(cls, root: Path, label: str, meta: dict[str, Any]) -> RunLog:
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+        if root.exists() and not root.is_dir():
+            raise UserError(f"the log folder {root} is a file, not a folder")
         try:
             root.mkdir(parents=True, exist_ok=True)
             for i in range(100):

@@ -284,8 +284,10 @@ def check_fields(m, values, raw=True, seq=None):
                 phi = _from_wire(f, hi) if (raw and hi is not None) else hi
                 raise ProtocolError(
                     "OUT_OF_RANGE",
-                    "%s %s%s = %s: out of range, allowed %s to %s %s"
-                    % (m.name, f[0], _idx(f, e), _fmt(pv), _fmt(plo), _fmt(phi), f[3]),
+                    (
+                        "%s %s%s = %s: out of range, allowed %s to %s %s"
+                        % (m.name, f[0], _idx(f, e), _fmt(pv), _fmt(plo), _fmt(phi), f[3])
+                    ).rstrip(),
                     m.name,
                     seq,
                     fi,

@@ -151,7 +151,9 @@ def _finite(x):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m protocol", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m protocol", description=__doc__.split("\n")[0].replace("``", "")
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     d = sub.add_parser("dump", help="decode a captured byte stream")
     d.add_argument("file", nargs="?", default="-", help="capture file, or - for stdin (default)")

@@ -63,6 +63,8 @@ def parse_address(address: str) -> tuple[str, int]:
     host, sep, port_text = address.rpartition(":")
     if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
         raise UserError(f"--imu sim:{address}: expected sim:HOST:PORT, e.g. sim:127.0.0.1:40123")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]  # an IPv6 literal: sim:[::1]:40123
     return host, int(port_text)
 
 
