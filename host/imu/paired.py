@@ -129,6 +129,11 @@ class PairedQuaternionSource:
                 problems.append(f"no data from the {name} IMU")
             elif not self._fresh(sample, now):
                 problems.append(f"the {name} IMU stopped ({now - sample.t_s:.2f} s ago)")
+        if self._cal and len(self._cal) < self.calibration_pairs:
+            # a recording shorter than the calibration, or sensors that stopped during it
+            problems.append(
+                f"only {len(self._cal)} of the {self.calibration_pairs} pairs calibration needs"
+            )
         if not problems:
             problems.append(f"only {len(self._cal)} of {self.calibration_pairs} fresh pairs")
         raise UserError(
