@@ -6,9 +6,11 @@ on the heap, so the tick works in small integers only: each gain is a Q10
 fixed-point multiplier, and each term is limited to +/-LIMIT (26x full
 scale) before it is formed, so no product leaves MicroPython's small-int
 range. When a limited term meets an opposing one, the sum is formed again
-exactly (``_opposed``), so the output is eq. 7's, clipped. Options:
-derivative on measurement instead of on error, a first-order filter on the
-derivative term (its input is limited), and an output slew-rate limit.
+exactly (``_opposed``), and the derivative filter works on exact terms
+(``_filtered``), so the output is eq. 7's, clipped. Options: derivative on
+measurement instead of on error, a first-order filter on the derivative
+term (fed D limited to 2**28, 26,800x full scale), and an output slew-rate
+limit.
 
     pd = PD()
     pd.configure(kp=12089.0, kd=859.4, loop_hz=100, d_filter_ms=0, rate_limit=0.0, d_on_meas=0)
@@ -29,6 +31,7 @@ _SHIFT = const(10)  # Q10 gains
 _LIMIT = const(262144)  # 2**18: a term beyond ~26x full scale is saturated anyway
 _BIG = const(0x3FFFFFFF)
 _BOUND = const(0x10000000)  # 2**28: two exact terms up to this add within small ints
+_MASK = const(0x3FF)  # the Q10 fraction bits
 
 
 def _q(gain):
@@ -74,8 +77,8 @@ class PD:
         self.kd_q = _q(kd / 100.0 * loop_hz)
         self.kp_lim = _lim(self.kp_q)
         self.kd_lim = _lim(self.kd_q)
-        self.kp_hi, self.kp_lo = self.kp_q >> _SHIFT, self.kp_q & ((1 << _SHIFT) - 1)
-        self.kd_hi, self.kd_lo = self.kd_q >> _SHIFT, self.kd_q & ((1 << _SHIFT) - 1)
+        self.kp_hi, self.kp_lo = self.kp_q >> _SHIFT, self.kp_q & _MASK
+        self.kd_hi, self.kd_lo = self.kd_q >> _SHIFT, self.kd_q & _MASK
         self.kp_big = (_BOUND // self.kp_hi) if self.kp_hi else _BIG
         self.kd_big = (_BOUND // self.kd_hi) if self.kd_hi else _BIG
         if d_filter_ms > 0:
@@ -109,6 +112,27 @@ class PD:
             return limited  # a gain beyond the wire's range
         return _exact(self.kp_hi, self.kp_lo, e) + _exact(self.kd_hi, self.kd_lo, de)
 
+    def _filtered(self, e, de):
+        """p + the filtered d, both at their exact scale (the filter must not see a limit).
+
+        |d| <= 2**28 (beyond it, saturated there: it outweighs any P), so the filter's
+        difference stays within 2**29 and is multiplied in two parts, floor for floor.
+        """
+        if de > self.kd_big:
+            d = _BOUND
+        elif de < -self.kd_big:
+            d = -_BOUND
+        else:
+            d = _exact(self.kd_hi, self.kd_lo, de)
+        diff = d - self.d_f
+        a = self.alpha_q
+        self.d_f += (diff >> _SHIFT) * a + (((diff & _MASK) * a) >> _SHIFT)
+        if e > self.kp_big:
+            return _BOUND  # a gain beyond the wire's range
+        if e < -self.kp_big:
+            return -_BOUND
+        return _exact(self.kp_hi, self.kp_lo, e) + self.d_f
+
     def step(self, setpoint, measured):
         """One tick; returns the output in 0.01 % units, clipped to +/-U_MAX."""
         e = setpoint - measured
@@ -119,29 +143,25 @@ class PD:
         self.prev_e = e
         self.prev_m = measured
 
-        if e > self.kp_lim:
-            p = _LIMIT
-        elif e < -self.kp_lim:
-            p = -_LIMIT
-        else:
-            p = (self.kp_q * e) >> _SHIFT
-
-        if de > self.kd_lim:
-            d = _LIMIT
-        elif de < -self.kd_lim:
-            d = -_LIMIT
-        else:
-            d = (self.kd_q * de) >> _SHIFT
         if self.alpha_q < (1 << _SHIFT):
-            self.d_f += ((d - self.d_f) * self.alpha_q) >> _SHIFT
-            d = self.d_f
-            if (p == _LIMIT or p == -_LIMIT) and (p ^ d) < 0 and -self.kp_big <= e <= self.kp_big:
-                p = _exact(self.kp_hi, self.kp_lo, e)  # the filtered D is limited; P need not be
-            u = p + d
-        elif (p ^ d) < 0 and (p == _LIMIT or p == -_LIMIT or d == _LIMIT or d == -_LIMIT):
-            u = self._opposed(e, de, p + d)
+            u = self._filtered(e, de)
         else:
-            u = p + d
+            if e > self.kp_lim:
+                p = _LIMIT
+            elif e < -self.kp_lim:
+                p = -_LIMIT
+            else:
+                p = (self.kp_q * e) >> _SHIFT
+            if de > self.kd_lim:
+                d = _LIMIT
+            elif de < -self.kd_lim:
+                d = -_LIMIT
+            else:
+                d = (self.kd_q * de) >> _SHIFT
+            if (p ^ d) < 0 and (p == _LIMIT or p == -_LIMIT or d == _LIMIT or d == -_LIMIT):
+                u = self._opposed(e, de, p + d)
+            else:
+                u = p + d
         if u > U_MAX:
             u = U_MAX
         elif u < -U_MAX:

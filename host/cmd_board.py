@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from host.argtypes import seconds
-from host.errors import BoardError, UserError
+from host.errors import BoardError, LinkLost, UserError
 from host.link import Link
 from host.rig import load_rig
 from host.run import RunOptions, print_summary, run
@@ -192,7 +192,10 @@ def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
             # Not our firmware, or at the REPL already, where the frame's leading 0x04 is
             # Ctrl-D: a soft reset that starts main.py. The escape takes a freshly started
             # firmware back to the REPL and is a harmless Ctrl-C at the REPL itself.
-            link.write_raw(ESCAPE)
+            try:
+                link.write_raw(ESCAPE)
+            except LinkLost:
+                return "firmware"  # an armed board whose ACK was lost: it is resetting
             time.sleep(0.2)
             return "repl"
     return "firmware"

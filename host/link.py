@@ -175,6 +175,7 @@ class Link:
                     self.bad += 1
                     self.bad_kinds[item.code] = self.bad_kinds.get(item.code, 0) + 1
                     continue
+                self.peer_version = None  # a frame of our version: whatever came before was noise
                 try:
                     codec.validate(item)  # the host rejects out-of-range board->host fields
                 except codec.ProtocolError as exc:

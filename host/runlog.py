@@ -121,8 +121,8 @@ class RunLog:
         os.fsync(self._fh.fileno())
         self._good = (os.fstat(self._fh.fileno()).st_size, self.rows)
 
-    def _fail(self, exc: OSError) -> None:
-        """A write failed (disk full, disk gone): cut the CSV back to its last whole row."""
+    def _cut_back(self) -> None:
+        """After a failed write: close the CSV and cut it back to its last whole row."""
         self._closed = True
         try:
             self._fh.close()
@@ -133,6 +133,9 @@ class RunLog:
         except OSError:
             pass
         self.rows = self._good[1]
+
+    def _fail(self, exc: OSError) -> None:
+        self._cut_back()
         raise UserError(
             f"cannot write the log {self.csv_path}: {exc.strerror or exc}; "
             f"it keeps the first {self.rows} rows"
@@ -152,9 +155,16 @@ class RunLog:
             return
         self._finished = True
         if not self._closed:
-            self._closed = True
-            self.sync()
-            self._fh.close()
+            try:
+                self.sync()
+                self._fh.close()
+                self._closed = True
+            except OSError as exc:
+                self._cut_back()
+                exit_reason += (
+                    f"; the log's last rows could not be written ({exc.strerror or exc}), "
+                    f"it keeps the first {self.rows}"
+                )
         self._write_json(
             dict(
                 self.meta,

@@ -8,20 +8,15 @@ from hypothesis import strategies as st
 from device.pd import PD, U_MAX
 
 DEG = 180.0 / math.pi
-
-
-TERM_LIMIT = 262144 / 100.0  # device.pd limits the derivative filter's input to 2**18 * 0.01 %
-
-
-def _lim(x):
-    return max(-TERM_LIMIT, min(TERM_LIMIT, x))
+# device.pd feeds its derivative filter D limited to 2**28 * 0.01 % (26,800x full scale)
+FILTER_INPUT_LIMIT = 2**28 / 100.0
 
 
 def reference(kp, kd, hz, sps, ms, d_on_meas=False, tf_s=0.0, rate_pct_s=0.0):
     """u = Kp*e + Kd*de/dt in %, kp in %/rad, kd in %*s/rad, clipped to +/-100 %.
 
-    Floating point throughout; the only fixed-point trait it shares is the
-    documented limit (~26x full scale) on the derivative filter's input.
+    Floating point throughout; the only fixed-point trait it shares is the limit on
+    the derivative filter's input, far beyond any D a real joint produces.
     """
     dt = 1.0 / hz
     out = []
@@ -37,7 +32,7 @@ def reference(kp, kd, hz, sps, ms, d_on_meas=False, tf_s=0.0, rate_pct_s=0.0):
         prev_e, prev_m = e, m
         d = kd * de / dt
         if tf_s > 0:
-            d_f += alpha * (_lim(d) - d_f)
+            d_f += alpha * (max(-FILTER_INPUT_LIMIT, min(FILTER_INPUT_LIMIT, d)) - d_f)
             d = d_f
         u = max(-100.0, min(100.0, kp * e + d))
         if rate_pct_s > 0:
@@ -105,6 +100,18 @@ def test_paper_gains_fast_return_is_not_cancelled_to_zero():
     sps, ms = [0.1078, 0.0906], [0.4025, 0.3525]
     got = run_fixed(kp, kd, 100, sps, ms)
     assert got[1] == 100.0 == reference(kp, kd, 100, sps, ms)[1]
+
+
+def test_filtered_fast_return_is_not_overruled_by_a_limited_derivative():
+    # The same return with a 30 ms derivative filter: the filter sees the exact D, which
+    # outweighs P after a few ticks (a filter fed limited terms would stay at -100 %).
+    kp, kd = 213 * DEG, 27 * DEG
+    ms = [math.radians(35.0 - 2.86 * k) for k in range(8)]
+    sps = [0.0] * 8
+    got = run_fixed(kp, kd, 100, sps, ms, tf_s=0.03)
+    ref = reference(kp, kd, 100, sps, ms, tf_s=0.03)
+    assert all(abs(g - r) <= 0.2 for g, r in zip(got, ref, strict=True)), (got, ref)
+    assert got[-1] == 100.0
 
 
 def test_paper_gains_small_error():

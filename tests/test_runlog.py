@@ -58,3 +58,30 @@ def test_a_finished_log_keeps_its_exit_reason(tmp_path):
     assert side["exit_reason"] == "completed" and side["rows"] == 1
     with pytest.raises(UserError, match="closed"):
         log.row(_row(1))
+
+
+def test_a_failed_final_flush_still_leaves_whole_rows_and_a_sidecar(tmp_path):
+    log = RunLog.create(tmp_path, "P2", {})
+    for i in range(3):
+        log.row(_row(i))
+    log.sync()
+    real = log._fh
+
+    class _FullDisk:  # the last second's rows reach the buffer, the final flush fails
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+        def flush(self):
+            real.write("9.99,99,")
+            real.flush()
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    log.row(_row(3))
+    log._fh = _FullDisk()
+    log.finish("completed", {})
+    with open(log.csv_path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert [int(r[2]) for r in rows[1:]] == [0, 1, 2]
+    side = json.loads(log.json_path.read_text())
+    assert side["exit_reason"].startswith("completed; the log's last rows could not be written")
+    assert side["rows"] == 3
