@@ -184,7 +184,7 @@ ESCAPE = b"\r\x03"  # what mpremote sends first; the firmware's escape at a fram
 
 
 def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
-    """Ask running firmware for the REPL; return what happened ('firmware', 'repl')."""
+    """Ask running firmware for the REPL; return what answered: 'firmware', 'repl' or 'none'."""
     with Link(port, baud) as link:
         seq = link.send("REPL", {"magic": table.REPL_MAGIC})
         rec = link.wait_for(lambda f: f.msg == "ACK" and f.fields["ack_seq"] == seq, 1.0)
@@ -192,12 +192,17 @@ def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
             # Not our firmware, or at the REPL already, where the frame's leading 0x04 is
             # Ctrl-D: a soft reset that starts main.py. The escape takes a freshly started
             # firmware back to the REPL and is a harmless Ctrl-C at the REPL itself.
+            link.tail.clear()
             try:
                 link.write_raw(ESCAPE)
             except LinkLost:
                 return "firmware"  # an armed board whose ACK was lost: it is resetting
-            time.sleep(0.2)
-            return "repl"
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                if b">>> " in link.tail:  # the REPL's prompt after Ctrl-C
+                    return "repl"
+                time.sleep(0.02)
+            return "none"
     return "firmware"
 
 
@@ -205,8 +210,13 @@ def cmd_repl(args: argparse.Namespace) -> int:
     how = escape_to_repl(args.port, args.baud)
     if how == "firmware":
         print(f"the firmware on {args.port} left for the MicroPython REPL")
+    elif how == "repl":
+        print(f"{args.port} is at the MicroPython REPL")
     else:
-        print(f"no firmware answered on {args.port}; it is probably at the REPL already")
+        raise BoardError(
+            f"neither the firmware nor a MicroPython REPL answered on {args.port} "
+            "(is it the board? python -m host ports lists them)"
+        )
     return 0
 
 

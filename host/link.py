@@ -79,6 +79,7 @@ class Link:
         self.bad_kinds: dict[str, int] = {}
         self.errors: collections.deque[Received] = collections.deque(maxlen=64)
         self.lost: BaseException | None = None
+        self.tail = bytearray()  # the last bytes received, as they came (a REPL prompt...)
         self._stop = threading.Event()
         try:
             self._capture = open(capture, "ab") if capture else None
@@ -160,6 +161,8 @@ class Link:
             if not data:
                 continue
             now = time.monotonic()
+            self.tail += data
+            del self.tail[:-256]
             if self._capture:
                 try:
                     self._capture.write(data)

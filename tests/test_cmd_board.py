@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 from host.cli import main
 from host.emulator import start_emulator
@@ -33,7 +34,18 @@ def test_repl_on_a_board_at_the_repl_leaves_it_there(tmp_path, capsys):
         assert "left for the MicroPython REPL" in capsys.readouterr().out
         for _ in range(2):
             assert main(["repl", "--port", emu.port]) == 0
-            assert "no firmware answered" in capsys.readouterr().out
+            assert "is at the MicroPython REPL" in capsys.readouterr().out
+
+
+def test_repl_on_a_port_where_nothing_answers_is_an_error(capsys):
+    master, slave = os.openpty()  # a serial line with nothing at the other end
+    try:
+        assert main(["repl", "--port", os.ttyname(slave)]) == 3
+    finally:
+        os.close(master)
+        os.close(slave)
+    err = capsys.readouterr().err
+    assert "neither the firmware nor a MicroPython REPL answered" in err and err.count("\n") == 1
 
 
 def test_status_of_a_missing_port_is_one_line(capsys):
