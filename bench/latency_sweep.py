@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from device.channels import ChannelMap  # noqa: E402
 from device.pd import PD  # noqa: E402
-from host.configure import config_fields, wire_config  # noqa: E402
+from host.board.configure import config_fields, wire_config  # noqa: E402
 from host.rig import Rig, load_rig  # noqa: E402
 from host.sim.plant import PlantSim  # noqa: E402
 

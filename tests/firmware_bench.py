@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from device.firmware import Firmware
-from host.configure import config_fields
+from host.board.configure import config_fields
 from host.rig import load_rig
 from protocol import codec
 

@@ -11,6 +11,9 @@ import pytest
 import scipy.optimize
 from scipy.spatial.transform import Rotation
 
+from host.geometry.kinematics import link_frames
+from host.geometry.targets import get_target
+from host.geometry.trajectory import plan
 from host.imu.angles import (
     JointAngleEstimator,
     as_quat,
@@ -21,11 +24,8 @@ from host.imu.angles import (
     twist_angle,
 )
 from host.imu.metawear import parse_quaternion
-from host.kinematics import link_frames
 from host.rig import Rig, parse_rig
 from host.sim.imu import SAMPLE_PERIOD_S, SimulatedImus
-from host.targets import get_target
-from host.trajectory import plan
 from tests.rigs import start_calibrated_rig
 
 RNG_SEED = 20240611

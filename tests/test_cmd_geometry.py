@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from host.cli import main
+from host.geometry.targets import TARGETS
 from host.rig import DEFAULT_RIG
-from host.targets import TARGETS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

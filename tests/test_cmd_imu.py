@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from host.cli import main
-from host.cmd_imu import ANGLE_COLUMNS, write_angles_csv
+from host.cli.imu import ANGLE_COLUMNS, write_angles_csv
 
 DATA = Path(__file__).parent / "data" / "metabase"
 REPO = Path(__file__).resolve().parent.parent

@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 from cobs import cobs as ref_cobs
 
+from host.board.link import Link
+from host.board.session import Session
 from host.emulator import start_emulator
-from host.link import Link
 from host.rig import load_rig
-from host.session import Session
 from protocol import codec
 
 PUMPS = (2, 3, 4, 5)

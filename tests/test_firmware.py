@@ -48,7 +48,7 @@ def test_config_read_back_equals_what_was_sent():
     b = Bench()
     b.hello()
     reply = _one(b.configure(), "CONFIG_REPLY")
-    from host.configure import check_readback, config_fields
+    from host.board.configure import check_readback, config_fields
     from host.rig import load_rig
 
     check_readback(
@@ -89,7 +89,7 @@ def test_bad_config_is_refused_naming_the_field_and_the_last_good_stays(over, co
 
 
 def _bad_config(b, over):
-    from host.configure import config_fields
+    from host.board.configure import config_fields
     from host.rig import load_rig
 
     fields = config_fields(load_rig())

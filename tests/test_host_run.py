@@ -9,9 +9,9 @@ import threading
 import time
 from pathlib import Path
 
-from host.cmd_board import flash_files
+from host.cli.board import flash_files
 from host.emulator import start_emulator
-from host.run import RunOptions, run
+from host.experiment.run import RunOptions, run
 from protocol import codec
 
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from host.kinematics import (
+from host.geometry.kinematics import (
     dh_table,
     find_singularities,
     forward,

@@ -11,6 +11,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from host.errors import UserError
+from host.experiment.sources import open_source
+from host.geometry.kinematics import link_frames
 from host.imu.replay import (
     RecordingError,
     ReplaySource,
@@ -18,8 +20,6 @@ from host.imu.replay import (
     load_metabase,
     split_replay_paths,
 )
-from host.imu.sources import open_source
-from host.kinematics import link_frames
 from tests.rigs import start_calibrated_rig
 
 DATA = Path(__file__).parent / "data" / "metabase"
@@ -249,7 +249,7 @@ def test_real_time_replay_agrees_with_offline(tmp_path: Path) -> None:
 
 def test_open_source_dispatches_on_the_kind() -> None:
     from host.imu.ble import MetaWearSource
-    from host.imu.sim_source import SimImuSource
+    from host.sim.client import SimImuSource
 
     rig = start_calibrated_rig()
     assert isinstance(open_source("sim:127.0.0.1:40123", rig), SimImuSource)

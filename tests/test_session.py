@@ -6,11 +6,11 @@ import math
 
 import pytest
 
+from host.board.link import Link
+from host.board.session import Session
 from host.cli import main
 from host.errors import UserError
-from host.link import Link
 from host.rig import load_rig
-from host.session import Session
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 3.2, -3.5])

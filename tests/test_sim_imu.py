@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from host.geometry.kinematics import link_frames
 from host.imu.metawear import encode_quaternion, parse_quaternion
-from host.kinematics import link_frames
 from host.rig import Rig, load_rig, parse_rig
 from host.sim.imu import FOREARM, SAMPLE_PERIOD_S, UPPER_ARM, SimulatedImus
 from host.sim.imu_server import ImuServer, RecordDecoder, encode_record, slots

@@ -12,22 +12,22 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from host.errors import UserError
+from host.geometry.kinematics import link_frames
+from host.geometry.targets import get_target
+from host.geometry.trajectory import plan
 from host.imu.metawear import encode_quaternion
 from host.imu.paired import PairedQuaternionSource
-from host.imu.sim_source import (
+from host.imu.source import QuaternionSample
+from host.rig import Rig, parse_rig
+from host.sim.client import (
     LockstepImus,
     NotificationFeed,
     SimImuSource,
     open_sim_source,
     parse_address,
 )
-from host.imu.source import QuaternionSample
-from host.kinematics import link_frames
-from host.rig import Rig, parse_rig
 from host.sim.imu import SAMPLE_PERIOD_S
 from host.sim.imu_server import ImuServer
-from host.targets import get_target
-from host.trajectory import plan
 from tests.rigs import start_calibrated_rig
 
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from host.errors import UserError
-from host.kinematics import forward
+from host.geometry.kinematics import forward
+from host.geometry.targets import P0_NOTE, TARGETS, check_all, check_target, get_target
 from host.rig import load_rig
-from host.targets import P0_NOTE, TARGETS, check_all, check_target, get_target
 
 RIG = load_rig()
 LINKS = (RIG.geometry.upper_arm_m, RIG.geometry.forearm_m)

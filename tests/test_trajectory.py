@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 from host.errors import UserError
-from host.kinematics import forward
-from host.rig import Rig, load_rig
-from host.targets import TARGETS, get_target
-from host.trajectory import (
+from host.geometry.kinematics import forward
+from host.geometry.targets import TARGETS, get_target
+from host.geometry.trajectory import (
     INFANT_PEAK_WRIST_SPEED_M_S,
     QuinticTrajectory,
     plan,
     quintic_coefficients,
 )
+from host.rig import Rig, load_rig
 
 RIG = load_rig()
 D_SE, D_EW = RIG.geometry.upper_arm_m, RIG.geometry.forearm_m

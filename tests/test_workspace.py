@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from host.kinematics import forward, position_jacobian
+from host.geometry.kinematics import forward, position_jacobian
+from host.geometry.targets import TARGETS
+from host.geometry.workspace import Workspace
 from host.rig import load_rig
-from host.targets import TARGETS
-from host.workspace import Workspace
 
 RIG = load_rig()
 D_SE, D_EW = RIG.geometry.upper_arm_m, RIG.geometry.forearm_m

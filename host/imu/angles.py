@@ -47,7 +47,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from host.kinematics import link_frames
+from host.geometry.kinematics import link_frames
 from host.rig import Rig
 
 Quat = tuple[float, float, float, float]

@@ -14,7 +14,7 @@ Each sensor reports its orientation (sensor frame -> its earth frame) as::
     q = D(t) * W * R_segment(theta) * M * N
 
 - ``R_segment``: the upper-arm or forearm frame in the shoulder frame, from
-  the DH table (:func:`host.kinematics.link_frames`).
+  the DH table (:func:`host.geometry.kinematics.link_frames`).
 - ``M``: mounting rotation of the sensor on its segment, a fixed rotation of
   ``upper_arm_mounting_error_deg`` / ``forearm_mounting_error_deg`` about a
   seeded random axis (a sensor is never perfectly aligned).
@@ -41,9 +41,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from host.geometry.kinematics import link_frames
 from host.imu.angles import Quat, qmul
 from host.imu.metawear import encode_quaternion
-from host.kinematics import link_frames
 from host.rig import Rig
 
 # The MetaMotionRL's sensor-fusion output rate is fixed by the firmware: 100 Hz.

@@ -6,7 +6,7 @@ notification)::
 
     1 byte sensor index (0 = upper arm, 1 = forearm) | 1 byte length n | n bytes notification
 
-The host side is :mod:`host.imu.sim_source` (``--imu sim:<address>``).
+The host side is :mod:`host.sim.client` (``--imu sim:<address>``).
 
     server = ImuServer(lambda: plant.theta_rad, rig).start()
     print("IMU", server.address)          # IMU 127.0.0.1:40123

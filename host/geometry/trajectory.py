@@ -26,9 +26,9 @@ import scipy.integrate
 import scipy.optimize
 
 from host.errors import UserError
-from host.kinematics import forward, position_jacobian
-from host.targets import Target, get_target
-from host.workspace import DEFAULT_TOL_M, Workspace
+from host.geometry.kinematics import forward, position_jacobian
+from host.geometry.targets import Target, get_target
+from host.geometry.workspace import DEFAULT_TOL_M, Workspace
 
 # Infant reaching kinematics quoted in paper Sec. III-A (refs. [clifton1994],
 # [goncalves2013], [bhat2006]): about 1 s, average 283 mm/s, peak 565.4 mm/s.

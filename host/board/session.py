@@ -16,9 +16,9 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from host.configure import check_readback, config_fields
+from host.board.configure import check_readback, config_fields
+from host.board.link import Link
 from host.errors import BoardError
-from host.link import Link
 from host.rig import Rig
 from protocol import codec, table
 

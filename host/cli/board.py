@@ -16,15 +16,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from host.argtypes import seconds
+from host.board.link import Link
+from host.board.session import Session
+from host.cli.argtypes import seconds
 from host.errors import BoardError, LinkLost, UserError
-from host.link import Link
+from host.experiment.run import RunOptions, print_summary, run
 from host.rig import load_rig
-from host.run import RunOptions, print_summary, run
-from host.session import Session
 from protocol import codec, table
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 # USB vendor ids of boards that usually run MicroPython.
 _MICROPYTHON_VIDS = {

@@ -18,19 +18,19 @@ from typing import Any
 
 import numpy as np
 
-from host.argtypes import integer, positive, rate_hz
+from host.cli.argtypes import integer, positive, rate_hz
 from host.errors import UserError
-from host.kinematics import find_singularities, forward, manipulability
-from host.rig import Rig, load_rig
-from host.targets import P0_NOTE, TABLE_LINKS_M, TARGETS, check_all
-from host.trajectory import (
+from host.geometry.kinematics import find_singularities, forward, manipulability
+from host.geometry.targets import P0_NOTE, TABLE_LINKS_M, TARGETS, check_all
+from host.geometry.trajectory import (
     INFANT_AVERAGE_WRIST_SPEED_M_S,
     INFANT_PEAK_WRIST_SPEED_M_S,
     INFANT_REACH_DURATION_S,
     Plan,
     plan,
 )
-from host.workspace import DEFAULT_TOL_M, Workspace
+from host.geometry.workspace import DEFAULT_TOL_M, Workspace
+from host.rig import Rig, load_rig
 
 
 def _ranges(rig: Rig) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -153,7 +153,7 @@ def cmd_workspace(args: argparse.Namespace) -> int:
             line += f"; printed point {_xyz(t.xyz_paper_m)} m is not reachable: {m_paper.reason}"
         print(line)
     if args.plot:
-        from host.plots import save_workspace
+        from host.geometry.plots import save_workspace
 
         print(f"wrote {save_workspace(ws, check_all(*_links(rig)), args.plot)}")
     return 0
@@ -180,7 +180,7 @@ def cmd_singularities(args: argparse.Namespace) -> int:
         f"min sqrt(det(J^T J)) = {float(mu.min()) * 1e6:.1f} mm^2"
     )
     if args.plot:
-        from host.plots import save_singularities
+        from host.geometry.plots import save_singularities
 
         print(f"wrote {save_singularities(upper, fore, sr, er, found, args.plot)}")
     return 0
@@ -275,7 +275,7 @@ def cmd_trajectory(args: argparse.Namespace) -> int:
         _write_csv(p, args.csv, rate)
         print(f"wrote {args.csv} ({rate:g} Hz)")
     if args.plot:
-        from host.plots import save_trajectory
+        from host.geometry.plots import save_trajectory
 
         print(f"wrote {save_trajectory(p, args.plot)}")
     return 0

@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from host.argtypes import rate_hz
+from host.cli.argtypes import rate_hz
 from host.errors import UserError
+from host.experiment.sources import split_spec
 from host.imu.replay import angles_from_recordings, load_metabase, split_replay_paths
-from host.imu.sources import split_spec
 from host.rig import load_rig
 
 ANGLE_COLUMNS = ("time_s", "theta_s_rad", "theta_e_rad", "valid_s", "valid_e")

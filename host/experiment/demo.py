@@ -21,25 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from host.argtypes import seconds
 from host.emulator import start_emulator
 from host.errors import UserError
-from host.imu.sources import open_source
+from host.experiment.run import RunOptions, run
+from host.experiment.sources import open_source
+from host.geometry.targets import get_target
 from host.rig import load_rig
-from host.run import RunOptions, run
-from host.targets import get_target
-
-
-def register(sub: Any) -> None:
-    p = sub.add_parser("demo", help="track the paper's targets P1..P8 on the emulated board")
-    p.add_argument("--targets", default="P1,P2,P3,P4,P5,P6,P7,P8", help="comma-separated names")
-    p.add_argument("--log", default="runs", help="folder for the demo's logs (default: runs)")
-    p.add_argument("--rig", help="rig TOML file (default: the paper's rig)")
-    p.add_argument("--hold", type=seconds, default=2.0, help="hold each target for this long (s)")
-    p.add_argument(
-        "--settle-before", type=seconds, default=1.5, help="let the arm come to rest first (s)"
-    )
-    p.set_defaults(func=cmd_demo)
 
 
 def load_truth(trace: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -186,4 +173,4 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
-__all__ = ["cmd_demo", "errors", "load_truth", "register"]
+__all__ = ["cmd_demo", "errors", "load_truth"]

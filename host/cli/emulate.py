@@ -23,7 +23,7 @@ from typing import Any
 from host.errors import UserError
 from host.rig import Rig, load_rig
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def register(subparsers: Any) -> None:

@@ -17,10 +17,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from host.errors import UserError
-from host.kinematics import Singularity, sub_determinants
-from host.targets import TargetCheck
-from host.trajectory import INFANT_AVERAGE_WRIST_SPEED_M_S, Plan
-from host.workspace import Workspace
+from host.geometry.kinematics import Singularity, sub_determinants
+from host.geometry.targets import TargetCheck
+from host.geometry.trajectory import INFANT_AVERAGE_WRIST_SPEED_M_S, Plan
+from host.geometry.workspace import Workspace
 
 _MM = 1e3
 

@@ -27,16 +27,16 @@ from typing import Any
 import numpy as np
 
 from host import __version__
+from host.board.link import Link, Received, describe_error
+from host.board.session import Session
 from host.errors import BoardError, LinkLost, UserError
+from host.experiment.runlog import RunLog, git_commit
+from host.geometry.trajectory import QuinticTrajectory, plan
 from host.imu.source import AngleSource
-from host.link import Link, Received, describe_error
 from host.rig import Rig, load_rig
-from host.runlog import RunLog, git_commit
-from host.session import Session
-from host.trajectory import QuinticTrajectory, plan
 from protocol import codec
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 @dataclass
@@ -133,7 +133,7 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
     trajectory = plan(opts.target, rig, opts.duration)
     label = opts.target if isinstance(opts.target, str) else "xyz"
     if source is None:
-        from host.imu.sources import open_source
+        from host.experiment.sources import open_source
 
         source = open_source(opts.imu, rig)
     link: Link | None = None

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from host.errors import UserError
-from host.kinematics import forward
+from host.geometry.kinematics import forward
 
 TARGET_TYPES = ("Start", "BO", "DO", "CM")
 

@@ -1,6 +1,6 @@
 """The ``python -m host`` command line.
 
-Each group of commands lives in its own ``host.cmd_*`` module exposing
+Each group of commands lives in its own ``host.cli.*`` module exposing
 ``register(subparsers)``; a command's function takes the parsed arguments and
 returns an exit status. User errors (:class:`host.errors.UserError`,
 :class:`host.rig.RigError`) print one line and exit non-zero.
@@ -21,11 +21,11 @@ from host.rig import RigError
 from protocol.codec import ProtocolError
 
 COMMAND_MODULES = (
-    "host.cmd_geometry",
-    "host.cmd_imu",
-    "host.cmd_emulate",
-    "host.cmd_board",
-    "host.demo",
+    "host.cli.geometry",
+    "host.cli.imu",
+    "host.cli.emulate",
+    "host.cli.board",
+    "host.cli.demo",
 )
 
 

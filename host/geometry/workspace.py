@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import Delaunay
 
-from host.kinematics import forward, inverse
+from host.geometry.kinematics import forward, inverse
 
 DEFAULT_TOL_M = 0.5e-3  # Table III prints coordinates to 0.1 mm; half a millimetre is generous
 DEFAULT_SAMPLES_PER_AXIS = 31

@@ -41,7 +41,7 @@ def open_source(spec: str, rig: Rig) -> AngleSource:
     if kind == "sim":
         if not rest:
             raise _bad_spec(spec, "sim needs the emulator's address")
-        from host.imu.sim_source import open_sim_source
+        from host.sim.client import open_sim_source
 
         source: AngleSource = open_sim_source(rest, rig)
         return source

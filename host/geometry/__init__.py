@@ -1,0 +1,1 @@
+"""The arm's geometry: kinematics, workspace, targets, quintic trajectories, their plots."""
