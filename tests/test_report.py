@@ -1,0 +1,93 @@
+"""The campaign report from synthetic runs: every figure written, the HTML self-contained."""
+
+from __future__ import annotations
+
+import html.parser
+import math
+
+import numpy as np
+
+from host.experiment.metrics import RunSeries, aggregate, reachable_ranges, run_metrics
+from host.experiment.report import write_report
+from host.geometry.targets import get_target
+from host.rig import load_rig
+
+
+def synthetic_run(target: str, lag_s: float, seed: int) -> RunSeries:
+    """A first-order follower of a ramp from P0 to the target, capped at the elbow's reach."""
+    rig = load_rig()
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 4.0, 0.01)
+    q0 = np.array(rig.start_pose())
+    q1 = np.array(get_target(target).joints_rad)
+    ramp = np.clip((t - 1.0) / 1.0, 0, 1)[:, None]
+    sp = q0 + (q1 - q0) * ramp
+    truth = np.empty_like(sp)
+    truth[0] = q0
+    a = 0.01 / lag_s
+    for i in range(1, len(t)):
+        truth[i] = truth[i - 1] + a * (sp[i] - truth[i - 1])
+    truth[:, 1] = np.minimum(truth[:, 1], math.radians(43.68))
+    est = truth + rng.normal(0, 0.005, truth.shape)
+    pump = np.zeros((len(t), 4))
+    pump[:, 2] = np.where(sp[:, 1] - est[:, 1] > 0, 100.0, 0.0)
+    return RunSeries(t, sp, est, truth, pump, 100.0 - pump, 1.0, 2.0, 4.0, sp[100], sp[-1])
+
+
+def test_report_from_two_controllers(tmp_path):
+    rig = load_rig()
+    reach = reachable_ranges(rig)
+    runs = {
+        c: {p: [synthetic_run(p, lag, s) for s in range(2)] for p in ("P1", "P2", "P6")}
+        for c, lag in (("paper", 0.15), ("improved", 0.05))
+    }
+    metrics = {
+        "engine": "lockstep",
+        "wall_s": 1.0,
+        "seed": 1,
+        "reps": 2,
+        "targets": ["P1", "P2", "P6"],
+        "rig": {"name": rig.name, "path": rig.path},
+        "software_version": "0",
+        "runs_done": 12,
+        "runs_planned": 12,
+        "complete": True,
+        "controllers": {
+            c: {
+                "targets": {
+                    p: aggregate([run_metrics(s, rig, reach) for s in g]) for p, g in per.items()
+                }
+            }
+            for c, per in runs.items()
+        },
+    }
+    md, page = write_report(tmp_path, metrics, runs, rig)
+    text = md.read_text()
+    assert "| P2 | BO | yes/no |" in text  # the elbow at pi/2 is out of reach
+    assert "Large steady-state elbow error at P2" in text and "reproduced" in text
+    figs = sorted(p.name for p in (tmp_path / "figures").glob("*.png"))
+    assert figs == [
+        "P1.png",
+        "P2.png",
+        "P6.png",
+        "fig10_joint_error.png",
+        "fig9_wrist_paths.png",
+        "imu_vs_truth.png",
+    ]
+    assert all((tmp_path / "figures" / f).stat().st_size > 10_000 for f in figs)
+
+    class Parser(html.parser.HTMLParser):
+        imgs: list[str] = []
+        tables = 0
+
+        def handle_starttag(self, tag, attrs):
+            if tag == "img":
+                self.imgs.append(dict(attrs)["src"])
+            if tag == "table":
+                self.tables += 1
+
+    p = Parser()
+    p.feed(page.read_text())
+    p.close()
+    assert p.tables == 2
+    assert len(p.imgs) == 6 and all(src.startswith("data:image/png;base64,") for src in p.imgs)
