@@ -1,22 +1,34 @@
 """Rig configuration: one TOML file that holds every number belonging to a rig.
 
-The file is validated as it is read: an unknown key, a wrong type or a value
-out of range raises :class:`RigError` naming the key, the value and what was
-allowed. Everything else in the host takes its geometry, gains, limits,
-channel map and plant assumptions from the :class:`Rig` this returns.
+Each section of the file is a frozen dataclass below, and each key is declared
+once, as a field of it: its type annotation is the type the file must hold
+(``float``, ``int``, ``str``, a ``Literal`` of the allowed strings, or a
+``tuple`` for a list), and :func:`key` gives its unit, range and meaning. The
+checker, its error messages and :func:`rig_keys` (the reference table) are
+derived from those declarations, so a key cannot be checked one way and used
+another. The file is validated as it is read: an unknown key, a missing key,
+a wrong type or a value out of range raises :class:`RigError` naming the
+section, the key, the value and what was allowed. Everything else in the host
+takes its geometry, gains, limits, channel map and plant assumptions from the
+:class:`Rig` this returns, by attribute.
 
     >>> rig = load_rig()                      # the paper's rig
     >>> rig.joints["elbow"].kp_pct_per_deg
     213.0
+    >>> rig.imu.stall_timeout_s
+    0.1
 """
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import math
 import tomllib
-from dataclasses import dataclass
+import typing
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from protocol import codec
 
@@ -25,192 +37,288 @@ DEFAULT_RIG = Path(__file__).resolve().parent.parent / "config" / "paper-rig.tom
 JOINT_NAMES = ("shoulder", "elbow")
 N_CHANNELS = 4
 
+# Gains the wire can carry (CONFIG kp/kd are in %/rad and %*s/rad there).
+_WIRE_CONFIG = {f[0]: f for f in codec.BY_NAME["CONFIG"].fields}
+_KP_MAX_PCT_PER_DEG = round(_WIRE_CONFIG["kp"][6] * math.pi / 180.0, 1)
+_KD_MAX_PCT_S_PER_DEG = round(_WIRE_CONFIG["kd"][6] * math.pi / 180.0, 1)
+
 
 class RigError(ValueError):
     """A rig file that cannot be used; the message names the key and the value."""
 
 
-# --- schema ---------------------------------------------------------------
-# Each key: (type, lo, hi) for numbers, (str, choices) for strings,
-# (list, item-type, min-len, max-len, lo, hi) for lists. Ranges are inclusive.
-_NUM = (int, float)
-_FIXED_SCHEMA: dict[str, dict[str, tuple[Any, ...]]] = {
-    "rig": {"name": (str, None), "description": (str, None)},
-    "geometry": {
-        "upper_arm_m": (_NUM, 0.005, 2.0),
-        "forearm_m": (_NUM, 0.005, 2.0),
-    },
-    "control": {
-        "loop_hz": (int, 10, 1000),
-        "stream_hz": (int, 1, 1000),
-        "telemetry_divider": (int, 1, 100),
-        "open_loop_max_s": (_NUM, 0.1, 60.0),
-        "board_silence_s": (_NUM, 0.25, 10.0),
-    },
-    "board": {
-        "max_pressure_kpa": (_NUM, 1.0, 500.0),
-        "pressure_cap_kpa": (_NUM, 0.0, 500.0),
-    },
-    "pressure": {
-        "fill_time_constant_s": (_NUM, 0.001, 10.0),
-        "vent_time_constant_s": (_NUM, 0.001, 10.0),
-    },
-    "imu": {
-        "fusion_mode": (str, ("NDoF", "IMUPlus")),
-        "upper_arm_mac": (str, None),
-        "forearm_mac": (str, None),
-        "calibration_pose": (str, ("start", "rest")),
-        "calibration_samples": (int, 1, 1000),
-        "stall_timeout_s": (_NUM, 0.01, 5.0),
-    },
-    "sim": {
-        "seed": (int, 0, 2**31 - 1),
-        "upper_arm_mounting_error_deg": (_NUM, 0.0, 90.0),
-        "forearm_mounting_error_deg": (_NUM, 0.0, 90.0),
-        "quaternion_noise_deg": (_NUM, 0.0, 20.0),
-        "heading_drift_deg_per_min": (_NUM, 0.0, 60.0),
-        "packet_loss": (_NUM, 0.0, 0.9),
-        "burst_loss_probability": (_NUM, 0.0, 0.5),
-        "burst_length_s": (_NUM, 0.0, 5.0),
-        "plant_input_noise_pct": (_NUM, 0.0, 50.0),
-        "plant_input_noise_time_constant_s": (_NUM, 0.001, 10.0),
-    },
-}
-# Gains the wire can carry (CONFIG kp/kd are in %/rad and %*s/rad there).
-_WIRE_CONFIG = {f[0]: f for f in codec.BY_NAME["CONFIG"].fields}
-_KP_MAX_PCT_PER_DEG = _WIRE_CONFIG["kp"][6] * math.pi / 180.0
-_KD_MAX_PCT_S_PER_DEG = _WIRE_CONFIG["kd"][6] * math.pi / 180.0
-
-_JOINT_SCHEMA: dict[str, tuple[Any, ...]] = {
-    "min_rad": (_NUM, -math.pi, math.pi),
-    "max_rad": (_NUM, -math.pi, math.pi),
-    "start_rad": (_NUM, -math.pi, math.pi),
-    "max_velocity_rad_s": (_NUM, 0.01, 100.0),
-    "max_acceleration_rad_s2": (_NUM, 0.01, 10000.0),
-    "kp_pct_per_deg": (_NUM, 0.0, round(_KP_MAX_PCT_PER_DEG, 1)),
-    "kd_pct_s_per_deg": (_NUM, 0.0, round(_KD_MAX_PCT_S_PER_DEG, 1)),
-    "derivative": (str, ("error", "measurement")),
-    "derivative_filter_s": (_NUM, 0.0, 10.0),
-    "rate_limit_pct_per_s": (_NUM, 0.0, 100000.0),
-    "timeout_s": (_NUM, 0.02, 5.0),
-    "measurement_margin_rad": (_NUM, 0.0, math.pi),
-}
-_ACTUATOR_SCHEMA: dict[str, tuple[Any, ...]] = {
-    "kind": (str, ("single", "bidirectional")),
-    "channels": (list, int, 1, 2, 0, N_CHANNELS - 1),
-    "max_duty_pct": (_NUM, 0.0, 100.0),
-}
-_PLANT_SCHEMA: dict[str, tuple[Any, ...]] = {
-    "num": (list, _NUM, 1, 3, -1e6, 1e6),
-    "den": (list, _NUM, 2, 4, -1e6, 1e6),
-    "input_unit": (str, ("pct", "fraction")),
-    "output_unit": (str, ("deg", "rad")),
-    "rest_rad": (_NUM, -math.pi, math.pi),
-    "channel_directions": (list, _NUM, 1, 2, -1.0, 1.0),
-}
-_PER_JOINT = {"joints": _JOINT_SCHEMA, "actuators": _ACTUATOR_SCHEMA, "plant": _PLANT_SCHEMA}
+def key(
+    unit: str,
+    doc: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    items: tuple[int, int] | None = None,
+) -> Any:
+    """Declare a rig-file key: its unit ("" for text), meaning, inclusive range, list length."""
+    return field(metadata={"unit": unit, "doc": doc, "lo": lo, "hi": hi, "items": items})
 
 
-def _type_name(t: Any) -> str:
-    if t is _NUM:
-        return "a number"
-    return {int: "an integer", str: "a string", list: "a list", bool: "true/false"}[t]
+# --- the sections, one frozen dataclass each --------------------------------
 
 
-def _check_value(key: str, value: Any, spec: tuple[Any, ...]) -> Any:
-    kind = spec[0]
-    if kind is str:
-        if not isinstance(value, str):
-            raise RigError(f"{key} = {value!r}: expected {_type_name(str)}")
-        if spec[1] is not None and value not in spec[1]:
-            allowed = ", ".join(repr(c) for c in spec[1])
-            raise RigError(f"{key} = {value!r}: expected one of {allowed}")
-        return value
-    if kind is list:
-        _, item, lo_len, hi_len, lo, hi = spec
-        if not isinstance(value, list):
-            raise RigError(f"{key} = {value!r}: expected {_type_name(list)}")
-        if not lo_len <= len(value) <= hi_len:
-            raise RigError(
-                f"{key} = {value!r}: expected {lo_len} to {hi_len} items, got {len(value)}"
-            )
-        return [_check_value(f"{key}[{i}]", v, (item, lo, hi)) for i, v in enumerate(value)]
-    lo, hi = spec[1], spec[2]
-    if isinstance(value, bool) or not isinstance(value, kind):
-        raise RigError(f"{key} = {value!r}: expected {_type_name(kind)}")
-    if isinstance(value, float) and not math.isfinite(value):
-        raise RigError(f"{key} = {value!r}: expected a finite number")
-    if not lo <= value <= hi:
-        raise RigError(f"{key} = {value!r}: out of range, allowed {lo} to {hi}")
-    return float(value) if kind is _NUM else value
-
-
-def _check_table(prefix: str, table: Any, schema: dict[str, tuple[Any, ...]]) -> dict[str, Any]:
-    if not isinstance(table, dict):
-        raise RigError(f"[{prefix}]: expected a table, got {table!r}")
-    for key in table:
-        if key not in schema:
-            known = ", ".join(sorted(schema))
-            raise RigError(f"[{prefix}] {key}: unknown key (known keys: {known})")
-    for key in schema:
-        if key not in table:
-            raise RigError(f"[{prefix}] {key}: missing")
-    return {k: _check_value(f"[{prefix}] {k}", table[k], schema[k]) for k in schema}
-
-
-# --- the validated rig ----------------------------------------------------
+@dataclass(frozen=True)
+class RigInfo:
+    name: str = key("", "short name of the rig, written into every run log")
+    description: str = key("", "what the rig is, for people")
 
 
 @dataclass(frozen=True)
 class Geometry:
-    upper_arm_m: float
-    forearm_m: float
+    upper_arm_m: float = key("m", "shoulder-to-elbow length (paper d_se)", 0.005, 2.0)
+    forearm_m: float = key("m", "elbow-to-wrist length (paper d_ew)", 0.005, 2.0)
+
+
+@dataclass(frozen=True)
+class Control:
+    loop_hz: int = key("Hz", "board control-loop rate", 10, 1000)
+    stream_hz: int = key("Hz", "host STREAM rate (measurements and setpoints)", 1, 1000)
+    telemetry_divider: int = key("", "TELEMETRY every Nth control tick", 1, 100)
+    open_loop_max_s: float = key("s", "longest OPEN_LOOP run the board accepts", 0.1, 60.0)
+    board_silence_s: float = key(
+        "s", "host declares a board silent after this long without TELEMETRY", 0.25, 10.0
+    )
 
 
 @dataclass(frozen=True)
 class Joint:
     name: str
     index: int
-    min_rad: float
-    max_rad: float
-    start_rad: float
-    max_velocity_rad_s: float
-    max_acceleration_rad_s2: float
-    kp_pct_per_deg: float
-    kd_pct_s_per_deg: float
-    derivative: str
-    derivative_filter_s: float
-    rate_limit_pct_per_s: float
-    timeout_s: float
-    measurement_margin_rad: float
+    min_rad: float = key("rad", "lower joint limit (mechanical stop)", -math.pi, math.pi)
+    max_rad: float = key("rad", "upper joint limit (mechanical stop)", -math.pi, math.pi)
+    start_rad: float = key("rad", "angle at the start of a trajectory", -math.pi, math.pi)
+    max_velocity_rad_s: float = key("rad/s", "trajectory velocity limit", 0.01, 100.0)
+    max_acceleration_rad_s2: float = key("rad/s^2", "trajectory acceleration limit", 0.01, 1e4)
+    kp_pct_per_deg: float = key("%/deg", "proportional gain", 0.0, _KP_MAX_PCT_PER_DEG)
+    kd_pct_s_per_deg: float = key("%*s/deg", "derivative gain", 0.0, _KD_MAX_PCT_S_PER_DEG)
+    derivative: Literal["error", "measurement"] = key(
+        "", "differentiate the error (paper eq. 7) or the measurement"
+    )
+    derivative_filter_s: float = key(
+        "s", "first-order filter time constant on the derivative; 0 = off", 0.0, 10.0
+    )
+    rate_limit_pct_per_s: float = key("%/s", "output slew limit; 0 = off", 0.0, 1e5)
+    timeout_s: float = key("s", "stale measurement or setpoint -> safe state", 0.02, 5.0)
+    measurement_margin_rad: float = key(
+        "rad", "the board refuses measurements this far outside the limits", 0.0, math.pi
+    )
 
 
 @dataclass(frozen=True)
 class Actuator:
     joint: str
-    kind: str
-    channels: tuple[int, ...]
-    max_duty_pct: float
+    kind: Literal["single", "bidirectional"] = key(
+        "", "single: one inflating channel, venting lowers; bidirectional: [raise, lower]"
+    )
+    channels: tuple[int, ...] = key(
+        "", "board channels (pump i + valve i) driving the joint", 0, N_CHANNELS - 1, (1, 2)
+    )
+    max_duty_pct: float = key("%", "largest PWM duty the board may command", 0.0, 100.0)
 
 
 @dataclass(frozen=True)
 class Plant:
     joint: str
-    num: tuple[float, ...]
-    den: tuple[float, ...]
-    input_unit: str
-    output_unit: str
-    rest_rad: float
-    channel_directions: tuple[float, ...]
+    num: tuple[float, ...] = key(
+        "", "transfer-function numerator, highest power first (eq. 9)", -1e6, 1e6, (1, 3)
+    )
+    den: tuple[float, ...] = key(
+        "", "transfer-function denominator, highest power first (eq. 9)", -1e6, 1e6, (2, 4)
+    )
+    input_unit: Literal["pct", "fraction"] = key("", "unit of the model input (PWM duty)")
+    output_unit: Literal["deg", "rad"] = key("", "unit of the model output (angle from rest)")
+    rest_rad: float = key("rad", "angle a vented joint settles at", -math.pi, math.pi)
+    channel_directions: tuple[float, ...] = key(
+        "", "sign of each actuator channel's effect on the angle", -1.0, 1.0, (1, 2)
+    )
 
 
 @dataclass(frozen=True)
-class Control:
-    loop_hz: int
-    stream_hz: int
-    telemetry_divider: int
-    open_loop_max_s: float
-    board_silence_s: float
+class Board:
+    max_pressure_kpa: float = key("kPa", "board supply pressure limit (Sec. IV-A)", 1.0, 500.0)
+    pressure_cap_kpa: float = key(
+        "kPa", "firmware vents above this with pressure sensors; 0 = no sensors", 0.0, 500.0
+    )
+
+
+@dataclass(frozen=True)
+class Pressure:
+    fill_time_constant_s: float = key("s", "first-order fill of a channel (sim)", 0.001, 10.0)
+    vent_time_constant_s: float = key("s", "first-order vent of a channel (sim)", 0.001, 10.0)
+
+
+@dataclass(frozen=True)
+class Imu:
+    fusion_mode: Literal["NDoF", "IMUPlus"] = key("", "MetaMotionRL sensor-fusion mode")
+    upper_arm_mac: str = key("", "MAC address of the upper-arm sensor")
+    forearm_mac: str = key("", "MAC address of the forearm sensor")
+    calibration_pose: Literal["start", "rest"] = key(
+        "", "pose held while calibrating: the plant's rest angles or start_rad"
+    )
+    calibration_samples: int = key("", "fresh sample pairs averaged for the calibration", 1, 1000)
+    stall_timeout_s: float = key("s", "a sample older than this is never used", 0.01, 5.0)
+
+
+@dataclass(frozen=True)
+class Sim:
+    seed: int = key("", "seed of the simulated sensors and plant noise", 0, 2**31 - 1)
+    upper_arm_mounting_error_deg: float = key(
+        "deg", "upper-arm sensor mounting error, about an arbitrary axis", 0.0, 90.0
+    )
+    forearm_mounting_error_deg: float = key(
+        "deg", "forearm sensor mounting error, about an arbitrary axis", 0.0, 90.0
+    )
+    quaternion_noise_deg: float = key("deg", "orientation noise, std dev per axis", 0.0, 20.0)
+    heading_drift_deg_per_min: float = key("deg/min", "heading drift of both sensors", 0.0, 60.0)
+    packet_loss: float = key("", "probability that a sample is lost", 0.0, 0.9)
+    burst_loss_probability: float = key("", "probability per sample of a loss burst", 0.0, 0.5)
+    burst_length_s: float = key("s", "length of a loss burst", 0.0, 5.0)
+    plant_input_noise_pct: float = key(
+        "%", "disturbance noise on the plant input, std dev; 0 = off", 0.0, 50.0
+    )
+    plant_input_noise_time_constant_s: float = key(
+        "s", "correlation time of the plant input noise", 0.001, 10.0
+    )
+
+
+# Section name in the file -> its dataclass. Per-joint sections are tables of
+# one sub-table per joint ([joints.elbow]).
+SECTIONS: dict[str, type] = {
+    "rig": RigInfo,
+    "geometry": Geometry,
+    "control": Control,
+    "board": Board,
+    "pressure": Pressure,
+    "imu": Imu,
+    "sim": Sim,
+}
+PER_JOINT_SECTIONS: dict[str, type] = {"joints": Joint, "actuators": Actuator, "plant": Plant}
+
+
+# --- the checker, derived from the declarations ----------------------------
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """One declared key: what the file must hold there."""
+
+    name: str
+    kind: type  # float, int or str (for a list: the item type)
+    unit: str
+    doc: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] | None = None
+    items: tuple[int, int] | None = None  # a list of lo..hi items
+
+    def expected(self) -> str:
+        """What is allowed, in words: 'a number in s, 0.02 to 5.0'."""
+        if self.choices is not None:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        text = _TYPE_NAMES[self.kind]
+        if self.items is not None:
+            text = f"a list of {self.items[0]} to {self.items[1]} {_ITEM_NAMES[self.kind]}"
+        if self.unit:
+            text += f" in {self.unit}"
+        if self.lo is not None:
+            text += f", {self.lo} to {self.hi}"
+        return text
+
+
+_TYPE_NAMES = {float: "a number", int: "an integer", str: "a string"}
+_ITEM_NAMES = {float: "numbers", int: "integers", str: "strings"}
+
+
+def _spec(f: dataclasses.Field[Any], hint: Any) -> KeySpec:
+    m = f.metadata
+    choices = None
+    items = m["items"]
+    kind = hint
+    if typing.get_origin(hint) is Literal:
+        choices, kind = typing.get_args(hint), str
+    elif typing.get_origin(hint) is tuple:
+        kind = typing.get_args(hint)[0]
+        if items is None:
+            raise TypeError(f"{f.name}: a tuple key needs items=(min, max)")
+    if kind not in _TYPE_NAMES:
+        raise TypeError(f"{f.name}: rig keys are float, int, str, Literal or tuple, not {hint}")
+    return KeySpec(f.name, kind, m["unit"], m["doc"], m["lo"], m["hi"], choices, items)
+
+
+def section_keys(cls: type) -> dict[str, KeySpec]:
+    """The file keys of a section dataclass (fields declared with :func:`key`), in order."""
+    hints = typing.get_type_hints(cls)
+    return {
+        f.name: _spec(f, hints[f.name]) for f in dataclasses.fields(cls) if "unit" in f.metadata
+    }
+
+
+def rig_keys() -> list[tuple[str, KeySpec]]:
+    """Every key a rig file holds, as (section, spec): the source of a reference table."""
+    out = [(s, k) for s, cls in SECTIONS.items() for k in section_keys(cls).values()]
+    out += [
+        (f"{s}.<joint>", k)
+        for s, cls in PER_JOINT_SECTIONS.items()
+        for k in section_keys(cls).values()
+    ]
+    return out
+
+
+def _check_scalar(where: str, value: Any, spec: KeySpec) -> Any:
+    unit = f" {spec.unit}" if spec.unit else ""
+    if spec.kind is str:
+        if not isinstance(value, str):
+            raise RigError(f"{where} = {value!r}: expected a string")
+        if spec.choices is not None and value not in spec.choices:
+            raise RigError(f"{where} = {value!r}: expected {spec.expected()}")
+        return value
+    number = (int, float) if spec.kind is float else int
+    if isinstance(value, bool) or not isinstance(value, number):
+        in_unit = f" in{unit}" if unit else ""
+        raise RigError(f"{where} = {value!r}: expected {_TYPE_NAMES[spec.kind]}{in_unit}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise RigError(f"{where} = {value!r}: expected a finite number")
+    if spec.lo is not None and spec.hi is not None and not spec.lo <= value <= spec.hi:
+        raise RigError(f"{where} = {value!r}: out of range, allowed {spec.lo} to {spec.hi}{unit}")
+    return float(value) if spec.kind is float else value
+
+
+def _check_value(where: str, value: Any, spec: KeySpec) -> Any:
+    if spec.items is None:
+        return _check_scalar(where, value, spec)
+    lo_len, hi_len = spec.items
+    if not isinstance(value, list):
+        raise RigError(f"{where} = {value!r}: expected a list")
+    if not lo_len <= len(value) <= hi_len:
+        raise RigError(
+            f"{where} = {value!r}: expected {lo_len} to {hi_len} items, got {len(value)}"
+        )
+    item = dataclasses.replace(spec, items=None)
+    return tuple(_check_scalar(f"{where}[{i}]", v, item) for i, v in enumerate(value))
+
+
+def _check_table(prefix: str, table: Any, cls: type, **extra: Any) -> Any:
+    """Check one table against its dataclass and build it (``extra``: non-file fields)."""
+    if not isinstance(table, dict):
+        raise RigError(f"[{prefix}]: expected a table, got {table!r}")
+    specs = section_keys(cls)
+    for name, value in table.items():
+        if name not in specs:
+            close = difflib.get_close_matches(name, specs, n=1)
+            hint = f"did you mean {close[0]}?" if close else "known keys: " + ", ".join(specs)
+            raise RigError(f"[{prefix}] {name}: unknown key (= {value!r}; {hint})")
+    for name, spec in specs.items():
+        if name not in table:
+            raise RigError(f"[{prefix}] {name}: missing (expected {spec.expected()})")
+    values = {n: _check_value(f"[{prefix}] {n}", table[n], s) for n, s in specs.items()}
+    return cls(**extra, **values)
+
+
+# --- the validated rig ----------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -223,10 +331,10 @@ class Rig:
     joints: dict[str, Joint]
     actuators: dict[str, Actuator]
     plant: dict[str, Plant]
-    board: dict[str, float]
-    pressure: dict[str, float]
-    imu: dict[str, Any]
-    sim: dict[str, Any]
+    board: Board
+    pressure: Pressure
+    imu: Imu
+    sim: Sim
     raw: dict[str, Any]
 
     @property
@@ -238,123 +346,105 @@ class Rig:
         return tuple(j.start_rad for j in self.joint_list)  # type: ignore[return-value]
 
 
+def _per_joint(data: dict[str, Any], section: str, cls: type, **extra: Any) -> dict[str, Any]:
+    tables = data.get(section)
+    if not isinstance(tables, dict):
+        raise RigError(f"[{section}]: missing section")
+    for name in tables:
+        if name not in JOINT_NAMES:
+            raise RigError(f"[{section}.{name}]: unknown joint (known: {', '.join(JOINT_NAMES)})")
+    out = {}
+    for index, name in enumerate(JOINT_NAMES):
+        if name not in tables:
+            raise RigError(f"[{section}.{name}]: missing")
+        ids = {"name": name, "index": index} if cls is Joint else {"joint": name}
+        out[name] = _check_table(f"{section}.{name}", tables[name], cls, **ids)
+    return out
+
+
 def parse_rig(data: dict[str, Any], path: str = "<memory>") -> Rig:
     """Validate a parsed TOML document and build a :class:`Rig`."""
-    known = set(_FIXED_SCHEMA) | set(_PER_JOINT)
+    known = [*SECTIONS, *PER_JOINT_SECTIONS]
     for section in data:
         if section not in known:
             raise RigError(f"[{section}]: unknown section (known: {', '.join(sorted(known))})")
-    fixed = {}
-    for section, schema in _FIXED_SCHEMA.items():
+    fixed: dict[str, Any] = {}
+    for section, cls in SECTIONS.items():
         if section not in data:
             raise RigError(f"[{section}]: missing section")
-        fixed[section] = _check_table(section, data[section], schema)
-    per_joint: dict[str, dict[str, dict[str, Any]]] = {}
-    for section, schema in _PER_JOINT.items():
-        tables = data.get(section)
-        if not isinstance(tables, dict):
-            raise RigError(f"[{section}]: missing section")
-        for name in tables:
-            if name not in JOINT_NAMES:
-                raise RigError(
-                    f"[{section}.{name}]: unknown joint (known: {', '.join(JOINT_NAMES)})"
-                )
-        per_joint[section] = {}
-        for name in JOINT_NAMES:
-            if name not in tables:
-                raise RigError(f"[{section}.{name}]: missing")
-            per_joint[section][name] = _check_table(f"{section}.{name}", tables[name], schema)
+        fixed[section] = _check_table(section, data[section], cls)
+    joints: dict[str, Joint] = _per_joint(data, "joints", Joint)
+    actuators: dict[str, Actuator] = _per_joint(data, "actuators", Actuator)
+    plants: dict[str, Plant] = _per_joint(data, "plant", Plant)
 
-    joints = {}
-    for index, name in enumerate(JOINT_NAMES):
-        j = per_joint["joints"][name]
-        if not j["min_rad"] < j["max_rad"]:
+    # Checks across keys; each names the key it blames and the values involved.
+    for name, j in joints.items():
+        if not j.min_rad < j.max_rad:
             raise RigError(
-                f"[joints.{name}] min_rad = {j['min_rad']}: must be below max_rad = {j['max_rad']}"
+                f"[joints.{name}] min_rad = {j.min_rad}: must be below max_rad = {j.max_rad}"
             )
-        if not j["min_rad"] <= j["start_rad"] <= j["max_rad"]:
+        if not j.min_rad <= j.start_rad <= j.max_rad:
             raise RigError(
-                f"[joints.{name}] start_rad = {j['start_rad']}: outside "
-                f"[{j['min_rad']}, {j['max_rad']}]"
+                f"[joints.{name}] start_rad = {j.start_rad}: outside [{j.min_rad}, {j.max_rad}]"
             )
-        joints[name] = Joint(name=name, index=index, **j)
-
-    actuators = {}
     used: dict[int, str] = {}
-    for name in JOINT_NAMES:
-        a = per_joint["actuators"][name]
-        need = 2 if a["kind"] == "bidirectional" else 1
-        if len(a["channels"]) != need:
+    for name, a in actuators.items():
+        need = 2 if a.kind == "bidirectional" else 1
+        if len(a.channels) != need:
             raise RigError(
-                f"[actuators.{name}] channels = {a['channels']}: a {a['kind']} actuator "
+                f"[actuators.{name}] channels = {list(a.channels)}: a {a.kind} actuator "
                 f"takes {need} channel(s)"
             )
-        for ch in a["channels"]:
+        for ch in a.channels:
             if ch in used:
                 raise RigError(
                     f"[actuators.{name}] channels: channel {ch} is already used by {used[ch]}"
                 )
             used[ch] = name
-        actuators[name] = Actuator(
-            joint=name,
-            kind=a["kind"],
-            channels=tuple(a["channels"]),
-            max_duty_pct=a["max_duty_pct"],
-        )
-
-    plants = {}
-    for name in JOINT_NAMES:
-        p = per_joint["plant"][name]
-        if p["den"][0] == 0:
-            raise RigError(f"[plant.{name}] den = {p['den']}: leading coefficient must not be 0")
+    for name, p in plants.items():
+        if p.den[0] == 0:
+            raise RigError(f"[plant.{name}] den = {list(p.den)}: leading coefficient must not be 0")
         n_ch = len(actuators[name].channels)
-        if len(p["channel_directions"]) != n_ch:
+        if len(p.channel_directions) != n_ch:
             raise RigError(
-                f"[plant.{name}] channel_directions = {p['channel_directions']}: expected "
+                f"[plant.{name}] channel_directions = {list(p.channel_directions)}: expected "
                 f"{n_ch} value(s), one per actuator channel"
             )
-        plants[name] = Plant(
-            joint=name,
-            num=tuple(p["num"]),
-            den=tuple(p["den"]),
-            input_unit=p["input_unit"],
-            output_unit=p["output_unit"],
-            rest_rad=p["rest_rad"],
-            channel_directions=tuple(p["channel_directions"]),
-        )
 
-    control = fixed["control"]
+    control: Control = fixed["control"]
     for joint in joints.values():
         # two STREAMs per timeout at least, or one late frame faults the board
-        if 2.0 / control["stream_hz"] > joint.timeout_s:
+        if 2.0 / control.stream_hz > joint.timeout_s:
             need_hz = math.ceil(2.0 / joint.timeout_s)
             raise RigError(
-                f"[control] stream_hz = {control['stream_hz']}: too slow for "
+                f"[control] stream_hz = {control.stream_hz}: too slow for "
                 f"[joints.{joint.name}] timeout_s = {joint.timeout_s:g}, which needs at least "
                 f"{need_hz} Hz (two frames per timeout)"
             )
-    tel_period = control["telemetry_divider"] / control["loop_hz"]
-    if 2.0 * tel_period > control["board_silence_s"]:
+    tel_period = control.telemetry_divider / control.loop_hz
+    if 2.0 * tel_period > control.board_silence_s:
         raise RigError(
-            f"[control] telemetry_divider = {control['telemetry_divider']}: TELEMETRY every "
-            f"{tel_period:g} s at loop_hz = {control['loop_hz']}, too rare for board_silence_s = "
-            f"{control['board_silence_s']:g} (at most {control['board_silence_s'] / 2:g} s)"
+            f"[control] telemetry_divider = {control.telemetry_divider}: TELEMETRY every "
+            f"{tel_period:g} s at loop_hz = {control.loop_hz}, too rare for board_silence_s = "
+            f"{control.board_silence_s:g} (at most {control.board_silence_s / 2:g} s)"
         )
-    if fixed["board"]["pressure_cap_kpa"] > fixed["board"]["max_pressure_kpa"]:
+    board: Board = fixed["board"]
+    if board.pressure_cap_kpa > board.max_pressure_kpa:
         raise RigError(
-            f"[board] pressure_cap_kpa = {fixed['board']['pressure_cap_kpa']}: above "
-            f"max_pressure_kpa = {fixed['board']['max_pressure_kpa']}"
+            f"[board] pressure_cap_kpa = {board.pressure_cap_kpa}: above "
+            f"max_pressure_kpa = {board.max_pressure_kpa}"
         )
+    info: RigInfo = fixed["rig"]
     return Rig(
-        name=fixed["rig"]["name"],
-        description=fixed["rig"]["description"],
+        name=info.name,
+        description=info.description,
         path=path,
-        geometry=Geometry(**fixed["geometry"]),
-        control=Control(**fixed["control"]),
+        geometry=fixed["geometry"],
+        control=control,
         joints=joints,
         actuators=actuators,
         plant=plants,
-        board=fixed["board"],
+        board=board,
         pressure=fixed["pressure"],
         imu=fixed["imu"],
         sim=fixed["sim"],

@@ -243,14 +243,14 @@ def test_paper_trajectories_tracked_within_1_deg_rms(
             upper_arm_mounting_error_deg=mounting_deg[0],
             forearm_mounting_error_deg=mounting_deg[1],
         )
-    assert min(r.sim["upper_arm_mounting_error_deg"], r.sim["forearm_mounting_error_deg"]) >= 10
-    assert r.sim["quaternion_noise_deg"] > 0 and r.sim["packet_loss"] > 0
+    assert min(r.sim.upper_arm_mounting_error_deg, r.sim.forearm_mounting_error_deg) >= 10
+    assert r.sim.quaternion_noise_deg > 0 and r.sim.packet_loss > 0
     worst = np.zeros(2)
     worst_one_pair = np.zeros(2)
     for k, (name, t, theta) in enumerate(paper_runs()):
-        err = track(r, seed=r.sim["seed"] + k, t=t, theta=theta)
+        err = track(r, seed=r.sim.seed + k, t=t, theta=theta)
         rms = np.sqrt(np.mean(err**2, axis=0))
-        one = np.sqrt(np.mean(track(r, r.sim["seed"] + k, t, theta, calibration_pairs=1) ** 2, 0))
+        one = np.sqrt(np.mean(track(r, r.sim.seed + k, t, theta, calibration_pairs=1) ** 2, 0))
         print(
             f"{name}: RMS error shoulder {rms[0]:.3f} deg, elbow {rms[1]:.3f} deg "
             f"(calibrated on one pair: {one[0]:.3f}, {one[1]:.3f})"

@@ -135,7 +135,7 @@ def test_connect_writes_sdk_sequence_and_close_sends_stop(rig: Any) -> None:
     log = board.sessions[0]
     n = len(mw.connect_sequence("NDoF"))
     # Stop first, then the interval request and configuration, subscribe, start.
-    assert log[:n] == mw.connect_sequence(rig.imu["fusion_mode"])
+    assert log[:n] == mw.connect_sequence(rig.imu.fusion_mode)
     assert log[: len(mw.stop_sequence())] == mw.stop_sequence()
     assert log[n:] == mw.close_sequence()
     assert board.disconnects == 1
@@ -223,7 +223,7 @@ def test_addresses_are_checked(rig: Any) -> None:
     with pytest.raises(UserError, match="'C4:7A:61'"):
         check_address("C4:7A:61")
     assert parse_macs(f"{MAC},{MAC2}", rig) == (MAC, MAC2)
-    assert parse_macs("", rig) == (rig.imu["upper_arm_mac"], rig.imu["forearm_mac"])
+    assert parse_macs("", rig) == (rig.imu.upper_arm_mac, rig.imu.forearm_mac)
     with pytest.raises(UserError, match="two addresses"):
         parse_macs(MAC, rig)
     with pytest.raises(UserError, match="same address"):
@@ -289,7 +289,7 @@ def test_source_start_names_the_connection_error(rig: Any) -> None:
 
 
 def test_imuplus_rig_configures_without_magnetometer(rig: Any) -> None:
-    imuplus = dataclasses.replace(rig, imu={**rig.imu, "fusion_mode": "IMUPlus"})
+    imuplus = dataclasses.replace(rig, imu=dataclasses.replace(rig.imu, fusion_mode="IMUPlus"))
     board = FakeMetaWear()
     feed = MetaWearFeed(MAC, imuplus, board.factory)
     feed.start()

@@ -101,7 +101,7 @@ def test_step_through_pressure_fill_matches_scipy(
     pump[channel] = duty
     dt = 0.001
     out = run(sim, dt, 4000, pump, CLOSED)
-    tau = rig.pressure["fill_time_constant_s"]
+    tau = rig.pressure.fill_time_constant_s
     num = np.asarray(rig.plant[joint].num) * 100.0 * duty * sign
     den = np.polymul(rig.plant[joint].den, [tau, 1.0])
     # lsim-based: T[0] is the initial time, so start the reference at t = 0.
@@ -111,7 +111,7 @@ def test_step_through_pressure_fill_matches_scipy(
     err = np.max(np.abs(y - y_ref))
     print(f"channel {channel} duty {duty}: max |error| vs scipy.signal.step = {err:.2e} deg")
     assert err < 1e-3
-    p_ref = duty * rig.board["max_pressure_kpa"] * (1.0 - np.exp(-out[:, 0] / tau))
+    p_ref = duty * rig.board.max_pressure_kpa * (1.0 - np.exp(-out[:, 0] / tau))
     assert np.max(np.abs(out[:, 3 + channel] - p_ref)) < 1e-9
     others = [c for c in range(4) if c != channel]
     assert np.all(out[:, [3 + c for c in others]] == 0.0)
@@ -131,7 +131,7 @@ def test_result_does_not_depend_on_step_size(rig: Rig) -> None:
 
 
 def test_duty_saturates_and_pressure_never_exceeds_the_board_maximum(rig: Rig) -> None:
-    p_max = rig.board["max_pressure_kpa"]
+    p_max = rig.board.max_pressure_kpa
     a = PlantSim.from_rig(rig)
     b = PlantSim.from_rig(rig)
     a.reset((math.pi / 4, 0.0))
@@ -161,7 +161,7 @@ def test_hold_keeps_pressure_and_vent_decays_it(rig: Rig) -> None:
         run(sim, 0.001, 1000, (0.0, 0.0, 0.8, 0.0), CLOSED)
         p0 = sim.pressure_kpa[2]
         out = run(sim, 0.001, 800, CLOSED, (0.0, 0.0, vent, 0.0))
-        tau = rig.pressure["vent_time_constant_s"] / vent
+        tau = rig.pressure.vent_time_constant_s / vent
         ref = p0 * np.exp(-(out[:, 0] - 1.0) / tau)
         assert np.max(np.abs(out[:, 5] - ref)) < 1e-9, label
 
@@ -169,8 +169,8 @@ def test_hold_keeps_pressure_and_vent_decays_it(rig: Rig) -> None:
 def test_pump_against_open_vent_settles_at_the_flow_balance(rig: Rig) -> None:
     sim = PlantSim.from_rig(rig)
     run(sim, 0.01, 500, (0.0, 0.0, 0.9, 0.0), (0.0, 0.0, 0.4, 0.0))
-    tf, tv = rig.pressure["fill_time_constant_s"], rig.pressure["vent_time_constant_s"]
-    expected = 0.9 * rig.board["max_pressure_kpa"] / (1.0 + 0.4 * tf / tv)
+    tf, tv = rig.pressure.fill_time_constant_s, rig.pressure.vent_time_constant_s
+    expected = 0.9 * rig.board.max_pressure_kpa / (1.0 + 0.4 * tf / tv)
     assert sim.pressure_kpa[2] == pytest.approx(expected, rel=1e-9)
 
 
@@ -220,7 +220,7 @@ def test_joint_stops_hold(rig: Rig) -> None:
     # No rebound: the stop took the velocity. From rest, the residual (decaying) pressure
     # can lift the arm by at most twice the steady state of the input left at contact.
     elbow = rig.plant["elbow"]
-    u_contact_pct = 100.0 * out[first, 5] / rig.board["max_pressure_kpa"]
+    u_contact_pct = 100.0 * out[first, 5] / rig.board.max_pressure_kpa
     lift_bound = 2.0 * elbow.num[0] / elbow.den[2] * u_contact_pct
     assert 0.0 < np.degrees(np.max(out[first:, 2])) <= lift_bound
     # Off the stop again as soon as the actuator pushes away from it.
@@ -243,7 +243,7 @@ def test_reset_at_start_pose_is_an_equilibrium(rig: Rig) -> None:
     need_pct = (
         math.degrees(rig.start_pose()[0] - shoulder.rest_rad) * shoulder.den[2] / shoulder.num[0]
     )
-    assert sim.pressure_kpa[0] == pytest.approx(need_pct / 100 * rig.board["max_pressure_kpa"])
+    assert sim.pressure_kpa[0] == pytest.approx(need_pct / 100 * rig.board.max_pressure_kpa)
     assert sim.pressure_kpa[1:] == (0.0, 0.0, 0.0)
     out = run(sim, 0.001, 1000, CLOSED, CLOSED)
     assert np.max(np.abs(out[:, 1:3] - np.array(rig.start_pose()))) < 1e-9

@@ -192,7 +192,7 @@ def test_replay_angles_match_the_synthesised_joint_angles(tmp_path: Path) -> Non
 
     # Independent expectation of validity: a sensor is stale when its last kept
     # sample is more than stall_timeout_s old.
-    stall = rig.imu["stall_timeout_s"]
+    stall = rig.imu.stall_timeout_s
 
     def age(keep: np.ndarray) -> np.ndarray:
         last = np.maximum.accumulate(np.where(keep, np.arange(n), 0))
@@ -238,7 +238,7 @@ def test_real_time_replay_agrees_with_offline(tmp_path: Path) -> None:
             np.testing.assert_allclose(sample.theta_rad, theta_off[k], rtol=0, atol=1e-12)
             assert sample.t_s == pytest.approx(now[0], abs=1e-6)
         assert not src.finished
-        now[0] = 1000.0 + t_off[-1] + 2 * rig.imu["stall_timeout_s"]
+        now[0] = 1000.0 + t_off[-1] + 2 * rig.imu.stall_timeout_s
         assert src.read().valid == (False, False)  # the recording has ended
         assert src.finished
     finally:

@@ -28,7 +28,7 @@ def test_paper_rig_holds_the_paper_numbers():
     assert (rig.joints["elbow"].kp_pct_per_deg, rig.joints["elbow"].kd_pct_s_per_deg) == (213, 27)
     assert rig.plant["shoulder"].den == (1.0, 15.57, 101.10)
     assert rig.plant["elbow"].num == (16.11,)
-    assert rig.board["max_pressure_kpa"] == 50.0
+    assert rig.board.max_pressure_kpa == 50.0
 
 
 @pytest.mark.parametrize(

@@ -131,7 +131,7 @@ def test_calibrates_on_start_and_measures(rig: Rig) -> None:
 
 
 def test_stale_sensors_invalidate_their_joints_within_the_stall_timeout(rig: Rig) -> None:
-    stall = rig.imu["stall_timeout_s"]
+    stall = rig.imu.stall_timeout_s
     assert stall == pytest.approx(0.1)
     clock = Clock()
     src, up, fo = make_pair(rig, clock)
@@ -203,7 +203,7 @@ def test_calibration_pairs_default_comes_from_the_rig(rig: Rig) -> None:
     src, _, _ = make_pair(rig, Clock(), pairs=1)
     assert src.calibration_pairs == 1
     assert PairedQuaternionSource(FakeFeed(), FakeFeed(), rig).calibration_pairs == int(
-        rig.imu.get("calibration_samples", 1)
+        rig.imu.calibration_samples
     )
 
 
@@ -247,7 +247,7 @@ def test_tcp_round_trip_tracks_the_plant_and_reports_a_closed_server(rig: Rig) -
                 s = src.read()
                 if s.valid == (True, True):
                     errors.append(np.degrees(np.subtract(s.theta_rad, angles)))
-                assert time.monotonic() - s.t_s <= rig.imu["stall_timeout_s"] or not any(s.valid)
+                assert time.monotonic() - s.t_s <= rig.imu.stall_timeout_s or not any(s.valid)
             assert len(errors) > 40
             # Real time: a sample may be one 10 ms slot behind the angles (0.6 deg/slot at most).
             assert np.max(np.abs(errors)) < 2.0
@@ -285,8 +285,8 @@ def test_a_stalled_server_makes_angles_invalid_within_the_timeout(rig: Rig) -> N
             last = src.client.feeds[0].latest()
             assert last is not None
             # Invalid no later than the timeout after the last sample arrived (+ poll/GIL slack).
-            assert t_invalid - last.t_s <= rig.imu["stall_timeout_s"] + 0.02
-            assert t_invalid - last.t_s > rig.imu["stall_timeout_s"]
+            assert t_invalid - last.t_s <= rig.imu.stall_timeout_s + 0.02
+            assert t_invalid - last.t_s > rig.imu.stall_timeout_s
         finally:
             src.close()
 
@@ -311,7 +311,7 @@ def test_lockstep_paper_trajectories_through_the_source(rig: Rig) -> None:
             s = imus.source.read()
             if s.valid == (True, True) and s.t_s == tk:
                 errors.append(np.degrees(np.subtract(s.theta_rad, theta)))
-            assert not any(s.valid) or tk - s.t_s <= rig.imu["stall_timeout_s"]
+            assert not any(s.valid) or tk - s.t_s <= rig.imu.stall_timeout_s
         rms = np.sqrt(np.mean(np.array(errors) ** 2, axis=0))
         worst = np.maximum(worst, rms)
         assert np.all(rms < 1.0), target.name
@@ -334,4 +334,4 @@ def test_lockstep_loss_bursts_become_invalid_after_the_timeout(rig: Rig) -> None
         else:
             invalid += 1
     assert invalid > 100  # 300 ms bursts outlast the 100 ms timeout
-    assert max(ages) <= r.imu["stall_timeout_s"] + 1e-9
+    assert max(ages) <= r.imu.stall_timeout_s + 1e-9

@@ -34,7 +34,7 @@ def config_fields(rig: Rig) -> dict[str, Any]:
         act_b.append(a.channels[1] if len(a.channels) > 1 else 255)
         for ch in a.channels:
             max_duty[ch] = a.max_duty_pct
-            cap[ch] = rig.board["pressure_cap_kpa"]
+            cap[ch] = rig.board.pressure_cap_kpa
     return {
         "loop_hz": rig.control.loop_hz,
         "telemetry_div": rig.control.telemetry_divider,

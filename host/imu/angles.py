@@ -1,7 +1,7 @@
 """Joint angles from the two IMUs' sensor-fusion quaternions.
 
     est = JointAngleEstimator(rig)
-    est.calibrate(q_upper, q_forearm)          # arm held at rig.imu["calibration_pose"]
+    est.calibrate(q_upper, q_forearm)          # arm held at rig.imu.calibration_pose
     theta_s, theta_e = est.estimate(q_upper, q_forearm)
 
 Quaternions are (w, x, y, z) numpy arrays (or sequences) mapping sensor-frame
@@ -166,7 +166,7 @@ class JointAngleEstimator:
     def __init__(self, rig: Rig, learn_axes: bool = True) -> None:
         self._upper_arm_m = rig.geometry.upper_arm_m
         self._forearm_m = rig.geometry.forearm_m
-        if rig.imu["calibration_pose"] == "rest":
+        if rig.imu.calibration_pose == "rest":
             pose = (rig.plant["shoulder"].rest_rad, rig.plant["elbow"].rest_rad)
         else:
             pose = rig.start_pose()

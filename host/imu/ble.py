@@ -117,8 +117,8 @@ class MetaWearFeed:
         gyro_range_dps: float = metawear.DEFAULT_GYRO_RANGE_DPS,
     ) -> None:
         self.mac = check_address(mac)
-        self.mode: str = rig.imu["fusion_mode"]
-        self.stall_timeout_s = float(rig.imu["stall_timeout_s"])
+        self.mode: str = rig.imu.fusion_mode
+        self.stall_timeout_s = rig.imu.stall_timeout_s
         # Built now so a bad mode or range is a constructor error, not a thread error.
         self.sequence = metawear.connect_sequence(self.mode, acc_range_g, gyro_range_dps)
         self._factory = client_factory
@@ -422,7 +422,7 @@ def parse_macs(macs: str, rig: Rig) -> tuple[str, str]:
     """``"MAC1,MAC2"`` (upper arm first) or ``""`` for the rig's ``[imu]`` addresses."""
     text = macs.strip()
     if not text:
-        parts = [rig.imu["upper_arm_mac"], rig.imu["forearm_mac"]]
+        parts = [rig.imu.upper_arm_mac, rig.imu.forearm_mac]
     else:
         parts = [p.strip() for p in text.split(",")]
     if len(parts) != 2:

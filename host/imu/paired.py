@@ -10,12 +10,11 @@ sample it has, timestamped on the host's monotonic clock); ``start()`` and
 
 Calibration: the arm is at the rig's calibration pose when the source starts;
 the first ``calibration_pairs`` fresh pairs are averaged (default: the rig's
-``imu.calibration_samples`` when the rig has that key, else 1, i.e. the first
-valid pair). One pair leaves its noise as a constant offset in every later
+``imu.calibration_samples``). One pair leaves its noise as a constant offset in every later
 angle (about 0.4 deg at the elbow with 0.3 deg per axis of sensor noise); ten
 (0.1 s of data) shrink it about threefold.
 
-Staleness: a sample older than ``rig.imu["stall_timeout_s"]`` is never used.
+Staleness: a sample older than ``rig.imu.stall_timeout_s`` is never used.
 A stale upper-arm sensor invalidates both joints (both angles need it); a
 stale forearm sensor invalidates the elbow only. Invalid angles are NaN, so a
 consumer that ignores the flag cannot act on an old value.
@@ -60,14 +59,14 @@ class PairedQuaternionSource:
         calibration_pairs: int | None = None,
     ) -> None:
         if calibration_pairs is None:
-            calibration_pairs = int(rig.imu.get("calibration_samples", 1))
+            calibration_pairs = rig.imu.calibration_samples
         if calibration_pairs < 1:
             raise ValueError(f"calibration_pairs = {calibration_pairs}: expected 1 or more")
         self.description = description
         self.upper_feed = upper_feed
         self.forearm_feed = forearm_feed
         self.estimator = estimator if estimator is not None else JointAngleEstimator(rig)
-        self.stall_timeout_s = float(rig.imu["stall_timeout_s"])
+        self.stall_timeout_s = rig.imu.stall_timeout_s
         self._clock = clock
         self._sleep = sleep
         self._calibration_timeout_s = calibration_timeout_s

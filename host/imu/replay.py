@@ -203,7 +203,7 @@ def angles_from_recordings(
     rate = float(rate_hz if rate_hz is not None else rig.control.stream_hz)
     if not (math.isfinite(rate) and rate > 0):
         raise UserError(f"replay rate {rate_hz!r} Hz: must be positive")
-    stall = float(rig.imu["stall_timeout_s"])
+    stall = rig.imu.stall_timeout_s
     t0 = calibration_time(upper, forearm)
     t_end = max(float(upper.t_s[-1]), float(forearm.t_s[-1]))
     n = int(math.floor((t_end - t0 + _TIME_EPS_S) * rate)) + 1

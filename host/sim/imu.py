@@ -3,7 +3,7 @@
 They turn joint angles into the exact notification bytes a MetaMotionRL
 streams for sensor-fusion quaternions at 100 Hz (``19 07`` + w, x, y, z as
 little-endian float32), with the imperfections a real setup has, all from
-``rig.sim`` and seeded by ``rig.sim["seed"]``:
+``rig.sim`` and seeded by ``rig.sim.seed``:
 
     imus = SimulatedImus(load_rig())
     for sensor_index, notification in imus.slot(t_s, theta_s, theta_e):
@@ -106,24 +106,24 @@ class SimulatedImus:
 
     def __init__(self, rig: Rig, seed: int | None = None) -> None:
         sim = rig.sim
-        root = np.random.SeedSequence(sim["seed"] if seed is None else seed)
+        root = np.random.SeedSequence(sim.seed if seed is None else seed)
         world_seq, upper_seq, fore_seq = root.spawn(3)
         self._upper_arm_m = rig.geometry.upper_arm_m
         self._forearm_m = rig.geometry.forearm_m
         self.world_offset = Rotation.random(random_state=np.random.default_rng(world_seq))
         self._world_q = _wxyz(self.world_offset)
-        self._noise_rad = math.radians(sim["quaternion_noise_deg"])
-        self._drift_rad_s = math.radians(sim["heading_drift_deg_per_min"]) / 60.0
-        self._loss = sim["packet_loss"]
-        self._burst_p = sim["burst_loss_probability"]
-        self._burst_s = sim["burst_length_s"]
+        self._noise_rad = math.radians(sim.quaternion_noise_deg)
+        self._drift_rad_s = math.radians(sim.heading_drift_deg_per_min) / 60.0
+        self._loss = sim.packet_loss
+        self._burst_p = sim.burst_loss_probability
+        self._burst_s = sim.burst_length_s
         sensors = []
-        for index, seq, key in (
-            (UPPER_ARM, upper_seq, "upper_arm_mounting_error_deg"),
-            (FOREARM, fore_seq, "forearm_mounting_error_deg"),
+        for index, seq, error_deg in (
+            (UPPER_ARM, upper_seq, sim.upper_arm_mounting_error_deg),
+            (FOREARM, fore_seq, sim.forearm_mounting_error_deg),
         ):
             rng = np.random.default_rng(seq)
-            mounting = _mounting(rng, sim[key])
+            mounting = _mounting(rng, error_deg)
             sensors.append(_Sensor(index, mounting, _wxyz(mounting), rng))
         self._sensors = tuple(sensors)
 

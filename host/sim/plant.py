@@ -11,7 +11,7 @@ joint angles. Every number comes from the rig file.
 Model (and why)
 ---------------
 *Pressure.* Each of the board's channels (pump i + vent valve i) has one
-pressure state ``p`` in kPa, 0 <= p <= ``rig.board["max_pressure_kpa"]``
+pressure state ``p`` in kPa, 0 <= p <= ``rig.board.max_pressure_kpa``
 (``p_max``). With pump duty ``d`` (fraction) and vent opening ``v`` (fraction,
 1 = fully open)::
 
@@ -36,7 +36,7 @@ with ``direction_ch`` from ``rig.plant[j].channel_directions`` (shoulder
 the angle away from ``rest_rad`` in ``output_unit`` (deg or rad). So an open
 loop run at a constant duty reproduces the paper's identified step response,
 delayed by the pressure's first-order fill, and venting returns the joint
-toward rest. Optional input noise (``rig.sim["plant_input_noise_pct"]``, PWM %
+toward rest. Optional input noise (``rig.sim.plant_input_noise_pct``, PWM %
 standard deviation) is a seeded first-order Gauss-Markov process, so its
 effect does not depend on the step size.
 
@@ -262,7 +262,7 @@ class PlantSim:
 
     @classmethod
     def from_rig(cls, rig: Rig, seed: int | None = None) -> PlantSim:
-        """Build the plant from a rig; ``seed`` defaults to ``rig.sim["seed"]``."""
+        """Build the plant from a rig; ``seed`` defaults to ``rig.sim.seed``."""
         specs = []
         models = []
         for name in JOINT_NAMES:
@@ -294,12 +294,12 @@ class PlantSim:
         return cls(
             specs,
             models,
-            max_pressure_kpa=rig.board["max_pressure_kpa"],
-            fill_time_constant_s=rig.pressure["fill_time_constant_s"],
-            vent_time_constant_s=rig.pressure["vent_time_constant_s"],
-            input_noise_pct=rig.sim["plant_input_noise_pct"],
-            noise_time_constant_s=rig.sim["plant_input_noise_time_constant_s"],
-            seed=rig.sim["seed"] if seed is None else seed,
+            max_pressure_kpa=rig.board.max_pressure_kpa,
+            fill_time_constant_s=rig.pressure.fill_time_constant_s,
+            vent_time_constant_s=rig.pressure.vent_time_constant_s,
+            input_noise_pct=rig.sim.plant_input_noise_pct,
+            noise_time_constant_s=rig.sim.plant_input_noise_time_constant_s,
+            seed=rig.sim.seed if seed is None else seed,
             start_rad=rig.start_pose(),
         )
 
