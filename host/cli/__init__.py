@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "host.cli.emulate",
     "host.cli.board",
     "host.cli.demo",
+    "host.cli.rig",
 )
 
 
