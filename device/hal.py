@@ -1,9 +1,12 @@
-"""The thin hardware layer: PWM outputs, pressure ADCs, host link. Only this touches ``machine``.
+"""The thin hardware layer: PWM outputs, pressure ADCs, host link, pins, watchdog, reset.
+
+Only this module touches ``machine``, so a fault suite has one seam to fake.
 
 hw = Hardware(board_config)    # every output safe before anything else runs
 hw.write(pump, vent)           # duties in 0.01 % per channel
 link = open_link(board_config)
 b = link.read_byte(timeout_ms) # -1 when nothing arrived
+wdt = start_watchdog(timeout_ms); wdt.feed()
 """
 
 import select
@@ -100,3 +103,28 @@ def open_link(cfg):
     link = _Link(sys.stdin, sys.stdout.buffer)
     link.rx = sys.stdin.buffer
     return link
+
+
+def pin_is_low(pin):
+    """True when ``pin``, read as an input with its pull-up, is held low (the REPL pin)."""
+    return machine.Pin(pin, machine.Pin.IN, machine.Pin.PULL_UP).value() == 0
+
+
+def start_watchdog(timeout_ms):
+    """Start the hardware watchdog (it cannot be stopped); ``feed()`` it within the timeout."""
+    return machine.WDT(timeout=timeout_ms)
+
+
+def reset_by_watchdog():
+    """True when this boot follows a watchdog reset (``machine.reset()`` is one on rp2)."""
+    return machine.reset_cause() == machine.WDT_RESET
+
+
+def unique_id():
+    """The chip's unique id (bytes)."""
+    return machine.unique_id()
+
+
+def reset():
+    """Hard reset now: the watchdog stops, outputs go to their reset state, the board boots."""
+    machine.reset()

@@ -18,8 +18,6 @@ micropython.kbd_intr(-1)
 import os  # noqa: E402
 import sys  # noqa: E402
 
-import machine  # noqa: E402
-
 from device import board_config as cfg  # noqa: E402
 from device import hal  # noqa: E402
 from device.firmware import F_INTERNAL, Firmware  # noqa: E402
@@ -36,7 +34,7 @@ def _skip_firmware():
     except OSError:
         pass
     if cfg.REPL_PIN is not None:
-        if machine.Pin(cfg.REPL_PIN, machine.Pin.IN, machine.Pin.PULL_UP).value() == 0:
+        if hal.pin_is_low(cfg.REPL_PIN):
             return True
     return False
 
@@ -73,7 +71,7 @@ def loop(fw, link):
                 if wdt is not None:
                     wdt.feed()
                 elif fw.wants_watchdog:
-                    wdt = machine.WDT(timeout=cfg.WDT_TIMEOUT_MS)
+                    wdt = hal.start_watchdog(cfg.WDT_TIMEOUT_MS)
                 continue
             b = link.read_byte(wait // 1000)
             if b >= 0:
@@ -92,10 +90,10 @@ def main():
         micropython.kbd_intr(3)
         print("firmware skipped: staying in the REPL")
         return
-    wdt_reset = machine.reset_cause() == machine.WDT_RESET
+    wdt_reset = hal.reset_by_watchdog()
     caps = 0x0001 | (0x0002 if hw.has_pressure else 0)
     link = hal.open_link(cfg)
-    fw = Firmware(hw, link.write, machine.unique_id(), _boot_id(), wdt_reset, caps)
+    fw = Firmware(hw, link.write, hal.unique_id(), _boot_id(), wdt_reset, caps)
     try:
         wdt = loop(fw, link)
     finally:
@@ -107,7 +105,7 @@ def main():
         # boot that stays in the REPL once (a hard reset stops the watchdog).
         with open(REPL_FLAG, "w") as f:
             f.write("1")
-        machine.reset()
+        hal.reset()
     sys.stdout.write("\r\nfirmware stopped: MicroPython REPL\r\n")
 
 
