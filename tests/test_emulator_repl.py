@@ -371,16 +371,20 @@ def test_channel_adapter_maps_pins_to_channels():
         assert vent == pytest.approx([1.0, 0.0, 1.0, 0.6])
 
 
-def test_populate_flash_matches_make_flash_layout(tmp_path):
+def test_populate_flash_copies_the_manifest_only(tmp_path):
+    from device import manifest
+
     repo = tmp_path / "repo"
-    for rel in ("protocol/codec.py", "protocol/README.md", "device/main.py", "device/pd.py"):
+    extras = ("protocol/README.md", "protocol/dump.py", "device/manifest.py", "device/notes.py")
+    for rel in manifest.FIRMWARE + extras:
         (repo / rel).parent.mkdir(parents=True, exist_ok=True)
         (repo / rel).write_text("# %s\n" % rel)
     flash = tmp_path / "flash"
     flash.mkdir()
-    populate_flash(flash, repo)
+    written = populate_flash(flash, repo)
     files = sorted(str(p.relative_to(flash)) for p in flash.rglob("*") if p.is_file())
-    assert files == ["device/main.py", "device/pd.py", "main.py", "protocol/codec.py"]
+    assert files == sorted([*manifest.FIRMWARE, "main.py"])
+    assert sorted(w.lstrip("/") for w in written) == files
     assert (flash / "main.py").read_text() == "# device/main.py\n"
 
 

@@ -9,7 +9,7 @@ import threading
 import time
 from pathlib import Path
 
-from host.cli.board import flash_files
+from host.board.flash import flash_files
 from host.emulator import start_emulator
 from host.experiment.run import RunOptions, run
 from protocol import codec

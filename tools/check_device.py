@@ -25,6 +25,7 @@ import hashlib
 import importlib.util
 import json
 import os
+import runpy
 import shutil
 import subprocess
 import sys
@@ -46,9 +47,12 @@ DEFAULT_STUBS_DIR = REPO_ROOT / "build" / "stubs"
 # build/pytools; the ranges are those of the project's dev extra.
 PYTHON_TOOLS = {"mypy": "mypy>=1.10,<3", "mpy_cross": "mpy-cross>=1.22,<2"}
 PYTOOLS_DIR = REPO_ROOT / "build" / "pytools"
-DEFAULT_DIRS = ("device", "protocol")
-# Host-only tools that live in protocol/ but are never flashed (they use argparse, json...).
-DEFAULT_EXCLUDE = ("protocol/__main__.py", "protocol/dump.py")
+# device/manifest.py is the one list of what ships to a board; plain data, read by path so
+# this script needs nothing installed. Its host-only files (protocol's dump, spec and
+# __main__, which use argparse, json...) are never flashed, so never checked.
+MANIFEST = runpy.run_path(str(REPO_ROOT / "device" / "manifest.py"))
+DEFAULT_DIRS: tuple[str, ...] = tuple(MANIFEST["FOLDERS"])
+DEFAULT_EXCLUDE: tuple[str, ...] = tuple(MANIFEST["HOST_ONLY"])
 # RP2040 is a Cortex-M0+; only @native/@viper functions depend on it (the RP2350 is armv7emsp).
 DEFAULT_MARCH = "armv6m"
 # Bump when the typeshed merge below changes, so an old build/stubs is rebuilt.
@@ -264,6 +268,18 @@ def python_sources(
     return sorted(files)
 
 
+def unlisted_files(root: Path, dirs: Iterable[str]) -> list[Problem]:
+    """Board-side ``.py`` files the manifest names neither as firmware nor as host-only."""
+    listed = set(MANIFEST["FIRMWARE"]) | set(MANIFEST["HOST_ONLY"])
+    return [
+        Problem(
+            path.relative_to(root).as_posix(), "not in device/manifest.py (FIRMWARE or HOST_ONLY)"
+        )
+        for path in python_sources(root, dirs, exclude=())
+        if path.relative_to(root).as_posix() not in listed
+    ]
+
+
 def _mpy_cross_binary() -> str:
     ensure_python_tool("mpy_cross")
     import mpy_cross  # type: ignore[import-untyped]
@@ -440,6 +456,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"runner: {RUNNER}")
             return 0
         failed = False
+        if root == REPO_ROOT and not args.dirs:
+            for problem in unlisted_files(root, dirs):
+                print(f"manifest: {problem}")
+                failed = True
         if everything or args.mpy_cross:
             files = python_sources(root, dirs, exclude)
             if not files:

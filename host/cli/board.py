@@ -10,21 +10,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
+from host.board.flash import REPO, copy_with_mpremote, flash_files, wait_for_port
 from host.board.link import Link
+from host.board.repl import escape_to_repl
 from host.board.session import Session
 from host.cli.argtypes import seconds
-from host.errors import BoardError, LinkLost, UserError
+from host.errors import BoardError, UserError
 from host.experiment.run import RunOptions, print_summary, run
 from host.rig import load_rig
-from protocol import codec, table
-
-REPO = Path(__file__).resolve().parents[2]
+from protocol import codec
 
 # USB vendor ids of boards that usually run MicroPython.
 _MICROPYTHON_VIDS = {
@@ -180,32 +177,6 @@ def cmd_ports(args: argparse.Namespace) -> int:
     return 0
 
 
-ESCAPE = b"\r\x03"  # what mpremote sends first; the firmware's escape at a frame start
-
-
-def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
-    """Ask running firmware for the REPL; return what answered: 'firmware', 'repl' or 'none'."""
-    with Link(port, baud) as link:
-        seq = link.send("REPL", {"magic": table.REPL_MAGIC})
-        rec = link.wait_for(lambda f: f.msg == "ACK" and f.fields["ack_seq"] == seq, 1.0)
-        if rec is None:
-            # Not our firmware, or at the REPL already, where the frame's leading 0x04 is
-            # Ctrl-D: a soft reset that starts main.py. The escape takes a freshly started
-            # firmware back to the REPL and is a harmless Ctrl-C at the REPL itself.
-            link.tail.clear()
-            try:
-                link.write_raw(ESCAPE)
-            except LinkLost:
-                return "firmware"  # an armed board whose ACK was lost: it is resetting
-            deadline = time.monotonic() + 1.0
-            while time.monotonic() < deadline:
-                if b">>> " in link.tail:  # the REPL's prompt after Ctrl-C
-                    return "repl"
-                time.sleep(0.02)
-            return "none"
-    return "firmware"
-
-
 def cmd_repl(args: argparse.Namespace) -> int:
     how = escape_to_repl(args.port, args.baud)
     if how == "firmware":
@@ -220,60 +191,13 @@ def cmd_repl(args: argparse.Namespace) -> int:
     return 0
 
 
-def _wait_for_port(port: str, timeout: float) -> None:
-    if "://" in port:
-        return
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if Path(port).exists():
-            return
-        time.sleep(0.1)
-    raise UserError(f"the port {port} did not come back after the reset")
-
-
-def flash_files(mpy: bool, build: Path) -> list[tuple[Path, str]]:
-    """(local file, board path) pairs that make up a flashed board."""
-    pairs: list[tuple[Path, str]] = []
-    for folder in ("protocol", "device"):
-        for f in sorted((REPO / folder).glob("*.py")):
-            if folder == "protocol" and f.name in ("__main__.py", "dump.py", "spec.py"):
-                continue  # host-only tools
-            if mpy and f.name != "main.py":
-                out = build / folder / (f.stem + ".mpy")
-                out.parent.mkdir(parents=True, exist_ok=True)
-                subprocess.run(
-                    [sys.executable, "-m", "mpy_cross", "-march=armv6m", "-o", str(out), str(f)],
-                    check=True,
-                )
-                pairs.append((out, f":{folder}/{out.name}"))
-            else:
-                pairs.append((f, f":{folder}/{f.name}"))
-    pairs.append((REPO / "device" / "main.py", ":main.py"))
-    return pairs
-
-
 def cmd_flash(args: argparse.Namespace) -> int:
     how = escape_to_repl(args.port, args.baud)
     if how == "firmware":
         print("firmware stopped; waiting for the REPL")
         time.sleep(1.0)  # an armed board resets into the REPL (and re-enumerates on USB)
-        _wait_for_port(args.port, 10.0)
-    build = REPO / "build" / "flash"
-    pairs = flash_files(args.mpy, build)
-    base = [sys.executable, "-m", "mpremote", "connect", args.port]
-    for folder in (":protocol", ":device"):
-        # fails harmlessly (EEXIST) when the folder is there already
-        subprocess.run(base + ["fs", "mkdir", folder], capture_output=True, timeout=60)
-    copy = list(base)
-    for local, remote in pairs:
-        copy += ["fs", "cp", str(local), remote, "+"]
-    copy += ["reset"]
-    res = subprocess.run(copy, timeout=180)
-    if res.returncode != 0:
-        raise UserError(
-            f"mpremote could not flash {args.port} (exit {res.returncode}); if the firmware "
-            "is running, press Ctrl-C twice in a terminal on the port, or hold the REPL pin "
-            "low while resetting, then try again"
-        )
+        wait_for_port(args.port, 10.0)
+    pairs = flash_files(args.mpy, REPO / "build" / "flash")
+    copy_with_mpremote(args.port, pairs)
     print(f"flashed {len(pairs)} files to {args.port} and reset the board")
     return 0

@@ -21,6 +21,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from device import manifest
+
 # MicroPython's stat/ilistdir report only the type bits.
 S_IFDIR = 0x4000
 S_IFREG = 0x8000
@@ -204,23 +206,13 @@ class Vfs:
 def populate_flash(flash: Path, repo: Path) -> list[str]:
     """Lay out ``repo``'s firmware in ``flash`` the way ``make flash`` does.
 
-    ``protocol/*.py`` -> ``:protocol/``, ``device/*.py`` -> ``:device/``, and
-    ``device/main.py`` also -> ``:main.py``. Returns the emulated paths written.
+    The files of ``device/manifest.py``, each at its board path (``device/main.py``
+    also as ``/main.py``); host-only tools stay off. Returns the emulated paths written.
     """
     written: list[str] = []
-    for package in ("protocol", "device"):
-        src = repo / package
-        if not src.is_dir():
-            continue
-        files = sorted(src.glob("*.py"))
-        if not files:
-            continue
-        (flash / package).mkdir(parents=True, exist_ok=True)
-        for file in files:
-            shutil.copyfile(file, flash / package / file.name)
-            written.append("/%s/%s" % (package, file.name))
-    main = repo / "device" / "main.py"
-    if main.is_file():
-        shutil.copyfile(main, flash / "main.py")
-        written.append("/main.py")
+    for rel, remote in manifest.board_files():
+        dest = flash / remote
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(repo / rel, dest)
+        written.append("/" + remote)
     return written

@@ -1,0 +1,40 @@
+"""Getting a board from the firmware back to the MicroPython REPL.
+
+The firmware disables Ctrl-C (frames contain 0x03); it leaves for the REPL on
+the REPL command, or on ``\\r\\x03`` (what mpremote sends first) at a frame start.
+
+    how = escape_to_repl("/dev/ttyACM0")   # 'firmware', 'repl' or 'none'
+"""
+
+from __future__ import annotations
+
+import time
+
+from host.board.link import Link
+from host.errors import LinkLost
+from protocol import table
+
+ESCAPE = b"\r\x03"  # what mpremote sends first; the firmware's escape at a frame start
+
+
+def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
+    """Ask running firmware for the REPL; return what answered: 'firmware', 'repl' or 'none'."""
+    with Link(port, baud) as link:
+        seq = link.send("REPL", {"magic": table.REPL_MAGIC})
+        rec = link.wait_for(lambda f: f.msg == "ACK" and f.fields["ack_seq"] == seq, 1.0)
+        if rec is None:
+            # Not our firmware, or at the REPL already, where the frame's leading 0x04 is
+            # Ctrl-D: a soft reset that starts main.py. The escape takes a freshly started
+            # firmware back to the REPL and is a harmless Ctrl-C at the REPL itself.
+            link.tail.clear()
+            try:
+                link.write_raw(ESCAPE)
+            except LinkLost:
+                return "firmware"  # an armed board whose ACK was lost: it is resetting
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                if b">>> " in link.tail:  # the REPL's prompt after Ctrl-C
+                    return "repl"
+                time.sleep(0.02)
+            return "none"
+    return "firmware"
