@@ -38,7 +38,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
-from host.emulator import stubs
+from host.emulator import rp2, stubs
 from host.emulator.pty_port import PtyPort
 from host.emulator.repl import FORCED_EXIT, Repl, format_exception
 from host.emulator.trace import FrameSniffer, Trace
@@ -159,7 +159,7 @@ class Hardware:
                 return
             if pin not in self.pwm_duty:
                 self.pwm_duty[pin] = 0
-                self.pins_mode[pin] = stubs.Pin.ALT
+                self.pins_mode[pin] = rp2.PIN_ALT
                 self._trace.event("pwm", pin=pin, value="%.6f" % 0.0, detail="init")
 
     def pwm_set_duty(self, pin: int, duty_u16: int) -> None:
@@ -168,7 +168,7 @@ class Hardware:
                 return
             old = self.pwm_duty.get(pin)
             self.pwm_duty[pin] = duty_u16
-            self.pins_mode[pin] = stubs.Pin.ALT
+            self.pins_mode[pin] = rp2.PIN_ALT
             if old != duty_u16:
                 self._trace.event(
                     "pwm",
@@ -193,7 +193,7 @@ class Hardware:
         with self.lock:
             if pin in self.pwm_duty:
                 old = self.pwm_duty.pop(pin)
-                self.pins_mode[pin] = stubs.Pin.IN
+                self.pins_mode[pin] = rp2.PIN_IN
                 if old:
                     self._trace.event("pwm", pin=pin, value="%.6f" % 0.0, detail="deinit")
 
@@ -202,11 +202,11 @@ class Hardware:
         with self.lock:
             if self.frozen:
                 return
-            if mode != stubs.Pin.ALT and pin in self.pwm_duty:
+            if mode != rp2.PIN_ALT and pin in self.pwm_duty:
                 self.pwm_deinit(pin)
             old = self.pins_mode.get(pin)
             self.pins_mode[pin] = mode
-            if mode == stubs.Pin.OUT and old != mode:
+            if mode == rp2.PIN_OUT and old != mode:
                 self._trace.event("pin", pin=pin, value=self.pin_out.get(pin, 0), detail="out")
 
     def pin_write(self, pin: int, value: int) -> None:
@@ -215,17 +215,17 @@ class Hardware:
                 return
             old = self.pin_out.get(pin, 0)
             self.pin_out[pin] = value
-            if self.pins_mode.get(pin) == stubs.Pin.OUT and old != value:
+            if self.pins_mode.get(pin) == rp2.PIN_OUT and old != value:
                 self._trace.event("pin", pin=pin, value=value)
 
     def pin_read(self, pin: int) -> int:
         with self.lock:
-            mode = self.pins_mode.get(pin, stubs.Pin.IN)
-            if mode == stubs.Pin.OUT:
+            mode = self.pins_mode.get(pin, rp2.PIN_IN)
+            if mode == rp2.PIN_OUT:
                 return self.pin_out.get(pin, 0)
             if pin in self.pin_in:
                 return self.pin_in[pin]
-            return 1 if self.pins_pull.get(pin) == stubs.Pin.PULL_UP else 0
+            return 1 if self.pins_pull.get(pin) == rp2.PULL_UP else 0
 
     def set_input(self, pin: int, level: int | None) -> None:
         with self.lock:
@@ -249,13 +249,13 @@ class Hardware:
         with self.lock:
             if pin in self.pwm_duty:
                 return self.pwm_duty[pin] / 65535
-            if self.pins_mode.get(pin) == stubs.Pin.OUT:
+            if self.pins_mode.get(pin) == rp2.PIN_OUT:
                 return float(self.pin_out.get(pin, 0))
             return 0.0
 
     def outputs(self) -> dict[int, float]:
         with self.lock:
-            pins = set(self.pwm_duty) | {p for p, m in self.pins_mode.items() if m == stubs.Pin.OUT}
+            pins = set(self.pwm_duty) | {p for p, m in self.pins_mode.items() if m == rp2.PIN_OUT}
             return {p: self.output(p) for p in sorted(pins)}
 
     def safe(self, reason: str) -> None:
@@ -266,7 +266,7 @@ class Hardware:
                     self.pwm_duty[pin] = 0
                     self._trace.event("pwm", pin=pin, value="%.6f" % 0.0, detail=reason)
             for pin, level in sorted(self.pin_out.items()):
-                if level and self.pins_mode.get(pin) == stubs.Pin.OUT:
+                if level and self.pins_mode.get(pin) == rp2.PIN_OUT:
                     self.pin_out[pin] = 0
                     self._trace.event("pin", pin=pin, value=0, detail=reason)
             self._trace.event("safe", detail=reason)
@@ -297,14 +297,14 @@ class Ticks:
 
     def rebase(self) -> None:
         self._t0_ns = time.monotonic_ns()
-        self._ms0 = (stubs.TICKS_PERIOD - round(self.wrap_in_s * 1e3)) % stubs.TICKS_PERIOD
-        self._us0 = (stubs.TICKS_PERIOD - round(self.wrap_in_s * 1e6)) % stubs.TICKS_PERIOD
+        self._ms0 = (rp2.TICKS_PERIOD - round(self.wrap_in_s * 1e3)) % rp2.TICKS_PERIOD
+        self._us0 = (rp2.TICKS_PERIOD - round(self.wrap_in_s * 1e6)) % rp2.TICKS_PERIOD
 
     def ticks_ms(self) -> int:
-        return (self._ms0 + (time.monotonic_ns() - self._t0_ns) // 1_000_000) & stubs.TICKS_MAX
+        return (self._ms0 + (time.monotonic_ns() - self._t0_ns) // 1_000_000) & rp2.TICKS_MAX
 
     def ticks_us(self) -> int:
-        return (self._us0 + (time.monotonic_ns() - self._t0_ns) // 1_000) & stubs.TICKS_MAX
+        return (self._us0 + (time.monotonic_ns() - self._t0_ns) // 1_000) & rp2.TICKS_MAX
 
 
 # --- plant interface ------------------------------------------------------------------
@@ -631,7 +631,7 @@ class Board:
         self.unique_id = bytes(unique_id)
         self.cpu_freq_hz = 125_000_000
         self.rtc_offset_s = 0.0
-        self.reset_cause = stubs.PWRON_RESET
+        self.reset_cause = rp2.PWRON_RESET
         self.repl_mode = "friendly"
         self.boots = 0
 
@@ -763,7 +763,7 @@ class Board:
     def banner(self) -> bytes:
         return (
             'MicroPython %s; %s\r\nType "help()" for more information.\r\n'
-            % (stubs.MP_BUILD, stubs.MACHINE_NAME)
+            % (rp2.MP_BUILD, rp2.MACHINE_NAME)
         ).encode()
 
     # running code ------------------------------------------------------------
@@ -879,7 +879,7 @@ class Board:
         self.ticks.rebase()
         self.repl_mode = "friendly"
         wdt_like = cause in ("wdt", "machine.reset")
-        self.reset_cause = stubs.WDT_RESET if wdt_like else stubs.PWRON_RESET
+        self.reset_cause = rp2.WDT_RESET if wdt_like else rp2.PWRON_RESET
         self.trace.event("reset", detail=cause)
 
     def _soft_cycle(self) -> None:

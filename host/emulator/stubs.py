@@ -20,28 +20,24 @@ import os as _cpython_os
 import time as _time
 import types
 from collections.abc import Callable, Iterator
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from host.emulator import rp2
+from host.emulator.repl import format_exception
+from host.emulator.rp2 import (
+    MACHINE_NAME,
+    MP_BUILD,
+    MP_VERSION,
+    MP_VERSION_STR,
+    PWRON_RESET,
+    TICKS_HALF,
+    TICKS_MAX,
+    TICKS_PERIOD,
+    WDT_MAX_TIMEOUT_MS,
+    WDT_RESET,
+)
+from host.emulator.services import BoardServices as Board
 from host.emulator.vfs import mp_oserror
-
-if TYPE_CHECKING:
-    from host.emulator.board import Board
-
-MP_VERSION = (1, 24, 1, "")
-MP_VERSION_STR = "1.24.1"
-MP_BUILD = "v1.24.1 on 2024-11-29"
-MACHINE_NAME = "Raspberry Pi Pico (emulated) with RP2040"
-
-TICKS_PERIOD = 1 << 30
-TICKS_MAX = TICKS_PERIOD - 1
-TICKS_HALF = TICKS_PERIOD >> 1
-
-# rp2 machine.reset_cause() values.
-PWRON_RESET = 1
-WDT_RESET = 3
-
-# rp2 watchdog limit (the counter is 24 bits of microseconds / 2).
-WDT_MAX_TIMEOUT_MS = 8388
 
 # CPython modules MicroPython also has, close enough to pass straight through.
 PASS_THROUGH = (
@@ -284,12 +280,12 @@ def _pin_id(board: Board, pin: Any) -> int:
 class Pin:
     """``machine.Pin`` (rp2): OUT pins are outputs the plant and the trace see."""
 
-    IN = 0
-    OUT = 1
-    OPEN_DRAIN = 2
-    ALT = 3
-    PULL_UP = 1
-    PULL_DOWN = 2
+    IN = rp2.PIN_IN
+    OUT = rp2.PIN_OUT
+    OPEN_DRAIN = rp2.PIN_OPEN_DRAIN
+    ALT = rp2.PIN_ALT
+    PULL_UP = rp2.PULL_UP
+    PULL_DOWN = rp2.PULL_DOWN
     IRQ_FALLING = 4
     IRQ_RISING = 8
 
@@ -743,8 +739,6 @@ def _time_module(board: Board) -> types.ModuleType:
 
 
 def print_exception_to(board: Board, exc: BaseException, file: Any = None) -> None:
-    from host.emulator.repl import format_exception
-
     text = format_exception(exc, board.is_emulated_file)
     if file is None:
         board.stdout_text(text)
@@ -895,6 +889,7 @@ def make_modules(board: Board, modules: dict[str, Any]) -> dict[str, types.Modul
 
 __all__ = [
     "ADC",
+    "TICKS_PERIOD",
     "PASS_THROUGH",
     "PWM",
     "Pin",
