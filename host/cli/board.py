@@ -70,7 +70,9 @@ def register(sub: Any) -> None:
     _add_port(p)
     p.set_defaults(func=cmd_repl)
 
-    p = sub.add_parser("flash", help="copy device/ and protocol/ to a board with mpremote, reset")
+    p = sub.add_parser(
+        "flash", help="copy device/manifest.py's files to a board with mpremote, reset"
+    )
     _add_port(p)
     p.add_argument("--mpy", action="store_true", help="compile to .mpy with mpy-cross (less RAM)")
     p.set_defaults(func=cmd_flash)
