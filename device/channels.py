@@ -14,19 +14,14 @@ A channel is one pump and one vent valve on the same chamber. Duties are in
     m.apply(u, 0b11, pump, vent)      # fills the caller's preallocated lists
 """
 
-try:
-    from micropython import const
-except ImportError:  # CPython
+from protocol import codec
 
-    def const(x):  # type: ignore[misc]  # same behaviour, simpler signature
-        return x
-
-
-FULL = const(10000)
-NONE = const(0)
-SINGLE = const(1)
-BIDIRECTIONAL = const(2)
-NO_CHANNEL = const(255)
+# From the table, once at import (plain globals in the tick, like const() names).
+FULL = codec.wire_limits(codec.field("TELEMETRY", "vent"))[1]  # 100 % in 0.01 % units
+NONE = codec.ACTUATOR_KINDS["NONE"]
+SINGLE = codec.ACTUATOR_KINDS["SINGLE"]
+BIDIRECTIONAL = codec.ACTUATOR_KINDS["BIDIRECTIONAL"]
+NO_CHANNEL = codec.NO_CHANNEL
 
 
 def safe(pump, vent):

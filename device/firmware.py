@@ -64,20 +64,53 @@ T_REPL = _T["REPL"]
 T_STATUS = _T["STATUS"]
 T_TELEMETRY = _T["TELEMETRY"]
 
-# Offsets into decoded frames, derived from the table.
+# Offsets into decoded frames, field indices (ERROR.field) and scales, derived from the table.
 _SM = codec.offset("STREAM", "meas")
 _SV = codec.offset("STREAM", "valid")
 _SS = codec.offset("STREAM", "setpoint")
-_STREAM_LIMITS = codec._limits(codec.BY_NAME["STREAM"].fields[0])  # meas and setpoint share it
+_FI_MEAS = codec.field_index("STREAM", "meas")
+_FI_VALID = codec.field_index("STREAM", "valid")
+_FI_SP = codec.field_index("STREAM", "setpoint")
+_MEAS_LIMITS = codec.wire_limits(codec.field("STREAM", "meas"))
+_SP_LIMITS = codec.wire_limits(codec.field("STREAM", "setpoint"))
+_ANGLE_SCALE = codec.field("STREAM", "meas").scale
+_FI_MAGIC = codec.field_index("REPL", "magic")
+_FI_JOINT_MASK = codec.field_index("ARM", "joint_mask")
+_FI_OL_PUMP = codec.field_index("OPEN_LOOP", "pump")
+_FI_OL_DURATION = codec.field_index("OPEN_LOOP", "duration_ms")
+_PUMP_SCALE = codec.field("OPEN_LOOP", "pump").scale
+_CONFIG_INDEX = codec.BY_NAME["CONFIG"].index
+_CAP_SCALE = codec.field("CONFIG", "pressure_cap").scale
+_CONFIG_ANGLE_SCALE = codec.field("CONFIG", "angle_min").scale
+# capabilities every build of this firmware has; main adds those of its board
+_CAPABILITIES = codec.CAPABILITY_BITS["OPEN_LOOP"] | codec.CAPABILITY_BITS["REPL_ESCAPE"]
+NO_FIELD = codec.NO_FIELD
+_PRESSURE_NONE = codec.NO_PRESSURE
 TEL = codec.BY_NAME["TELEMETRY"]
 _TO = TEL.offsets
+# TELEMETRY offsets as plain ints: the tick fills this frame, so no dict lookup there
+_T_LAST_SEQ = _TO["last_seq"]
+_T_STATE = _TO["state"]
+_T_FAULTS = _TO["faults"]
+_T_ARMED = _TO["armed_mask"]
+_T_PUMP = _TO["pump"]
+_T_VENT = _TO["vent"]
+_T_PRESSURE = _TO["pressure"]
+_T_U = _TO["u"]
+_T_ERROR = _TO["error"]
+_T_MEAS_AGE = _TO["meas_age_ms"]
+_T_SP_AGE = _TO["sp_age_ms"]
+_T_RX_FRAMES = _TO["rx_frames"]
+_T_RX_BAD = _TO["rx_bad"]
+_T_RX_REFUSED = _TO["rx_refused"]
+_T_OVERRUNS = _TO["overruns"]
+_T_TICK_US = _TO["tick_us"]
 
 _RX_IDLE_MS = const(100)  # a partial frame older than this is dropped
 _LINGER_MS = const(1000)  # keep sending TELEMETRY this long after leaving an active state
 _ERRORS_PER_S = const(20)  # ERROR replies are rate-limited so noise cannot flood the link
 ESCAPE = const(1)  # rx_byte result: the host line asked for the REPL
 _SAT16 = const(65535)
-_PRESSURE_NONE = const(65535)
 
 
 def _sat16(v):
@@ -90,7 +123,7 @@ class Firmware:
         self.send = send
         self.board_id = (bytes(board_id) + bytes(8))[:8]
         self.boot_id = boot_id & 0xFFFFFFFF
-        self.capabilities = capabilities | 0x0004 | 0x0008  # OPEN_LOOP, REPL_ESCAPE
+        self.capabilities = capabilities | _CAPABILITIES
         self.proto_hash = codec.protocol_hash()
         self.state = IDLE
         # informational: the board is safe after any boot, so this does not block ARM
@@ -205,7 +238,7 @@ class Firmware:
         if code:
             ref_type = 0
             ref_seq = 0
-            if code >= 5:
+            if codec.header_trusted(code):
                 ref_type = buf[1]
                 ref_seq = codec.get_u16(buf, 2)
             self._bad(code, now, ref_type, ref_seq)
@@ -220,9 +253,9 @@ class Firmware:
 
     def _bad(self, code, now, ref_type=0, ref_seq=0):
         self.rx_bad = (self.rx_bad + 1) & 0xFFFF
-        self._error(code, ref_type, ref_seq, 255, 0, 0.0, now)
+        self._error(code, ref_type, ref_seq, NO_FIELD, 0, 0.0, now)
 
-    def _refuse(self, code, t, seq, now, field=255, element=0, value=0.0):
+    def _refuse(self, code, t, seq, now, field=NO_FIELD, element=0, value=0.0):
         self.rx_refused = (self.rx_refused + 1) & 0xFFFF
         self._error(code, t, seq, field, element, value, now)
 
@@ -260,18 +293,19 @@ class Firmware:
             self._refuse(E["BAD_STATE"], T_STREAM, seq, now)
             return
         valid = buf[_SV]
-        lo, hi = _STREAM_LIMITS
         if valid >= (1 << NJ):
-            self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, 1, 0, valid)
+            self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_VALID, 0, valid)
             return
+        lo, hi = _MEAS_LIMITS
+        sp_lo, sp_hi = _SP_LIMITS
         for j in range(NJ):
             sp = codec.get_i16(buf, _SS + 2 * j)
             if (
-                sp < lo
-                or sp > hi
+                sp < sp_lo
+                or sp > sp_hi
                 or ((self.armed >> j) & 1 and (sp < self.amin[j] or sp > self.amax[j]))
             ):
-                self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, 2, j, sp * 0.0001)
+                self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_SP, j, sp * _ANGLE_SCALE)
                 return
             if (valid >> j) & 1:
                 m = codec.get_i16(buf, _SM + 2 * j)
@@ -281,7 +315,9 @@ class Firmware:
                     or m < self.amin[j] - self.margin[j]
                     or m > self.amax[j] + self.margin[j]
                 ):
-                    self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, 0, j, m * 0.0001)
+                    self._refuse(
+                        E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_MEAS, j, m * _ANGLE_SCALE
+                    )
                     return
         for j in range(NJ):
             self.sp[j] = codec.get_i16(buf, _SS + 2 * j)
@@ -324,7 +360,7 @@ class Firmware:
             self._ack(t, seq, now)
         elif t == T_REPL:
             if f["magic"] != table.REPL_MAGIC:
-                self._refuse(E["OUT_OF_RANGE"], t, seq, now, 0, 0, f["magic"])
+                self._refuse(E["OUT_OF_RANGE"], t, seq, now, _FI_MAGIC, 0, f["magic"])
                 return
             self.request_repl()
             self._ack(t, seq, now)
@@ -369,14 +405,17 @@ class Firmware:
         if self.state not in (IDLE, CONFIGURED, FAULT):
             self._refuse(E["BAD_STATE"], t, seq, now)
             return
-        fields = codec.BY_NAME["CONFIG"].fields
-        index = {}
-        for i in range(len(fields)):
-            index[fields[i][0]] = i
+        index = _CONFIG_INDEX
         for j in range(NJ):
             if f["act_kind"][j] and f["angle_min"][j] >= f["angle_max"][j]:
                 self._refuse(
-                    E["BAD_CONFIG"], t, seq, now, index["angle_min"], j, f["angle_min"][j] * 0.0001
+                    E["BAD_CONFIG"],
+                    t,
+                    seq,
+                    now,
+                    index["angle_min"],
+                    j,
+                    f["angle_min"][j] * _CONFIG_ANGLE_SCALE,
                 )
                 return
             if f["act_kind"][j] == channels.BIDIRECTIONAL and f["act_b"][j] >= NC:
@@ -392,7 +431,7 @@ class Firmware:
                     now,
                     index["pressure_cap"],
                     ch,
-                    f["pressure_cap"][ch] * 0.1,
+                    f["pressure_cap"][ch] * _CAP_SCALE,
                 )
                 return
         trial = ChannelMap(NJ, NC)
@@ -435,7 +474,7 @@ class Firmware:
         mask = f["joint_mask"]
         for j in range(NJ):
             if (mask >> j) & 1 and self.map.kind[j] == channels.NONE:
-                self._refuse(E["BAD_CONFIG"], t, seq, now, 0, j, mask)
+                self._refuse(E["BAD_CONFIG"], t, seq, now, _FI_JOINT_MASK, j, mask)
                 return
         self.armed = mask
         self.fresh = 0
@@ -454,11 +493,13 @@ class Firmware:
             self._refuse(E["BAD_STATE"], t, seq, now)
             return
         if f["duration_ms"] > self.ol_max_ms:
-            self._refuse(E["OUT_OF_RANGE"], t, seq, now, 2, 0, f["duration_ms"])
+            self._refuse(E["OUT_OF_RANGE"], t, seq, now, _FI_OL_DURATION, 0, f["duration_ms"])
             return
         for ch in range(NC):
             if f["pump"][ch] > self.map.max_duty[ch]:
-                self._refuse(E["OUT_OF_RANGE"], t, seq, now, 0, ch, f["pump"][ch] * 0.01)
+                self._refuse(
+                    E["OUT_OF_RANGE"], t, seq, now, _FI_OL_PUMP, ch, f["pump"][ch] * _PUMP_SCALE
+                )
                 return
         for j in range(NJ):
             if self.map.kind[j] == channels.BIDIRECTIONAL:
@@ -468,9 +509,9 @@ class Firmware:
                         t,
                         seq,
                         now,
-                        0,
+                        _FI_OL_PUMP,
                         self.map.b[j],
-                        f["pump"][self.map.b[j]] * 0.01,
+                        f["pump"][self.map.b[j]] * _PUMP_SCALE,
                     )
                     return
         for ch in range(NC):
@@ -576,33 +617,32 @@ class Firmware:
 
     def _telemetry(self, now):
         b = self.tel
-        o = _TO
         codec.put_header(b, T_TELEMETRY, (self.seq + 1) & 0xFFFF, now)
         self.seq = (self.seq + 1) & 0xFFFF
-        codec.put_u16(b, o["last_seq"], self.last_seq)
-        b[o["state"]] = self.state
-        codec.put_u16(b, o["faults"], self.faults)
-        b[o["armed_mask"]] = self.armed
+        codec.put_u16(b, _T_LAST_SEQ, self.last_seq)
+        b[_T_STATE] = self.state
+        codec.put_u16(b, _T_FAULTS, self.faults)
+        b[_T_ARMED] = self.armed
         for ch in range(NC):
-            codec.put_u16(b, o["pump"] + 2 * ch, self.pump[ch])
-            codec.put_u16(b, o["vent"] + 2 * ch, self.vent[ch])
+            codec.put_u16(b, _T_PUMP + 2 * ch, self.pump[ch])
+            codec.put_u16(b, _T_VENT + 2 * ch, self.vent[ch])
             p = self.hw.pressure(ch)
-            codec.put_u16(b, o["pressure"] + 2 * ch, _PRESSURE_NONE if p < 0 else _sat16(p))
+            codec.put_u16(b, _T_PRESSURE + 2 * ch, _PRESSURE_NONE if p < 0 else _sat16(p))
         for j in range(NJ):
-            codec.put_i16(b, o["u"] + 2 * j, self.u[j])
+            codec.put_i16(b, _T_U + 2 * j, self.u[j])
             e = self.err[j]
             codec.put_i16(
-                b, o["error"] + 2 * j, 32767 if e > 32767 else (-32768 if e < -32768 else e)
+                b, _T_ERROR + 2 * j, 32767 if e > 32767 else (-32768 if e < -32768 else e)
             )
             codec.put_u16(
-                b, o["meas_age_ms"] + 2 * j, _sat16(ticks_diff(now, self.meas_ms[j]) & 0x3FFFFFFF)
+                b, _T_MEAS_AGE + 2 * j, _sat16(ticks_diff(now, self.meas_ms[j]) & 0x3FFFFFFF)
             )
-        codec.put_u16(b, o["sp_age_ms"], _sat16(ticks_diff(now, self.sp_ms) & 0x3FFFFFFF))
-        codec.put_u16(b, o["rx_frames"], self.rx_frames)
-        codec.put_u16(b, o["rx_bad"], self.rx_bad)
-        codec.put_u16(b, o["rx_refused"], self.rx_refused)
-        codec.put_u16(b, o["overruns"], self.overruns & 0xFFFF)
-        codec.put_u16(b, o["tick_us"], _sat16(self.tick_us))
+        codec.put_u16(b, _T_SP_AGE, _sat16(ticks_diff(now, self.sp_ms) & 0x3FFFFFFF))
+        codec.put_u16(b, _T_RX_FRAMES, self.rx_frames)
+        codec.put_u16(b, _T_RX_BAD, self.rx_bad)
+        codec.put_u16(b, _T_RX_REFUSED, self.rx_refused)
+        codec.put_u16(b, _T_OVERRUNS, self.overruns & 0xFFFF)
+        codec.put_u16(b, _T_TICK_US, _sat16(self.tick_us))
         self.tick_us = 0
         codec.seal(b, TEL.size)
         w = self.tel_wire

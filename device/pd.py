@@ -18,6 +18,8 @@ limit.
     u = pd.step(setpoint, measured)       # 0.01 % units, +/-10000
 """
 
+from protocol import codec
+
 try:
     from micropython import const
 except ImportError:  # CPython
@@ -26,7 +28,7 @@ except ImportError:  # CPython
         return x
 
 
-U_MAX = const(10000)  # 100 % in 0.01 % units
+U_MAX = codec.wire_limits(codec.field("TELEMETRY", "u"))[1]  # 100 % in 0.01 % units
 _SHIFT = const(10)  # Q10 gains
 _LIMIT = const(262144)  # 2**18: a term beyond ~26x full scale is saturated anyway
 _BIG = const(0x3FFFFFFF)

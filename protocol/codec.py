@@ -16,6 +16,7 @@ allocation-free path uses ``frame_error``, ``offset`` and the ``get_*``/
 """
 
 import struct
+from collections import namedtuple
 
 from protocol import table
 
@@ -45,6 +46,27 @@ for _code, _name, _doc in table.STATES:
 FAULT_BITS = {}
 for _bit, _name, _doc in table.FAULTS:
     FAULT_BITS[_name] = _bit
+CAPABILITY_BITS = {}
+for _bit, _name, _doc in table.CAPABILITIES:
+    CAPABILITY_BITS[_name] = _bit
+ACTUATOR_KINDS = {}
+ACTUATOR_NAMES = {}
+for _code, _name, _doc in table.ACTUATORS:
+    ACTUATOR_KINDS[_name] = _code
+    ACTUATOR_NAMES[_code] = _name
+SENTINELS = {}
+for _value, _name, _doc in table.SENTINELS:
+    SENTINELS[_name] = _value
+NO_CHANNEL = SENTINELS["NO_CHANNEL"]
+NO_FIELD = SENTINELS["NO_FIELD"]
+NO_PRESSURE = SENTINELS["NO_PRESSURE"]
+
+# The codes frame_error returns, as names once (it runs for every received frame).
+_E_TOO_SHORT = ERROR_CODES["TOO_SHORT"]
+_E_BAD_CHECKSUM = ERROR_CODES["BAD_CHECKSUM"]
+_E_BAD_VERSION = ERROR_CODES["BAD_VERSION"]
+_E_UNKNOWN_TYPE = ERROR_CODES["UNKNOWN_TYPE"]
+_E_BAD_LENGTH = ERROR_CODES["BAD_LENGTH"]
 
 
 def fault_names(mask):
@@ -55,7 +77,7 @@ def fault_names(mask):
 class ProtocolError(ValueError):
     """A frame that cannot be used; ``code`` is an ERRORS name, the message says why."""
 
-    def __init__(self, code, message, msg=None, seq=None, field=255, element=0, value=0.0):
+    def __init__(self, code, message, msg=None, seq=None, field=NO_FIELD, element=0, value=0.0):
         ValueError.__init__(self, message)
         self.code = code
         self.msg = msg
@@ -92,25 +114,35 @@ def crc16(buf, n, start=0):
 
 # --- layouts derived from the table ------------------------------------------
 
+# A table field by name: ``f.hi`` instead of ``f[6]`` (a tuple still, in table order).
+Field = namedtuple("Field", ("name", "code", "count", "unit", "scale", "lo", "hi", "doc"))
+
 
 class Message:
-    """One message type: id, name, direction, fields and the derived layout."""
+    """One message type: id, name, direction, fields and the derived layout.
+
+    ``fields`` are ``Field``s; ``index[name]`` is a field's position (what ERROR.field
+    carries) and ``offsets[name]`` its byte offset in a decoded frame.
+    """
 
     def __init__(self, type_id, name, direction, fields, doc):
         self.type_id = type_id
         self.name = name
         self.direction = direction
-        self.fields = fields
+        self.fields = tuple(Field(*f) for f in fields)
         self.doc = doc
         fmt = "<"
         offsets = {}
+        index = {}
         off = HEADER_SIZE
-        for f in fields:
-            offsets[f[0]] = off
-            fmt += ("%d%s" % (f[2], f[1])) if f[2] > 1 else f[1]
-            off += struct.calcsize("<" + f[1]) * f[2]
+        for i, f in enumerate(self.fields):
+            index[f.name] = i
+            offsets[f.name] = off
+            fmt += ("%d%s" % (f.count, f.code)) if f.count > 1 else f.code
+            off += struct.calcsize("<" + f.code) * f.count
         self.fmt = fmt
         self.offsets = offsets
+        self.index = index
         self.payload_size = off - HEADER_SIZE
         self.size = off + CRC_SIZE
         if self.size > MAX_FRAME:
@@ -138,6 +170,22 @@ def offset(name, field):
     return BY_NAME[name].offsets[field]
 
 
+def field(name, field_name):
+    """The ``Field`` of a message by names: ``field("STREAM", "meas").scale``."""
+    m = BY_NAME[name]
+    return m.fields[m.index[field_name]]
+
+
+def field_index(name, field_name):
+    """A field's position in its message: the ERROR.field value that names it."""
+    return BY_NAME[name].index[field_name]
+
+
+def header_trusted(code):
+    """True if a frame refused with this frame_error code still has a checked header."""
+    return code != _E_TOO_SHORT and code != _E_BAD_CHECKSUM
+
+
 # --- the protocol hash ----------------------------------------------------------
 
 
@@ -155,15 +203,23 @@ def canonical_layout():
         % (VERSION, table.N_JOINTS, table.N_CHANNELS, MAX_FRAME, table.CHECKSUM),
         "hdr " + ",".join(h[0] + ":" + h[1] for h in table.HEADER),
     ]
-    for group in (table.STATES, table.FAULTS, table.ERRORS, table.CAPABILITIES):
+    for group in (
+        table.STATES,
+        table.FAULTS,
+        table.ERRORS,
+        table.CAPABILITIES,
+        table.ACTUATORS,
+        table.SENTINELS,
+    ):
         parts.append(",".join("%d=%s" % (g[0], g[1]) for g in group))
     parts.append("repl %d" % table.REPL_MAGIC)
-    for m in table.MESSAGES:
-        fields = ";".join(
-            "%s:%s:%d:%s:%s:%s:%s" % (f[0], f[1], f[2], f[3], _num(f[4]), _num(f[5]), _num(f[6]))
-            for f in m[3]
+    for t_id, name, direction, fields, _doc in table.MESSAGES:  # the table as it is now
+        text = ";".join(
+            "%s:%s:%d:%s:%s:%s:%s"
+            % (f.name, f.code, f.count, f.unit, _num(f.scale), _num(f.lo), _num(f.hi))
+            for f in (Field(*g) for g in fields)
         )
-        parts.append("%d %s %s [%s]" % (m[0], m[1], m[2], fields))
+        parts.append("%d %s %s [%s]" % (t_id, name, direction, text))
     return "\n".join(parts)
 
 
@@ -214,31 +270,31 @@ class Frame:
 
 
 def _to_wire(f, v):
-    scale = f[4]
-    if f[1] == "f":
+    scale = f.scale
+    if f.code == "f":
         return float(v)
     if scale != 1:
         if v != v or v in (float("inf"), float("-inf")):
-            raise ProtocolError("NOT_FINITE", "%s = %r: not a finite number" % (f[0], v))
+            raise ProtocolError("NOT_FINITE", "%s = %r: not a finite number" % (f.name, v))
         return int(round(v / scale))
     if isinstance(v, float):
         if v != v or v != int(v):
-            raise ProtocolError("OUT_OF_RANGE", "%s = %r: expected an integer" % (f[0], v))
+            raise ProtocolError("OUT_OF_RANGE", "%s = %r: expected an integer" % (f.name, v))
         return int(v)
     return v
 
 
 def _from_wire(f, v):
-    scale = f[4]
-    if scale != 1 and f[1] != "f":
+    scale = f.scale
+    if scale != 1 and f.code != "f":
         return v * scale
     return v
 
 
-def _limits(f):
+def wire_limits(f):
     """Wire-unit (lo, hi) of a field, or None where unbounded."""
-    lo, hi, scale = f[5], f[6], f[4]
-    if f[1] == "f" or scale == 1:
+    lo, hi, scale = f.lo, f.hi, f.scale
+    if f.code == "f" or scale == 1:
         return lo, hi
     return (
         None if lo is None else int(round(lo / scale)),
@@ -263,15 +319,15 @@ def check_fields(m, values, raw=True, seq=None):
     i = 0
     for fi in range(len(m.fields)):
         f = m.fields[fi]
-        lo, hi = _limits(f) if raw else (f[5], f[6])
-        for e in range(f[2]):
+        lo, hi = wire_limits(f) if raw else (f.lo, f.hi)
+        for e in range(f.count):
             v = values[i]
             i += 1
             # A float with a range must be finite; one without (ERROR.value) may carry NaN.
-            if f[1] == "f" and lo is not None and (v != v or v in (float("inf"), float("-inf"))):
+            if f.code == "f" and lo is not None and (v != v or v in (float("inf"), float("-inf"))):
                 raise ProtocolError(
                     "NOT_FINITE",
-                    "%s %s%s = %r: not a finite number" % (m.name, f[0], _idx(f, e), v),
+                    "%s %s%s = %r: not a finite number" % (m.name, f.name, _idx(f, e), v),
                     m.name,
                     seq,
                     fi,
@@ -286,7 +342,7 @@ def check_fields(m, values, raw=True, seq=None):
                     "OUT_OF_RANGE",
                     (
                         "%s %s%s = %s: out of range, allowed %s to %s %s"
-                        % (m.name, f[0], _idx(f, e), _fmt(pv), _fmt(plo), _fmt(phi), f[3])
+                        % (m.name, f.name, _idx(f, e), _fmt(pv), _fmt(plo), _fmt(phi), f.unit)
                     ).rstrip(),
                     m.name,
                     seq,
@@ -297,7 +353,7 @@ def check_fields(m, values, raw=True, seq=None):
 
 
 def _idx(f, e):
-    return "[%d]" % e if f[2] > 1 else ""
+    return "[%d]" % e if f.count > 1 else ""
 
 
 def _fmt(v):
@@ -311,14 +367,14 @@ def _fmt(v):
 def _flatten(m, fields, raw):
     flat = []
     for f in m.fields:
-        if f[0] not in fields:
-            raise ProtocolError("BAD_LENGTH", "%s: field %s missing" % (m.name, f[0]), m.name)
-        v = fields[f[0]]
-        vals = v if f[2] > 1 else (v,)
-        if len(vals) != f[2]:
+        if f.name not in fields:
+            raise ProtocolError("BAD_LENGTH", "%s: field %s missing" % (m.name, f.name), m.name)
+        v = fields[f.name]
+        vals = v if f.count > 1 else (v,)
+        if len(vals) != f.count:
             raise ProtocolError(
                 "BAD_LENGTH",
-                "%s %s: expected %d values, got %d" % (m.name, f[0], f[2], len(vals)),
+                "%s %s: expected %d values, got %d" % (m.name, f.name, f.count, len(vals)),
                 m.name,
             )
         for x in vals:
@@ -356,9 +412,9 @@ def encode_payload(name_or_id, seq, t_ms, fields=None, raw=False, check=True):
 def _field_code(m, flat_index):
     i = 0
     for f in m.fields:
-        i += f[2]
+        i += f.count
         if flat_index < i:
-            return f[1]
+            return f.code
     return "B"
 
 
@@ -370,33 +426,33 @@ def encode_frame(name_or_id, seq, t_ms, fields=None, raw=False, check=True):
 def frame_error(buf, n):
     """0 if ``buf[:n]`` (decoded) is a well-formed frame, else an ERRORS code. Allocates nothing."""
     if n < OVERHEAD:
-        return 4  # TOO_SHORT
+        return _E_TOO_SHORT
     c = buf[n - 2] | (buf[n - 1] << 8)
     if crc16(buf, n - 2) != c:
-        return 2  # BAD_CHECKSUM
+        return _E_BAD_CHECKSUM
     if buf[0] != VERSION:
-        return 5  # BAD_VERSION
+        return _E_BAD_VERSION
     m = MESSAGES.get(buf[1])
     if m is None:
-        return 6  # UNKNOWN_TYPE
+        return _E_UNKNOWN_TYPE
     if m.size != n:
-        return 7  # BAD_LENGTH
+        return _E_BAD_LENGTH
     return 0
 
 
 def _describe_error(code, buf, n):
     name = ERROR_NAMES[code]
-    if code == 4:
+    if code == _E_TOO_SHORT:
         return name, "frame of %d bytes is shorter than header + checksum (%d)" % (n, OVERHEAD)
-    if code == 2:
+    if code == _E_BAD_CHECKSUM:
         c = buf[n - 2] | (buf[n - 1] << 8)
         return name, "checksum mismatch: frame says 0x%04x, computed 0x%04x" % (
             c,
             crc16(buf, n - 2),
         )
-    if code == 5:
+    if code == _E_BAD_VERSION:
         return name, "protocol version %d, expected %d" % (buf[0], VERSION)
-    if code == 6:
+    if code == _E_UNKNOWN_TYPE:
         return name, "unknown message type 0x%02x" % buf[1]
     m = MESSAGES[buf[1]]
     return name, "%s frame of %d bytes, expected %d" % (m.name, n, m.size)
@@ -409,21 +465,21 @@ def decode_payload(data, raw=False):
     if code:
         name, text = _describe_error(code, data, n)
         seq = None
-        if code >= 5:
+        if header_trusted(code):
             seq = data[2] | (data[3] << 8)
         # BAD_VERSION carries the sender's version as its value: the host reports it
-        raise ProtocolError(name, text, None, seq, value=data[0] if code == 5 else 0.0)
+        raise ProtocolError(name, text, None, seq, value=data[0] if code == _E_BAD_VERSION else 0.0)
     m = MESSAGES[data[1]]
     _v, _t, seq, t_ms = struct.unpack_from(HEADER_FMT, data, 0)
     flat = struct.unpack_from(m.fmt, data, HEADER_SIZE)
     fields = {}
     i = 0
     for f in m.fields:
-        vals = flat[i : i + f[2]]
-        i += f[2]
+        vals = flat[i : i + f.count]
+        i += f.count
         if not raw:
             vals = tuple(_from_wire(f, v) for v in vals)
-        fields[f[0]] = vals if f[2] > 1 else vals[0]
+        fields[f.name] = vals if f.count > 1 else vals[0]
     return Frame(m.name, m.type_id, seq, t_ms, fields, raw)
 
 
@@ -443,8 +499,8 @@ def validate(frame):
     m = BY_NAME[frame.msg]
     flat = []
     for f in m.fields:
-        v = frame.fields[f[0]]
-        for x in v if f[2] > 1 else (v,):
+        v = frame.fields[f.name]
+        for x in v if f.count > 1 else (v,):
             flat.append(x)
     check_fields(m, flat, raw=frame.raw, seq=frame.seq)
 
@@ -457,8 +513,9 @@ class FrameDecoder:
     error, and everything up to the next 0x00 is dropped (resynchronisation).
     """
 
-    def __init__(self, raw=False):
+    def __init__(self, raw=False, decode=None):
         self.raw = raw
+        self._decode = decode or decode_frame  # the host may hand in a faster, identical one
         self._buf = bytearray()
         self._overflow = False
 
@@ -491,7 +548,7 @@ class FrameDecoder:
                 self._overflow = False
             elif self._buf:
                 try:
-                    out.append(decode_frame(bytes(self._buf), self.raw))
+                    out.append(self._decode(bytes(self._buf), self.raw))
                 except ProtocolError as exc:
                     out.append(exc)
             self._buf = bytearray()

@@ -36,7 +36,7 @@ def _split(data):
 
 def _value_text(f, v):
     if isinstance(v, float):
-        return "%.4f" % v if f[4] != 1 else "%.6g" % v
+        return "%.4f" % v if f.scale != 1 else "%.6g" % v
     return str(v)
 
 
@@ -57,16 +57,16 @@ def frame_line(frame):
     m = codec.BY_NAME[frame.msg]
     parts = ["%s seq=%d t=%d ms" % (frame.msg, frame.seq, frame.t_ms)]
     for f in m.fields:
-        v = frame.fields[f[0]]
-        note = _annotate(f[0], v) if f[2] == 1 else None
+        v = frame.fields[f.name]
+        note = _annotate(f.name, v) if f.count == 1 else None
         if note is not None:
             text = note
-        elif f[2] > 1:
+        elif f.count > 1:
             text = "[" + ", ".join(_value_text(f, x) for x in v) + "]"
         else:
             text = _value_text(f, v)
-        unit = (" " + f[3]) if f[3] else ""
-        parts.append("%s=%s%s" % (f[0], text, unit))
+        unit = (" " + f.unit) if f.unit else ""
+        parts.append("%s=%s%s" % (f.name, text, unit))
     if frame.msg == "ERROR":
         parts.append("-> " + error_target(frame.fields))
     return " ".join(parts)
@@ -80,7 +80,7 @@ def error_target(fields):
     if fields["field"] >= len(m.fields):
         return m.name
     f = m.fields[fields["field"]]
-    return "%s.%s%s" % (m.name, f[0], ("[%d]" % fields["element"]) if f[2] > 1 else "")
+    return "%s.%s%s" % (m.name, f.name, ("[%d]" % fields["element"]) if f.count > 1 else "")
 
 
 def dump(data, out, as_json=False):

@@ -65,8 +65,8 @@ def _messages() -> list:
     return [codec.Message(m[0], m[1], m[2], m[3], m[4]) for m in table.MESSAGES]
 
 
-def _range(f: tuple) -> str:
-    code, scale, lo, hi = f[1], f[4], f[5], f[6]
+def _range(f: codec.Field) -> str:
+    code, scale, lo, hi = f.code, f.scale, f.lo, f.hi
     if lo is None and hi is None:
         return "any (NaN, ±inf allowed)" if code == "f" else "any"
     lo_t = "-" if lo is None else _n(lo)
@@ -162,14 +162,14 @@ def section_messages() -> str:
             rows.append(
                 [
                     str(i),
-                    "`%s`" % f[0],
-                    _TYPES[f[1]],
-                    str(f[2]),
-                    str(m.offsets[f[0]]),
-                    f[3] or "—",
-                    _n(f[4]),
+                    "`%s`" % f.name,
+                    _TYPES[f.code],
+                    str(f.count),
+                    str(m.offsets[f.name]),
+                    f.unit or "—",
+                    _n(f.scale),
                     _range(f),
-                    f[7],
+                    f.doc,
                 ]
             )
         head = ["#", "field", "type", "count", "offset", "unit", "scale", "range", "meaning"]
@@ -201,6 +201,14 @@ def section_capabilities() -> str:
     return _enum(["bit", "capability", "meaning"], table.CAPABILITIES, 4)
 
 
+def section_actuators() -> str:
+    return _enum(["code", "kind", "meaning"], table.ACTUATORS, 0)
+
+
+def section_sentinels() -> str:
+    return _enum(["value", "name", "meaning"], table.SENTINELS, 0)
+
+
 def section_hash() -> str:
     """The canonical layout text and its FNV-1a hash."""
     text = codec.canonical_layout()
@@ -221,14 +229,14 @@ def _hex(buf) -> str:
     return " ".join("%02x" % b for b in buf)
 
 
-def _physical(f: tuple, v: int) -> str:
-    if f[4] == 1:
+def _physical(f: codec.Field, v: int) -> str:
+    if f.scale == 1:
         return ""
-    text = "%.6f" % (v * f[4])
+    text = "%.6f" % (v * f.scale)
     text = text.rstrip("0").rstrip(".")
     if text == "-0":
         text = "0"
-    return "%s %s" % (text, f[3])
+    return "%s %s" % (text, f.unit)
 
 
 def section_example() -> str:
@@ -256,14 +264,14 @@ def section_example() -> str:
         rows.append([_span(off, size), "`%s`" % _hex(chunk), name, value, note])
         off += size
     for f in m.fields:
-        vals = EXAMPLE_FIELDS[f[0]]
-        elems = vals if f[2] > 1 else (vals,)
-        size = _SIZES[f[1]]
-        for e in range(f[2]):
+        vals = EXAMPLE_FIELDS[f.name]
+        elems = vals if f.count > 1 else (vals,)
+        size = _SIZES[f.code]
+        for e in range(f.count):
             chunk = frame[off : off + size]
-            name = "%s[%d]" % (f[0], e) if f[2] > 1 else f[0]
+            name = "%s[%d]" % (f.name, e) if f.count > 1 else f.name
             note = _physical(f, elems[e])
-            if f[0] == "valid":
+            if f.name == "valid":
                 used = [
                     "meas[%d] %s" % (j, "fresh" if (elems[e] >> j) & 1 else "ignored")
                     for j in range(table.N_JOINTS)
@@ -339,6 +347,8 @@ SECTIONS = (
     ("faults", section_faults),
     ("errors", section_errors),
     ("capabilities", section_capabilities),
+    ("actuators", section_actuators),
+    ("sentinels", section_sentinels),
     ("hash", section_hash),
     ("example", section_example),
 )

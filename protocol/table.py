@@ -6,7 +6,8 @@ everything here except the ``doc`` strings, so any change to a layout, unit,
 scale, range, id, code or flag gives a new hash and a mismatched pair refuses
 to run. Change ``PROTOCOL_VERSION`` too when you change the table.
 
-A field is ``(name, code, count, unit, scale, lo, hi, doc)``:
+A field is ``(name, code, count, unit, scale, lo, hi, doc)`` (positions ``F_NAME``
+.. ``F_DOC`` below; ``protocol.codec`` gives them names, ``field.hi``):
 
 - ``code``: a ``struct`` code (little-endian): B b H h I f
 - ``count``: number of elements (per joint: ``N_JOINTS``, per channel: ``N_CHANNELS``)
@@ -87,8 +88,33 @@ CAPABILITIES = (
 
 REPL_MAGIC = 0x4C504552  # "REPL" little-endian: the REPL command needs it
 
+# Actuator kinds, the values of CONFIG.act_kind.
+ACTUATORS = (
+    (0, "NONE", "joint not driven; its channels stay safe"),
+    (1, "SINGLE", "one chamber on act_a: u > 0 inflates it, u < 0 vents it"),
+    (2, "BIDIRECTIONAL", "two chambers against each other: act_a raises the angle, act_b lowers"),
+)
+
+# Values that mean "none" in a field that otherwise holds an index or a reading.
+SENTINELS = (
+    (255, "NO_CHANNEL", "CONFIG.act_b of a joint that is not bidirectional"),
+    (255, "NO_FIELD", "ERROR.field of a refusal that names no field"),
+    (65535, "NO_PRESSURE", "TELEMETRY.pressure of a channel without a sensor"),
+)
+
+# Positions in a field tuple (the board indexes fields by these, the host by name).
+F_NAME = 0
+F_CODE = 1
+F_COUNT = 2
+F_UNIT = 3
+F_SCALE = 4
+F_LO = 5
+F_HI = 6
+F_DOC = 7
+
 _J = N_JOINTS
 _C = N_CHANNELS
+_LAST_STATE = STATES[-1][0]
 _PI = 3.1416  # range bound for angles, rounded outwards
 
 _CONFIG_FIELDS = (
@@ -121,7 +147,7 @@ _CONFIG_FIELDS = (
     ("d_filter_ms", "H", _J, "ms", 1, 0, 10000, "derivative low-pass time constant; 0 = off"),
     ("rate_limit", "f", _J, "%/s", 1, 0.0, 1000000.0, "output slew-rate limit; 0 = off"),
     ("d_on_meas", "B", _J, "", 1, 0, 1, "1: derivative on measurement instead of on error"),
-    ("act_kind", "B", _J, "", 1, 0, 2, "actuator per joint: 0 none, 1 single, 2 bidirectional"),
+    ("act_kind", "B", _J, "", 1, 0, ACTUATORS[-1][0], "actuator per joint: ACTUATORS kind"),
     ("act_a", "B", _J, "", 1, 0, _C - 1, "channel that raises the angle (inflates on u > 0)"),
     (
         "act_b",
@@ -131,7 +157,7 @@ _CONFIG_FIELDS = (
         1,
         0,
         255,
-        "bidirectional: channel that lowers the angle (inflates on u < 0); 255 = none",
+        "bidirectional: channel that lowers the angle (inflates on u < 0); else NO_CHANNEL",
     ),
     ("max_duty", "H", _C, "%", 0.01, 0.0, 100.0, "per-channel pump duty limit (pressure stand-in)"),
     (
@@ -173,7 +199,7 @@ MESSAGES = (
             ("capabilities", "H", 1, "", 1, None, None, "CAPABILITIES bits"),
             ("n_joints", "B", 1, "", 1, None, None, "N_JOINTS"),
             ("n_channels", "B", 1, "", 1, None, None, "N_CHANNELS"),
-            ("state", "B", 1, "", 1, 0, 5, "board state"),
+            ("state", "B", 1, "", 1, 0, _LAST_STATE, "board state"),
             ("faults", "H", 1, "", 1, None, None, "sticky FAULTS bits"),
         ),
         "The board's identity and protocol.",
@@ -291,7 +317,7 @@ MESSAGES = (
         (
             ("ack_type", "B", 1, "", 1, None, None, "type id of the accepted command"),
             ("ack_seq", "H", 1, "", 1, None, None, "its sequence number"),
-            ("state", "B", 1, "", 1, 0, 5, "board state after the command"),
+            ("state", "B", 1, "", 1, 0, _LAST_STATE, "board state after the command"),
         ),
         "A command was accepted (ARM, DISARM, OPEN_LOOP, CLEAR_FAULTS, REPL).",
     ),
@@ -310,7 +336,7 @@ MESSAGES = (
                 None,
                 "seq of the last accepted STREAM (for round-trip time)",
             ),
-            ("state", "B", 1, "", 1, 0, 5, "board state"),
+            ("state", "B", 1, "", 1, 0, _LAST_STATE, "board state"),
             ("faults", "H", 1, "", 1, None, None, "sticky FAULTS bits"),
             ("armed_mask", "B", 1, "", 1, None, None, "joints under control"),
             ("pump", "H", _C, "%", 0.01, 0.0, 100.0, "applied pump duty per channel"),
@@ -327,7 +353,7 @@ MESSAGES = (
                 0.1,
                 None,
                 None,
-                "pressure per channel; 65535 = no sensor",
+                "pressure per channel; NO_PRESSURE = no sensor",
             ),
             (
                 "rx_frames",
@@ -373,7 +399,7 @@ MESSAGES = (
             ("code", "B", 1, "", 1, None, None, "ERRORS code"),
             ("ref_type", "B", 1, "", 1, None, None, "type id of the refused frame (0 if unknown)"),
             ("ref_seq", "H", 1, "", 1, None, None, "seq of the refused frame (0 if unknown)"),
-            ("field", "B", 1, "", 1, None, None, "index of the offending field; 255 = none"),
+            ("field", "B", 1, "", 1, None, None, "index of the offending field; NO_FIELD = none"),
             ("element", "B", 1, "", 1, None, None, "element index within that field"),
             ("value", "f", 1, "", 1, None, None, "the offending value, in the field's unit"),
         ),

@@ -76,3 +76,21 @@ def test_constants_are_part_of_the_hash(monkeypatch, name):
     monkeypatch.setattr(table, name, getattr(table, name) + 1)
     monkeypatch.setattr(codec, "MAX_FRAME", table.MAX_FRAME)
     assert codec.fnv1a32(codec.canonical_layout().encode()) != base
+
+
+@pytest.mark.parametrize(
+    "group", ["STATES", "FAULTS", "ERRORS", "CAPABILITIES", "ACTUATORS", "SENTINELS"]
+)
+def test_every_code_and_meaning_is_part_of_the_hash(monkeypatch, group):
+    # Two peers that disagree on what a value means (a kind, a "none" value, an error
+    # code) must not shake hands: renumbering or renaming any entry changes the hash.
+    base = codec.protocol_hash()
+    entries = getattr(table, group)
+    for i, (value, name, doc) in enumerate(entries):
+        for changed in ((value + 1, name, doc), (value, name + "X", doc)):
+            monkeypatch.setattr(table, group, entries[:i] + (changed,) + entries[i + 1 :])
+            assert codec.fnv1a32(codec.canonical_layout().encode()) != base, (group, changed)
+        monkeypatch.setattr(
+            table, group, entries[:i] + ((value, name, "reworded"),) + entries[i + 1 :]
+        )
+        assert codec.fnv1a32(codec.canonical_layout().encode()) == base

@@ -16,7 +16,8 @@ from host.errors import BoardError
 from host.rig import Rig
 from protocol import codec, table
 
-_KIND = {"single": 1, "bidirectional": 2}
+# The rig file names a kind in lower case ("single"); the wire carries the table's code.
+_KIND = {name.lower(): code for name, code in codec.ACTUATOR_KINDS.items() if code}
 _DEG_PER_RAD = 180.0 / math.pi
 
 
@@ -31,7 +32,7 @@ def config_fields(rig: Rig) -> dict[str, Any]:
         a = rig.actuators[j.name]
         kind.append(_KIND[a.kind])
         act_a.append(a.channels[0])
-        act_b.append(a.channels[1] if len(a.channels) > 1 else 255)
+        act_b.append(a.channels[1] if len(a.channels) > 1 else codec.NO_CHANNEL)
         for ch in a.channels:
             max_duty[ch] = a.max_duty_pct
             cap[ch] = rig.board["pressure_cap_kpa"]
@@ -66,7 +67,7 @@ def check_readback(sent: dict[str, Any], reply: dict[str, Any]) -> None:
     """Raise BoardError naming the first field where the board's read-back differs."""
     want = wire_config(sent)
     for f in codec.BY_NAME["CONFIG"].fields:
-        name = f[0]
+        name = f.name
         a, b = want[name], reply.get(name)
         if a != b:
             raise BoardError(

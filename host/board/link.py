@@ -48,7 +48,7 @@ def describe_error(frame: codec.Frame) -> str:
     f = frame.fields
     code = codec.ERROR_NAMES.get(f["code"], f"code {f['code']}")
     text = f"{code} on {error_target(f)} seq {f['ref_seq']}"
-    if f["field"] != 255:
+    if f["field"] != codec.NO_FIELD:
         text += f" (value {f['value']:.6g})"
     return text
 

@@ -22,8 +22,8 @@ from host.errors import BoardError
 from host.rig import Rig
 from protocol import codec, table
 
-_MEAS = codec.BY_NAME["STREAM"].fields[0]
-_MEAS_LO, _MEAS_HI = _MEAS[5], _MEAS[6]
+_MEAS = codec.field("STREAM", "meas")
+_MEAS_LO, _MEAS_HI = _MEAS.lo, _MEAS.hi
 
 
 @dataclass(frozen=True)
