@@ -2,7 +2,9 @@
 
 Prints one table; not a test. Times are medians of several runs of N
 iterations each (per-frame time = run time / N), so one noisy run does not
-move them.
+move them. The host codec is timed twice: the shared ``protocol.codec`` (what
+the board runs; the host used it until ``host.board.fastcodec``) and the
+host's precompiled ``host.board.fastcodec``, which gives the same bytes.
 
     python bench/bench_codec.py
     python bench/bench_codec.py --iterations 5000 --runs 9
@@ -21,6 +23,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from host.board import fastcodec  # noqa: E402
 from protocol import cobs as pure_cobs  # noqa: E402
 from protocol import codec, table  # noqa: E402
 from tests.golden.make_frames import SAMPLES  # noqa: E402
@@ -46,22 +49,30 @@ def per_call_us(fn: Callable[[], Any], iterations: int, runs: int) -> float:
     return statistics.median(samples)
 
 
-def host_codec_us(iterations: int, runs: int) -> dict[str, float]:
-    """Encode, decode and both for one STREAM frame, and decode of one TELEMETRY, in µs."""
+def host_codec_us(impl: Any, iterations: int, runs: int) -> dict[str, float]:
+    """Encode, decode and both for one STREAM frame, and decode of one TELEMETRY, in µs.
+
+    ``impl`` is a module with ``encode_frame`` and ``decode_frame``.
+    """
     wire = codec.encode_frame("STREAM", 1, 0, STREAM_FIELDS)
     tel = codec.encode_frame("TELEMETRY", 1, 0, TELEMETRY_RAW, raw=True)
+    encode_frame, decode_frame = impl.encode_frame, impl.decode_frame
+    if encode_frame("STREAM", 1, 0, STREAM_FIELDS) != wire or decode_frame(
+        tel[:-1]
+    ) != codec.decode_frame(tel[:-1]):
+        raise SystemExit("%s disagrees with protocol.codec" % impl.__name__)
 
     def encode() -> bytes:
-        return codec.encode_frame("STREAM", 1, 0, STREAM_FIELDS)
+        return encode_frame("STREAM", 1, 0, STREAM_FIELDS)
 
     def decode() -> codec.Frame:
-        return codec.decode_frame(wire[:-1])
+        return decode_frame(wire[:-1])
 
     def both() -> codec.Frame:
-        return codec.decode_frame(codec.encode_frame("STREAM", 1, 0, STREAM_FIELDS)[:-1])
+        return decode_frame(encode_frame("STREAM", 1, 0, STREAM_FIELDS)[:-1])
 
     def decode_tel() -> codec.Frame:
-        return codec.decode_frame(tel[:-1])
+        return decode_frame(tel[:-1])
 
     return {
         "STREAM encode_frame": per_call_us(encode, iterations, runs),
@@ -123,10 +134,11 @@ def main(argv: list[str] | None = None) -> int:
 
     default_cobs = codec._cobs
     c_name = getattr(default_cobs, "__name__", "?")
-    host_c = host_codec_us(n, runs)
-    codec._cobs = pure_cobs  # the same host codec with the board's pure-Python COBS
+    host_fast = host_codec_us(fastcodec, n, runs)
+    host_c = host_codec_us(codec, n, runs)
+    codec._cobs = pure_cobs  # the shared codec with the board's pure-Python COBS
     try:
-        host_pure = host_codec_us(n, runs)
+        host_pure = host_codec_us(codec, n, runs)
     finally:
         codec._cobs = default_cobs
     board = board_proxy_us(n, runs)
@@ -144,11 +156,14 @@ def main(argv: list[str] | None = None) -> int:
         )
     )
     print()
-    print("%-42s %14s %14s" % ("host codec, per frame", "C cobs", "protocol.cobs"))
+    print(
+        "%-42s %14s %14s %14s"
+        % ("host codec, per frame", "fastcodec", "codec, C cobs", "codec, py cobs")
+    )
     if c_name == pure_cobs.__name__:
-        print("  (the cobs C extension is not installed: both columns use protocol.cobs)")
+        print("  (the cobs C extension is not installed: every column uses protocol.cobs)")
     for k in host_c:
-        print("  %-40s %11.2f us %11.2f us" % (k, host_c[k], host_pure[k]))
+        print("  %-40s %11.2f us %11.2f us %11.2f us" % (k, host_fast[k], host_c[k], host_pure[k]))
     print()
     print("%-42s %14s" % ("bytes on the wire (COBS + 0x00)", "bytes"))
     for k, v in sizes.items():

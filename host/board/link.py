@@ -3,7 +3,7 @@
 Any port pyserial can open works the same way: a device path, a
 pseudo-terminal, or a URL (``loop://``, ``socket://``) through
 ``serial.serial_for_url``. The reader thread splits the byte stream on 0x00,
-decodes with the ``cobs`` C extension (via ``protocol.codec``), counts bad
+decodes with ``host.board.fastcodec`` (``protocol.codec``'s bytes, precompiled), counts bad
 frames and resynchronises at the next delimiter. A lone 0x00 is sent first,
 so whatever a REPL session left in the board's buffer ends as one bad frame.
 
@@ -22,6 +22,7 @@ from typing import Any
 
 import serial
 
+from host.board import fastcodec
 from host.errors import BoardError, LinkLost, UserError
 from protocol import codec, table
 from protocol.dump import error_target
@@ -86,7 +87,7 @@ class Link:
         except OSError as exc:
             self.ser.close()
             raise UserError(f"cannot write the capture file {capture}: {exc.strerror}") from None
-        self._decoder = codec.FrameDecoder()
+        self._decoder = codec.FrameDecoder(decode=fastcodec.decode_frame)
         self._write(b"\x00")  # resync: end whatever is in the board's receive buffer
         self._thread = threading.Thread(target=self._reader, name=f"link {port}", daemon=True)
         self._thread.start()
@@ -135,7 +136,7 @@ class Link:
             self.seq = (self.seq + 1) & 0xFFFF
             seq = self.seq
         try:
-            wire = codec.encode_frame(name, seq, _host_ms(), fields or {}, **options)
+            wire = fastcodec.encode_frame(name, seq, _host_ms(), fields or {}, **options)
         except codec.ProtocolError as exc:
             raise UserError(f"cannot send {name}: {exc}") from None
         self._write(wire)
