@@ -151,7 +151,8 @@ def test_out_of_range_setpoint_is_refused_and_last_good_stays():
     b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
     err = _one(b.stream(meas=(1.0, 0.2), setpoint=(1.2, 1.7)), "ERROR")
     assert codec.ERROR_NAMES[err.fields["code"]] == "OUT_OF_RANGE"
-    assert (err.fields["field"], err.fields["element"]) == (2, 1)
+    assert codec.BY_NAME["STREAM"].fields[err.fields["field"]].name == "setpoint"
+    assert err.fields["element"] == 1
     assert err.fields["value"] == pytest.approx(1.7, abs=1e-4)
     assert b.fw.sp == [12000, 4000]
     assert b.fw.rx_refused == 1
@@ -161,7 +162,8 @@ def test_measurement_beyond_margin_is_refused():
     b = Bench()
     b.ready()
     err = _one(b.stream(meas=(1.0, -0.5), setpoint=(1.2, 0.4)), "ERROR")
-    assert (err.fields["field"], err.fields["element"]) == (0, 1)
+    assert codec.BY_NAME["STREAM"].fields[err.fields["field"]].name == "meas"
+    assert err.fields["element"] == 1
 
 
 @pytest.mark.parametrize(
@@ -307,7 +309,7 @@ def test_open_loop_longer_than_allowed_is_refused():
         b.send("OPEN_LOOP", {"pump": (0, 0, 10, 0), "vent": (0, 0, 0, 0), "duration_ms": 20000}),
         "ERROR",
     )
-    assert err.fields["field"] == 2
+    assert codec.BY_NAME["OPEN_LOOP"].fields[err.fields["field"]].name == "duration_ms"
 
 
 def test_overpressure_faults_and_vents():
