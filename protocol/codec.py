@@ -152,9 +152,9 @@ class Message:
 MESSAGES = {}
 BY_NAME = {}
 for _m in table.MESSAGES:
-    _msg = Message(_m[0], _m[1], _m[2], _m[3], _m[4])
-    MESSAGES[_m[0]] = _msg
-    BY_NAME[_m[1]] = _msg
+    _msg = Message(*_m)
+    MESSAGES[_msg.type_id] = _msg
+    BY_NAME[_msg.name] = _msg
 
 
 def message(name_or_id):

@@ -62,7 +62,7 @@ def _table(head: list[str], rows: list[list[str]]) -> str:
 
 def _messages() -> list:
     # Built from the table now (not codec's import-time copy), so the output follows the table.
-    return [codec.Message(m[0], m[1], m[2], m[3], m[4]) for m in table.MESSAGES]
+    return [codec.Message(*m) for m in table.MESSAGES]
 
 
 def _range(f: codec.Field) -> str:
