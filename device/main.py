@@ -22,6 +22,7 @@ from device import board_config as cfg  # noqa: E402
 from device import hal  # noqa: E402
 from device.firmware import F_INTERNAL, Firmware  # noqa: E402
 from device.ticks import ticks_add, ticks_diff, ticks_ms, ticks_us  # noqa: E402
+from protocol.codec import CAPABILITY_BITS  # noqa: E402
 
 REPL_FLAG = "/repl_next_boot"
 
@@ -91,7 +92,9 @@ def main():
         print("firmware skipped: staying in the REPL")
         return
     wdt_reset = hal.reset_by_watchdog()
-    caps = 0x0001 | (0x0002 if hw.has_pressure else 0)
+    caps = CAPABILITY_BITS["WATCHDOG"]
+    if hw.has_pressure:
+        caps |= CAPABILITY_BITS["PRESSURE_SENSORS"]
     link = hal.open_link(cfg)
     fw = Firmware(hw, link.write, hal.unique_id(), _boot_id(), wdt_reset, caps)
     try:

@@ -39,8 +39,8 @@ N_CHANNELS = 4
 
 # Gains the wire can carry (CONFIG kp/kd are in %/rad and %*s/rad there).
 _WIRE_CONFIG = {f[0]: f for f in codec.BY_NAME["CONFIG"].fields}
-_KP_MAX_PCT_PER_DEG = round(_WIRE_CONFIG["kp"][6] * math.pi / 180.0, 1)
-_KD_MAX_PCT_S_PER_DEG = round(_WIRE_CONFIG["kd"][6] * math.pi / 180.0, 1)
+_KP_MAX_PCT_PER_DEG = round(_WIRE_CONFIG["kp"].hi * math.pi / 180.0, 1)
+_KD_MAX_PCT_S_PER_DEG = round(_WIRE_CONFIG["kd"].hi * math.pi / 180.0, 1)
 
 
 class RigError(ValueError):
