@@ -6,6 +6,9 @@ pseudo-terminal, or a URL (``loop://``, ``socket://``) through
 decodes with the ``cobs`` C extension (via ``protocol.codec``), counts bad
 frames and resynchronises at the next delimiter. A lone 0x00 is sent first,
 so whatever a REPL session left in the board's buffer ends as one bad frame.
+The bytes travel over a :mod:`host.board.transport`; a polled one (an
+in-process board on a virtual clock) has no reader thread, and what arrived
+is handed over by :meth:`Link.pump`, which every wait calls.
 
     with Link("/dev/ttyACM0") as link:
         reply = link.request("PING", {"token": 1}, "PONG")
@@ -22,6 +25,8 @@ from typing import Any
 
 import serial
 
+from host.board.clock import REAL_CLOCK, Clock
+from host.board.transport import SerialTransport, Transport
 from host.errors import BoardError, LinkLost, UserError
 from protocol import codec, table
 from protocol.dump import error_target
@@ -29,7 +34,7 @@ from protocol.dump import error_target
 
 @dataclass(frozen=True)
 class Received:
-    """A decoded frame and the host's monotonic time of its arrival."""
+    """A decoded frame and the host clock's time of its arrival."""
 
     t_s: float
     frame: codec.Frame
@@ -54,7 +59,7 @@ def describe_error(frame: codec.Frame) -> str:
 
 
 class Link:
-    """A board on a serial port. Thread-safe ``send``; frames arrive on the reader thread."""
+    """A board on a port. Thread-safe ``send``; frames arrive on the reader thread (or pump)."""
 
     def __init__(
         self,
@@ -62,9 +67,12 @@ class Link:
         baudrate: int = 115200,
         capture: str | None = None,
         on_telemetry: Callable[[Received], None] | None = None,
+        transport: Transport | None = None,
+        clock: Clock = REAL_CLOCK,
     ) -> None:
         self.port = port
-        self.ser = open_serial(port, baudrate)
+        self.clock = clock
+        self.transport = transport or SerialTransport(open_serial(port, baudrate))
         self._lock = threading.Lock()
         self._cond = threading.Condition()
         self._queue: collections.deque[Received] = collections.deque(maxlen=256)
@@ -84,20 +92,23 @@ class Link:
         try:
             self._capture = open(capture, "ab") if capture else None
         except OSError as exc:
-            self.ser.close()
+            self.transport.close()
             raise UserError(f"cannot write the capture file {capture}: {exc.strerror}") from None
         self._decoder = codec.FrameDecoder()
         self._write(b"\x00")  # resync: end whatever is in the board's receive buffer
-        self._thread = threading.Thread(target=self._reader, name=f"link {port}", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if self.transport.blocking:
+            self._thread = threading.Thread(target=self._reader, name=f"link {port}", daemon=True)
+            self._thread.start()
 
     # --- lifecycle -------------------------------------------------------------
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=1.0)
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
         try:
-            self.ser.close()
+            self.transport.close()
         except (serial.SerialException, OSError):
             pass
         if self._capture:
@@ -123,7 +134,7 @@ class Link:
     def _write(self, data: bytes) -> None:
         try:
             with self._lock:
-                self.ser.write(data)
+                self.transport.write(data)
         except (serial.SerialException, OSError) as exc:
             self.lost = exc
             raise LinkLost(f"lost the serial port {self.port}: {exc}") from None
@@ -135,7 +146,7 @@ class Link:
             self.seq = (self.seq + 1) & 0xFFFF
             seq = self.seq
         try:
-            wire = codec.encode_frame(name, seq, _host_ms(), fields or {}, **options)
+            wire = codec.encode_frame(name, seq, self._host_ms(), fields or {}, **options)
         except codec.ProtocolError as exc:
             raise UserError(f"cannot send {name}: {exc}") from None
         self._write(wire)
@@ -151,59 +162,79 @@ class Link:
     def _reader(self) -> None:
         while not self._stop.is_set():
             try:
-                data = self.ser.read(max(1, self.ser.in_waiting))
+                chunks = self.transport.receive(self.clock)
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                 if not self._stop.is_set():
-                    self.lost = exc if isinstance(exc, Exception) else RuntimeError(str(exc))
-                with self._cond:
-                    self._cond.notify_all()
+                    self._lose(exc if isinstance(exc, Exception) else RuntimeError(str(exc)))
                 return
-            if not data:
-                continue
-            now = time.monotonic()
-            self.tail += data
-            del self.tail[:-256]
-            if self._capture:
-                try:
-                    self._capture.write(data)
-                except OSError as exc:  # e.g. disk full: stop the run, say why
-                    self.lost = OSError(f"cannot write the capture file: {exc.strerror}")
-                    with self._cond:
-                        self._cond.notify_all()
+            for t_s, data in chunks:
+                if not self._feed(data, t_s):
                     return
-            for item in self._decoder.feed(data):
-                if isinstance(item, codec.ProtocolError):
-                    if item.code == "BAD_VERSION":  # good checksum, another protocol version
-                        self.peer_version = int(item.value)
-                    self.bad += 1
-                    self.bad_kinds[item.code] = self.bad_kinds.get(item.code, 0) + 1
-                    continue
-                self.peer_version = None  # a frame of our version: whatever came before was noise
-                try:
-                    codec.validate(item)  # the host rejects out-of-range board->host fields
-                except codec.ProtocolError as exc:
-                    self.bad += 1
-                    self.bad_kinds[exc.code] = self.bad_kinds.get(exc.code, 0) + 1
-                    continue
-                self.received += 1
-                rec = Received(now, item)
-                if item.msg == "TELEMETRY":
-                    self.telemetry.append(rec)
-                    self.telemetry_count += 1
-                    if self.on_telemetry is not None:
-                        try:
-                            self.on_telemetry(rec)
-                        except Exception:  # a callback bug must not kill the reader
-                            pass
-                    continue
-                if item.msg == "ERROR":
-                    self.errors.append(rec)
-                with self._cond:
-                    self._queue.append(rec)
-                    self._cond.notify_all()
+
+    def pump(self) -> None:
+        """Hand over what a polled transport has received (a no-op with a reader thread)."""
+        if self._thread is not None or self.lost is not None:
+            return
+        try:
+            chunks = self.transport.receive(self.clock)
+        except OSError as exc:
+            self._lose(exc)
+            return
+        for t_s, data in chunks:
+            if not self._feed(data, t_s):
+                return
+
+    def _lose(self, exc: BaseException) -> None:
+        self.lost = exc
+        with self._cond:
+            self._cond.notify_all()
+
+    def _feed(self, data: bytes, now: float) -> bool:
+        """Decode bytes that arrived at ``now``; False once the link is lost."""
+        self.tail += data
+        del self.tail[:-256]
+        if self._capture:
+            try:
+                self._capture.write(data)
+            except OSError as exc:  # e.g. disk full: stop the run, say why
+                self._lose(OSError(f"cannot write the capture file: {exc.strerror}"))
+                return False
+        for item in self._decoder.feed(data):
+            if isinstance(item, codec.ProtocolError):
+                if item.code == "BAD_VERSION":  # good checksum, another protocol version
+                    self.peer_version = int(item.value)
+                self.bad += 1
+                self.bad_kinds[item.code] = self.bad_kinds.get(item.code, 0) + 1
+                continue
+            self.peer_version = None  # a frame of our version: whatever came before was noise
+            try:
+                codec.validate(item)  # the host rejects out-of-range board->host fields
+            except codec.ProtocolError as exc:
+                self.bad += 1
+                self.bad_kinds[exc.code] = self.bad_kinds.get(exc.code, 0) + 1
+                continue
+            self.received += 1
+            rec = Received(now, item)
+            if item.msg == "TELEMETRY":
+                self.telemetry.append(rec)
+                self.telemetry_count += 1
+                if self.on_telemetry is not None:
+                    try:
+                        self.on_telemetry(rec)
+                    except Exception:  # a callback bug must not kill the reader
+                        pass
+                continue
+            if item.msg == "ERROR":
+                self.errors.append(rec)
+            with self._cond:
+                self._queue.append(rec)
+                self._cond.notify_all()
+        return True
 
     def wait_for(self, predicate: Callable[[codec.Frame], bool], timeout: float) -> Received | None:
         """Remove and return the oldest queued frame matching ``predicate``; None on timeout."""
+        if self._thread is None:
+            return self._poll_for(predicate, timeout)
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
@@ -217,6 +248,27 @@ class Link:
                 if left <= 0:
                     return None
                 self._cond.wait(left)
+        self.check()
+        return None
+
+    def _poll_for(
+        self, predicate: Callable[[codec.Frame], bool], timeout: float
+    ) -> Received | None:
+        # No reader thread: pump, look, sleep a millisecond on the link's clock (a
+        # virtual clock runs the board meanwhile), until the deadline.
+        deadline = self.clock.now() + timeout
+        while True:
+            self.pump()
+            for rec in list(self._queue):
+                if predicate(rec.frame):
+                    self._queue.remove(rec)
+                    return rec
+            if self.lost is not None:
+                break
+            now = self.clock.now()
+            if now >= deadline:
+                return None
+            self.clock.sleep_until(min(deadline, now + _POLL_S))
         self.check()
         return None
 
@@ -264,6 +316,8 @@ class Link:
             "make flash PORT=... installs it)"
         )
 
+    def _host_ms(self) -> int:
+        return int(self.clock.now() * 1000) & 0xFFFFFFFF
 
-def _host_ms() -> int:
-    return int(time.monotonic() * 1000) & 0xFFFFFFFF
+
+_POLL_S = 0.001  # how often a wait without a reader thread looks for its reply

@@ -7,17 +7,21 @@ s.configure()             # BoardError naming the first field the board holds di
 s.arm()
 s.stream(theta_rad, valid, setpoint_rad)
 s.disarm()                # returns once the board confirms the safe state
+s.rtt_ms[-1]              # STREAM sent -> first TELEMETRY echoing its seq, ms
+
+The session times the round trip itself: it stamps each STREAM on the link's
+clock and listens to the link's TELEMETRY (unless someone else already does),
+so the figure means the same on a serial port and in lockstep.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import Any
 
 from host.board.configure import check_readback, config_fields
-from host.board.link import Link
+from host.board.link import Link, Received
 from host.errors import BoardError
 from host.rig import Rig
 from protocol import codec, table
@@ -71,6 +75,21 @@ class Session:
         self.info: BoardInfo | None = None
         self.sent_config: dict[str, Any] | None = None
         self.send_times: dict[int, float] = {}
+        self.rtt_ms: list[float] = []
+        self.last_telemetry: Received | None = None
+        self._acked = -1
+        if link.on_telemetry is None:
+            link.on_telemetry = self.on_telemetry
+
+    def on_telemetry(self, rec: Received) -> None:
+        """The freshest TELEMETRY, and a round trip when it echoes a new STREAM seq."""
+        self.last_telemetry = rec
+        seq = rec.frame.fields["last_seq"]
+        if seq != self._acked:
+            self._acked = seq
+            sent = self.send_times.get(seq)
+            if sent is not None:
+                self.rtt_ms.append((rec.t_s - sent) * 1000.0)
 
     def hello(self, check: bool = True) -> BoardInfo:
         reply = self.link.request(
@@ -124,7 +143,7 @@ class Session:
         ]
         mask = sum(1 << j for j, v in enumerate(ok) if v)
         meas = tuple(t if v else 0.0 for t, v in zip(theta_rad, ok, strict=True))
-        sent = time.monotonic()
+        sent = self.link.clock.now()
         seq = self.link.send("STREAM", {"meas": meas, "valid": mask, "setpoint": setpoint_rad})
         self.send_times[seq] = sent
         if len(self.send_times) > 4096:
@@ -134,12 +153,11 @@ class Session:
 
     def disarm(self, timeout: float = 0.5) -> bool:
         """DISARM and wait (bounded) for the board's ACK; True if it confirmed the safe state."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        clock = self.link.clock
+        deadline = clock.now() + timeout
+        while clock.now() < deadline:
             try:
-                self.link.request(
-                    "DISARM", {}, "ACK", timeout=max(0.05, deadline - time.monotonic())
-                )
+                self.link.request("DISARM", {}, "ACK", timeout=max(0.05, deadline - clock.now()))
                 return True
             except BoardError:
                 continue
@@ -148,10 +166,12 @@ class Session:
     def status(self) -> codec.Frame:
         start = self.link.telemetry_count
         self.link.send("STATUS", {})
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
+        clock = self.link.clock
+        deadline = clock.now() + 1.0
+        while clock.now() < deadline:
+            self.link.pump()
             self.link.check()
             if self.link.telemetry_count > start:
                 return self.link.telemetry[-1].frame
-            time.sleep(0.005)
+            clock.sleep_until(clock.now() + 0.005)
         raise BoardError(f"no TELEMETRY from the board on {self.link.port} after STATUS")

@@ -9,6 +9,15 @@ rebooted or silent board end the run with one clear line. The board's own
 timeout keeps it safe whatever happens here.
 
     result = run(RunOptions(port="/dev/ttyACM0", target="P5", imu="sim:127.0.0.1:7000"))
+
+The seams: ``clock`` (real time by default; a :class:`~host.board.clock.VirtualClock`
+runs a simulated world while the loop sleeps), ``transport`` (the port's
+bytes; an in-process pipe to a board), and ``source`` (the IMUs). The lockstep
+engine (:mod:`host.experiment.lockstep`) drives this very function through them.
+Each tick of :class:`TickLoop` does five things, each owned elsewhere: the
+setpoint (:class:`Schedule`), the STREAM and its round trip (the session), the
+board's health (:class:`~host.board.watch.BoardWatch`), the log row
+(:class:`~host.experiment.runlog.RunLog`) and the status line.
 """
 
 from __future__ import annotations
@@ -18,7 +27,6 @@ import os
 import signal
 import sys
 import threading
-import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -27,10 +35,13 @@ from typing import Any
 import numpy as np
 
 from host import __version__
-from host.board.link import Link, Received, describe_error
+from host.board.clock import REAL_CLOCK, Clock
+from host.board.link import Link, describe_error
 from host.board.session import Session
+from host.board.transport import Transport
+from host.board.watch import BoardWatch
 from host.errors import BoardError, LinkLost, UserError
-from host.experiment.runlog import RunLog, git_commit
+from host.experiment.runlog import RunLog, Tick, git_commit
 from host.geometry.trajectory import QuinticTrajectory, plan
 from host.imu.source import AngleSource
 from host.rig import Rig, load_rig
@@ -97,34 +108,22 @@ def _check_stop(stop: _Stop) -> None:
         raise _Stopped()
 
 
-class _Telemetry:
-    """Round-trip times and the freshest TELEMETRY, fed from the link's reader thread."""
-
-    def __init__(self, session: Session) -> None:
-        self.session = session
-        self.last: Received | None = None
-        self.rtt_ms: list[float] = []
-        self._acked = -1
-
-    def __call__(self, rec: Received) -> None:
-        self.last = rec
-        seq = rec.frame.fields["last_seq"]
-        if seq != self._acked:
-            self._acked = seq
-            sent = self.session.send_times.get(seq)
-            if sent is not None:
-                self.rtt_ms.append((rec.t_s - sent) * 1000.0)
-
-
 def _percentile(values: list[float], q: float) -> float | None:
     return float(np.percentile(values, q)) if values else None
 
 
-def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) -> RunResult:
+def run(
+    opts: RunOptions,
+    source: AngleSource | None = None,
+    out: Any = None,
+    clock: Clock = REAL_CLOCK,
+    transport: Transport | None = None,
+) -> RunResult:
     """Run one trajectory; never raises for a user or board problem (see RunResult).
 
     A ``source`` passed in is used as it is (already started and calibrated)
-    and left open; otherwise one is opened from ``opts.imu`` and closed.
+    and left open; otherwise one is opened from ``opts.imu`` and closed. A
+    ``transport`` replaces the serial port ``opts.port`` (which then only names it).
     """
     own_source = source is None
     out = out or sys.stderr
@@ -137,17 +136,17 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
 
         source = open_source(opts.imu, rig)
     link: Link | None = None
-    tele: _Telemetry | None = None
+    session: Session | None = None
     log: RunLog | None = None
     exit_reason = "completed"
     code = 0
     summary: dict[str, Any] = {}
     stop.install()
     try:
-        link = Link(opts.port, opts.baudrate, capture=opts.capture)
+        link = Link(
+            opts.port, opts.baudrate, capture=opts.capture, transport=transport, clock=clock
+        )
         session = Session(link, rig)
-        tele = _Telemetry(session)
-        link.on_telemetry = tele
         info = session.hello()
         _check_stop(stop)
         if info.faults:
@@ -174,12 +173,14 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
         if own_source:
             source.start()
         _check_stop(stop)
-        schedule = Schedule(rig, trajectory, _first_valid(source, opts.imu), opts)
+        schedule = Schedule(rig, trajectory, _first_valid(source, opts.imu, clock), opts)
         meta["return_to_start_s"] = schedule.return_s
         log = RunLog.create(Path(opts.log_dir), str(label), meta)
         _check_stop(stop)
         session.arm()
-        exit_reason, code = _loop(opts, rig, session, link, tele, source, schedule, log, stop, out)
+        status = StatusLine(out, opts.target) if opts.status_line else None
+        loop = TickLoop(session, source, schedule, log, rig.control.stream_hz, clock, status)
+        exit_reason, code = loop.run(stop)
     except _Stopped:
         exit_reason, code = stop.reason or "stopped", stop.code
     except LinkLost as exc:
@@ -192,11 +193,11 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
         confirmed = False
         if link is not None and link.lost is None:
             try:
-                confirmed = Session(link, rig).disarm(timeout=0.5)  # also when hello failed
+                confirmed = (session or Session(link, rig)).disarm(timeout=0.5)  # also unhelloed
             except (BoardError, LinkLost, UserError):
                 confirmed = False
         if link is not None:
-            summary = _summary(link, tele, confirmed)
+            summary = _summary(link, session, confirmed)
         if stop.reason and code == 0:  # a signal during connect or configure
             exit_reason, code = stop.reason, stop.code
         if code == 0 and link is not None and not confirmed:
@@ -218,14 +219,16 @@ def run(opts: RunOptions, source: AngleSource | None = None, out: Any = None) ->
     return RunResult(code, exit_reason, log.folder if log else None, summary)
 
 
-def _first_valid(source: AngleSource, what: str, timeout_s: float = 2.0) -> tuple[float, float]:
+def _first_valid(
+    source: AngleSource, what: str, clock: Clock, timeout_s: float = 2.0
+) -> tuple[float, float]:
     """The first sample with both joints valid (the arm's pose before the run)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    deadline = clock.now() + timeout_s
+    while clock.now() < deadline:
         sample = source.read()
         if all(sample.valid):
             return sample.theta_rad
-        time.sleep(0.01)
+        clock.sleep_until(clock.now() + 0.01)
     raise UserError(f"no valid joint angles from the IMU source {what} within {timeout_s:.0f} s")
 
 
@@ -268,9 +271,10 @@ def _return_duration(rig: Rig, q0: np.ndarray, q1: np.ndarray) -> float:
     return t
 
 
-def _summary(link: Link, tele: _Telemetry | None, confirmed: bool) -> dict[str, Any]:
-    rtts = tele.rtt_ms if tele else []
-    last = tele.last.frame.fields if tele and tele.last else {}
+def _summary(link: Link, session: Session | None, confirmed: bool) -> dict[str, Any]:
+    rtts = session.rtt_ms if session else []
+    last = session.last_telemetry if session else None
+    fields = last.frame.fields if last else {}
     return {
         "frames_sent": link.sent,
         "frames_received": link.received,
@@ -280,128 +284,106 @@ def _summary(link: Link, tele: _Telemetry | None, confirmed: bool) -> dict[str, 
         "rtt_p50_ms": _percentile(rtts, 50),
         "rtt_p99_ms": _percentile(rtts, 99),
         "rtt_max_ms": max(rtts) if rtts else None,
-        "faults": codec.fault_names(last.get("faults", 0)),
-        "final_error_rad": list(last.get("error", ())),
+        "faults": codec.fault_names(fields.get("faults", 0)),
+        "final_error_rad": list(fields.get("error", ())),
         "disarm_confirmed": confirmed,
     }
 
 
-def _loop(
-    opts: RunOptions,
-    rig: Rig,
-    session: Session,
-    link: Link,
-    tele: _Telemetry,
-    source: AngleSource,
-    schedule: Schedule,
-    log: RunLog,
-    stop: _Stop,
-    out: Any,
-) -> tuple[str, int]:
-    period = 1.0 / rig.control.stream_hz
-    end_t = schedule.end_s
-    silence = rig.control.board_silence_s
-    boot_id = session.info.boot_id if session.info else None
-    t0 = time.monotonic()
-    # so a run can be laid over other processes' records (the emulator's trace)
-    log.meta["t0_monotonic"] = t0
-    log.meta["trajectory_start_s"] = schedule.t_traj
-    next_t = t0
-    last_status = 0.0
-    while True:
-        now = time.monotonic()
-        t = now - t0
-        if stop.reason:
-            return stop.reason, stop.code
-        if t >= end_t:
-            return "completed", 0
-        sp_t = schedule.setpoint(t)
-        sample = source.read()
-        seq = session.stream(sample.theta_rad, sample.valid, sp_t)
-        last = tele.last
-        # the board's health: silence, reboot, faults
-        quiet = now - (last.t_s if last else t0)
-        if quiet > silence:
-            probe = _probe(session)
-            if probe is None:
-                raise BoardError(f"the board went silent: no TELEMETRY for {quiet:.2f} s")
-            if boot_id is not None and probe != boot_id:
-                raise BoardError("the board rebooted during the run (boot id changed)")
-            raise BoardError(f"the board stopped sending TELEMETRY for {quiet:.2f} s")
-        fields = last.frame.fields if last else {}
-        if fields and fields["state"] == codec.STATE_CODES["FAULT"]:
-            names = ", ".join(codec.fault_names(fields["faults"]))
-            why = (
-                f"; its last refusal: {describe_error(link.errors[-1].frame)}"
-                if link.errors
-                else ""
-            )
-            raise BoardError(f"the board faulted: {names} (outputs safe){why}")
-        row: dict[str, Any] = {
-            "t_host_s": t,
-            "seq": seq,
-            "setpoint_s_rad": sp_t[0],
-            "setpoint_e_rad": sp_t[1],
-            "measured_s_rad": sample.theta_rad[0] if sample.valid[0] else None,
-            "measured_e_rad": sample.theta_rad[1] if sample.valid[1] else None,
-            "valid_s": sample.valid[0],
-            "valid_e": sample.valid[1],
-            "rtt_ms": tele.rtt_ms[-1] if tele.rtt_ms else None,
-        }
-        if fields:
-            row.update(
-                {
-                    "t_board_ms": last.frame.t_ms if last else None,
-                    "telemetry_seq": last.frame.seq if last else None,
-                    "last_seq": fields["last_seq"],
-                    "state": codec.STATE_NAMES.get(fields["state"]),
-                    "faults": fields["faults"],
-                    "u_s_pct": fields["u"][0],
-                    "u_e_pct": fields["u"][1],
-                }
-            )
-            for ch in range(4):
-                row[f"pump{ch}_pct"] = fields["pump"][ch]
-                row[f"vent{ch}_pct"] = fields["vent"][ch]
-        log.row(row)
-        if opts.status_line and now - last_status >= 0.1:
-            last_status = now
-            _status_line(out, t, opts, sp_t, sample, fields, tele, link)
-        next_t += period
-        delay = next_t - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        else:
-            next_t = time.monotonic()  # late: do not try to catch up
+class TickLoop:
+    """The streaming phase: one tick per stream period until the schedule ends or a stop.
+
+    A tick pumps what the board sent, takes the setpoint and the freshest
+    angles, streams them, asks the board watch for a verdict (a bad one ends
+    the run as a BoardError), logs the row and refreshes the status line;
+    then it sleeps on the clock to the next period (late: it does not catch up).
+    """
+
+    def __init__(
+        self,
+        session: Session,
+        source: AngleSource,
+        schedule: Schedule,
+        log: RunLog,
+        stream_hz: float,
+        clock: Clock,
+        status: StatusLine | None = None,
+    ) -> None:
+        self.session = session
+        self.source = source
+        self.schedule = schedule
+        self.log = log
+        self.period_s = 1.0 / stream_hz
+        self.clock = clock
+        self.status = status
+        self.watch = BoardWatch(session, session.rig.control.board_silence_s)
+
+    def run(self, stop: _Stop) -> tuple[str, int]:
+        clock = self.clock
+        t0 = clock.now()
+        # so a run can be laid over other processes' records (the emulator's trace)
+        self.log.meta["t0_monotonic"] = t0
+        self.log.meta["trajectory_start_s"] = self.schedule.t_traj
+        next_t = t0
+        while True:
+            now = clock.now()
+            if stop.reason:
+                return stop.reason, stop.code
+            if now - t0 >= self.schedule.end_s:
+                return "completed", 0
+            self.tick(now, now - t0)
+            next_t += self.period_s
+            if next_t > clock.now():
+                clock.sleep_until(next_t)
+            else:
+                next_t = clock.now()  # late: do not try to catch up
+
+    def tick(self, now: float, t: float) -> Tick:
+        session = self.session
+        session.link.pump()
+        sp = self.schedule.setpoint(t)
+        sample = self.source.read()
+        seq = session.stream(sample.theta_rad, sample.valid, sp)
+        verdict = self.watch.check(now)
+        if not verdict.ok:
+            raise BoardError(verdict.message)
+        last = session.last_telemetry
+        rtt = session.rtt_ms[-1] if session.rtt_ms else None
+        tick = Tick(t, seq, sp, sample, rtt, last.frame if last else None)
+        self.log.tick(tick)
+        if self.status is not None:
+            self.status.show(now, tick, session.link.bad)
+        return tick
 
 
-def _probe(session: Session) -> int | None:
-    try:
-        return session.hello(check=False).boot_id
-    except BoardError:
-        return None
+class StatusLine:
+    """One line on a terminal, refreshed at most every 0.1 s; nothing on a pipe or a file."""
 
+    def __init__(self, out: Any, target: Any) -> None:
+        self.out = out
+        self.target = target
+        self.tty = bool(getattr(out, "isatty", lambda: False)())
+        self._last = -math.inf
 
-def _status_line(
-    out: Any, t: float, opts: RunOptions, sp: tuple[float, float], sample: Any, fields: dict,
-    tele: _Telemetry, link: Link,
-) -> None:  # fmt: skip
-    if not getattr(out, "isatty", lambda: False)():
-        return
-    errs = []
-    for j in range(2):
-        if sample.valid[j]:
-            errs.append(f"{math.degrees(sp[j] - sample.theta_rad[j]):+6.1f}")
-        else:
-            errs.append("  --  ")
-    duty = " ".join(f"{d:5.1f}" for d in fields.get("pump", ())[:3]) if fields else "-"
-    rtt = f"{tele.rtt_ms[-1]:5.1f}" if tele.rtt_ms else "  -  "
-    line = (
-        f"t={t:5.2f}s {opts.target} err_s={errs[0]} err_e={errs[1]} deg "
-        f"pump%={duty} rtt={rtt} ms bad={link.bad}"
-    )
-    out.write("\r" + line[:120].ljust(120))
-    out.flush()
+    def show(self, now: float, k: Tick, bad_frames: int) -> None:
+        if not self.tty or now - self._last < 0.1:
+            return
+        self._last = now
+        errs = []
+        for j in range(2):
+            if k.sample.valid[j]:
+                errs.append(f"{math.degrees(k.setpoint_rad[j] - k.sample.theta_rad[j]):+6.1f}")
+            else:
+                errs.append("  --  ")
+        fields = k.telemetry.fields if k.telemetry else {}
+        duty = " ".join(f"{d:5.1f}" for d in fields["pump"][:3]) if fields else "-"
+        rtt = f"{k.rtt_ms:5.1f}" if k.rtt_ms is not None else "  -  "
+        line = (
+            f"t={k.t_host_s:5.2f}s {self.target} err_s={errs[0]} err_e={errs[1]} deg "
+            f"pump%={duty} rtt={rtt} ms bad={bad_frames}"
+        )
+        self.out.write("\r" + line[:120].ljust(120))
+        self.out.flush()
 
 
 def _kinds(kinds: dict[str, int] | None) -> str:

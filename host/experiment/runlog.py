@@ -13,7 +13,8 @@ to the last second. The sidecar is written at the start (exit reason
 "running") and replaced atomically at the end.
 
     with RunLog.create(Path("runs"), "P5", meta) as log:
-        log.row({...})
+        log.tick(Tick(t_host_s, seq, setpoint_rad, sample, rtt_ms, telemetry_frame))
+        log.row({"t_host_s": 0.01, "seq": 1})   # by column name; the others stay empty
         log.finish("completed", summary)
 """
 
@@ -24,38 +25,69 @@ import json
 import os
 import subprocess
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from host.errors import UserError
+from host.imu.source import AngleSample
+from protocol import codec, table
 
-COLUMNS = [
-    "t_host_s",
-    "t_board_ms",
-    "seq",
-    "setpoint_s_rad",
-    "setpoint_e_rad",
-    "measured_s_rad",
-    "measured_e_rad",
-    "valid_s",
-    "valid_e",
-    "telemetry_seq",
-    "last_seq",
-    "pump0_pct",
-    "pump1_pct",
-    "pump2_pct",
-    "pump3_pct",
-    "vent0_pct",
-    "vent1_pct",
-    "vent2_pct",
-    "vent3_pct",
-    "u_s_pct",
-    "u_e_pct",
-    "state",
-    "faults",
-    "rtt_ms",
-]
+
+@dataclass(frozen=True)
+class Tick:
+    """What one control tick knows: the host's side and the freshest TELEMETRY (if any yet)."""
+
+    t_host_s: float  # since the run started
+    seq: int  # of the STREAM sent this tick
+    setpoint_rad: tuple[float, float]
+    sample: AngleSample
+    rtt_ms: float | None
+    telemetry: codec.Frame | None
+
+
+def _tel(name: str, i: int | None = None) -> Callable[[Tick], Any]:
+    def get(k: Tick) -> Any:
+        if k.telemetry is None:
+            return None
+        v = k.telemetry.fields[name]
+        return v if i is None else v[i]
+
+    return get
+
+
+def _measured(j: int) -> Callable[[Tick], Any]:
+    return lambda k: k.sample.theta_rad[j] if k.sample.valid[j] else None
+
+
+def _state(k: Tick) -> str | None:
+    return codec.STATE_NAMES.get(k.telemetry.fields["state"]) if k.telemetry else None
+
+
+# The columns, in file order, each with how a tick fills it: the only list of them.
+_COLUMNS: tuple[tuple[str, Callable[[Tick], Any]], ...] = (
+    ("t_host_s", lambda k: k.t_host_s),
+    ("t_board_ms", lambda k: k.telemetry.t_ms if k.telemetry else None),
+    ("seq", lambda k: k.seq),
+    ("setpoint_s_rad", lambda k: k.setpoint_rad[0]),
+    ("setpoint_e_rad", lambda k: k.setpoint_rad[1]),
+    ("measured_s_rad", _measured(0)),
+    ("measured_e_rad", _measured(1)),
+    ("valid_s", lambda k: k.sample.valid[0]),
+    ("valid_e", lambda k: k.sample.valid[1]),
+    ("telemetry_seq", lambda k: k.telemetry.seq if k.telemetry else None),
+    ("last_seq", _tel("last_seq")),
+    *((f"pump{ch}_pct", _tel("pump", ch)) for ch in range(table.N_CHANNELS)),
+    *((f"vent{ch}_pct", _tel("vent", ch)) for ch in range(table.N_CHANNELS)),
+    ("u_s_pct", _tel("u", 0)),
+    ("u_e_pct", _tel("u", 1)),
+    ("state", _state),
+    ("faults", _tel("faults")),
+    ("rtt_ms", lambda k: k.rtt_ms),
+)
+COLUMNS = [name for name, _get in _COLUMNS]
 
 
 def git_commit(root: Path) -> str | None:
@@ -103,11 +135,19 @@ class RunLog:
         except OSError as exc:
             raise UserError(f"cannot create the log folder in {root}: {exc.strerror}") from None
 
+    def tick(self, k: Tick) -> None:
+        """One control tick's row."""
+        self._write_row([_fmt(get(k)) for _name, get in _COLUMNS])
+
     def row(self, values: dict[str, Any]) -> None:
+        """A row by column name; a column not named stays empty."""
+        self._write_row([_fmt(values.get(c)) for c in COLUMNS])
+
+    def _write_row(self, cells: list[str]) -> None:
         if self._closed:
             raise UserError(f"the log {self.csv_path} is closed")
         try:
-            self._csv.writerow([_fmt(values.get(c)) for c in COLUMNS])
+            self._csv.writerow(cells)
             self.rows += 1
             now = time.monotonic()
             if now - self._last_sync >= 0.5:

@@ -1,0 +1,96 @@
+"""What carries the link's bytes: a serial port (a reader thread waits on it) or an in-process pipe.
+
+A transport moves bytes and stamps their arrival; :class:`~host.board.link.Link`
+does the framing on top. A *blocking* transport's ``receive`` waits a little
+for bytes (the link runs it on a reader thread); a polled one returns at once
+with what has arrived by the clock's present, each chunk stamped with its own
+arrival time, and the link hands it over in ``Link.pump()`` on the caller's
+thread. A thread cannot be deterministic; a pump can.
+
+    link = Link("/dev/ttyACM0")                               # SerialTransport, reader thread
+    pipe = PipeTransport(clock, board.rx, latency_s=0.001)    # in-process, on a VirtualClock
+    link = Link("lockstep", transport=pipe, clock=clock)
+    board_send = pipe.from_board                               # the board's bytes to the host
+"""
+
+from __future__ import annotations
+
+import collections
+from collections.abc import Callable
+from typing import Protocol
+
+import serial
+
+from host.board.clock import Clock, VirtualClock
+
+
+class Transport(Protocol):
+    blocking: bool  # True: receive() waits for bytes, run it on a reader thread
+
+    def write(self, data: bytes) -> None: ...
+
+    def receive(self, clock: Clock) -> list[tuple[float, bytes]]:
+        """Bytes that arrived, as (arrival time on ``clock``, bytes) chunks in order."""
+
+    def close(self) -> None: ...
+
+
+class SerialTransport:
+    """A pyserial port; ``receive`` waits up to the port's read timeout."""
+
+    blocking = True
+
+    def __init__(self, ser: serial.SerialBase) -> None:
+        self.ser = ser
+
+    def write(self, data: bytes) -> None:
+        self.ser.write(data)
+
+    def receive(self, clock: Clock) -> list[tuple[float, bytes]]:
+        data = self.ser.read(max(1, self.ser.in_waiting))
+        return [(clock.now(), data)] if data else []
+
+    def close(self) -> None:
+        self.ser.close()
+
+
+class PipeTransport:
+    """An in-process byte pipe to a simulated board, each way delayed by ``latency_s``.
+
+    ``to_board(data)`` is called on the virtual clock at the moment the host's
+    bytes reach the board; the board sends with :meth:`from_board`.
+    """
+
+    blocking = False
+
+    def __init__(
+        self, clock: VirtualClock, to_board: Callable[[bytes], None], latency_s: float = 0.0
+    ) -> None:
+        self.clock = clock
+        self.to_board = to_board
+        self.latency_us = round(latency_s * 1e6)
+        self._rx: collections.deque[tuple[int, bytes]] = collections.deque()
+        self.closed = False
+
+    def write(self, data: bytes) -> None:
+        if self.closed:
+            raise OSError("the in-process pipe is closed")
+        data = bytes(data)
+        self.clock.call_at_us(self.clock.t_us + self.latency_us, lambda: self.to_board(data))
+
+    def from_board(self, data: bytes | bytearray | memoryview) -> None:
+        """Bytes the board sent, due at the host after the latency (copied: boards reuse one)."""
+        if not self.closed:
+            self._rx.append((self.clock.t_us + self.latency_us, bytes(data)))
+
+    def receive(self, clock: Clock) -> list[tuple[float, bytes]]:
+        now = self.clock.t_us
+        out = []
+        rx = self._rx
+        while rx and rx[0][0] <= now:
+            t_us, data = rx.popleft()
+            out.append((t_us * 1e-6, data))
+        return out
+
+    def close(self) -> None:
+        self.closed = True
