@@ -1,0 +1,287 @@
+"""Lockstep: one tracked run on a virtual clock, the real code on every side of the wire.
+
+An in-process rig stands in for the board, the arm and the sensors, and the
+unchanged :func:`host.experiment.run.run` drives it through its seams:
+
+- the board is ``device/firmware.py``'s :class:`Firmware` itself (its PD,
+  channel map, safety and link code), ticked every configured control period
+  and fed every byte the host writes, as ``device/main.py`` does;
+- its hardware writes the duties into :class:`host.sim.plant.PlantSim`, held
+  between writes (a zero-order hold, as a PWM output is) and integrated in
+  steps of at most ``plant_step_s``;
+- :class:`host.sim.imu.SimulatedImus` turns the plant's angles into
+  MetaMotionRL notifications every :data:`~host.sim.imu.SAMPLE_PERIOD_S`,
+  which reach the host's parser, pairing and estimator (the ones ``--imu sim:``
+  uses) after the BLE latency;
+- the host's link talks to the board over a :class:`~host.board.transport.PipeTransport`
+  with a one-way latency, pumped on the host's thread, and everything runs on one
+  :class:`~host.board.clock.VirtualClock`: the host's sleeps run the world.
+
+So the same seed gives the same log, row for row, and a run costs what its
+Python costs, not its duration.
+
+    result = run_lockstep("P4", log_dir="runs/lockstep", seed=3)
+    result.run.exit_code, result.states          # 0, [(t, "CONFIGURED"), (t, "ARMED"), ...]
+    result.t_s, result.theta_rad                 # the true joint angles, every IMU sample
+
+Latencies (:class:`Latencies`) come from the rig's ``[sim]`` section when it
+has the keys (``imu_latency_s``, ``link_latency_s``, ``board_tick_phase_s``,
+``imu_phase_s``), else the defaults below: a BLE notification about a 10 ms
+connection event after its sample, a USB full-speed frame each way, and a
+board tick and an IMU slot falling in the middle of the host's stream period
+rather than on it (a real rig's clocks are not aligned).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from device.firmware import Firmware
+from host.board.clock import VirtualClock
+from host.board.transport import PipeTransport
+from host.experiment.run import RunOptions, RunResult, run
+from host.imu.paired import PairedQuaternionSource
+from host.rig import Rig, load_rig
+from host.sim.client import NotificationFeed
+from host.sim.imu import SAMPLE_PERIOD_S, SENSOR_NAMES, SimulatedImus
+from host.sim.plant import PlantSim
+from protocol import codec
+
+_FULL = 10000  # the firmware's duty unit: 0.01 %
+_TICKS_MASK = (1 << 30) - 1  # MicroPython's ticks_ms wrap
+_STATE_NAMES = codec.STATE_NAMES
+
+
+@dataclass(frozen=True)
+class Latencies:
+    """Delays and clock phases of a real rig, seconds."""
+
+    imu_s: float = 0.010  # IMU sample -> its notification at the host (BLE)
+    link_s: float = 0.001  # host -> board and board -> host, each way (USB CDC)
+    board_tick_phase_s: float = 0.005  # the board's first tick after power-on
+    imu_phase_s: float = 0.003  # the IMUs' first sample slot after power-on
+
+    @classmethod
+    def from_rig(cls, rig: Rig) -> Latencies:
+        sim = rig.sim
+        d = cls()
+        return cls(
+            imu_s=float(sim.get("imu_latency_s", d.imu_s)),
+            link_s=float(sim.get("link_latency_s", d.link_s)),
+            board_tick_phase_s=float(sim.get("board_tick_phase_s", d.board_tick_phase_s)),
+            imu_phase_s=float(sim.get("imu_phase_s", d.imu_phase_s)),
+        )
+
+
+class _PlantHardware:
+    """The firmware's ``hw``: duties into the plant (held until the next write), pressures out."""
+
+    def __init__(self, rig_: LockstepRig, has_sensors: bool) -> None:
+        self._rig = rig_
+        self.has_sensors = has_sensors
+        self.pump = [0.0] * 4
+        self.vent = [1.0] * 4
+
+    def write(self, pump: list[int], vent: list[int]) -> None:
+        self._rig.advance_plant()  # the old duties held until now
+        for ch in range(len(self.pump)):
+            self.pump[ch] = pump[ch] / _FULL
+            self.vent[ch] = vent[ch] / _FULL
+
+    def pressure(self, ch: int) -> int:
+        if not self.has_sensors:
+            return -1
+        return round(self._rig.plant.pressure_kpa[ch] * 10.0)  # 0.1 kPa
+
+
+class LockstepRig:
+    """Firmware, plant and IMUs on a virtual clock; ``transport`` and ``source`` face the host.
+
+    Fault injection for tests and campaigns: :meth:`reboot` (a fresh firmware,
+    as after a reset) and :meth:`power_off` (no ticks, no bytes either way).
+    """
+
+    def __init__(
+        self,
+        rig: Rig,
+        seed: int | None = None,
+        latencies: Latencies | None = None,
+        clock: VirtualClock | None = None,
+        plant_step_s: float = 0.001,
+    ) -> None:
+        self.rig = rig
+        self.seed = rig.sim["seed"] if seed is None else seed
+        self.latencies = latencies or Latencies.from_rig(rig)
+        self.clock = clock or VirtualClock()
+        lat = self.latencies
+        self._imu_us = round(lat.imu_s * 1e6)
+        self._slot_us = round(SAMPLE_PERIOD_S * 1e6)
+        self._plant_step_us = max(1, round(plant_step_s * 1e6))
+        # the host's side of the sensors: the parser's feeds, pairing and estimator
+        self.feeds = tuple(NotificationFeed(name) for name in SENSOR_NAMES)
+        self.source = PairedQuaternionSource(
+            self.feeds[0],
+            self.feeds[1],
+            rig,
+            clock=self.clock.now,
+            description="lockstep simulated IMUs",
+            sleep=lambda s: self.clock.sleep_until(self.clock.now() + s),
+            calibration_timeout_s=2.0,
+        )
+        # the arm starts where the sensors are calibrated, at rest there
+        self.plant = PlantSim.from_rig(rig, seed=self.seed)
+        self.plant.reset(self.source.estimator.calibration_pose_rad)
+        self._plant_us = self.clock.t_us
+        self.imus = SimulatedImus(rig, seed=self.seed)
+        self.transport = PipeTransport(self.clock, self._to_board, lat.link_s)
+        self.hw = _PlantHardware(self, rig.board["pressure_cap_kpa"] > 0)
+        self.truth_t_s: list[float] = []
+        self.truth_rad: list[tuple[float, float]] = []
+        self.states: list[tuple[float, str]] = []
+        self._powered = True
+        self._boot(self.seed & 0xFFFFFFFF, lat.board_tick_phase_s)
+        self.clock.call_at(self.clock.now() + lat.imu_phase_s, self._imu_slot)
+
+    # --- the board ------------------------------------------------------------
+
+    def _boot(self, boot_id: int, first_tick_s: float) -> None:
+        caps = 0x0001 | (0x0002 if self.hw.has_sensors else 0)  # as device/main.py reports
+        self.firmware = Firmware(
+            self.hw, self.transport.from_board, b"lockstep", boot_id, False, caps
+        )
+        self._note_state()
+        self._generation = getattr(self, "_generation", 0) + 1
+        gen = self._generation
+        self.clock.call_at(self.clock.now() + first_tick_s, lambda: self._tick(gen))
+
+    def _ms(self) -> int:
+        return (self.clock.t_us // 1000) & _TICKS_MASK
+
+    def _tick(self, generation: int) -> None:
+        if generation != self._generation or not self._powered:
+            return  # a firmware that was reset or switched off
+        fw = self.firmware
+        now = self._ms()
+        fw.tick(now)
+        fw.rx_idle(now)
+        self._note_state()
+        self.clock.call_at_us(self.clock.t_us + fw.period_us, lambda: self._tick(generation))
+
+    def _to_board(self, data: bytes) -> None:
+        if not self._powered:
+            return
+        fw = self.firmware
+        now = self._ms()
+        for b in data:
+            fw.rx_byte(b, now)
+        self._note_state()
+
+    def _note_state(self) -> None:
+        name = _STATE_NAMES.get(self.firmware.state, str(self.firmware.state))
+        if not self.states or self.states[-1][1] != name:
+            self.states.append((self.clock.now(), name))
+
+    def reboot(self, boot_id: int) -> None:
+        """Reset the board now: outputs safe, state and configuration forgotten."""
+        self._powered = True
+        self._boot(boot_id, self.latencies.board_tick_phase_s)
+
+    def power_off(self) -> None:
+        """The board stops: no ticks, nothing received or sent (outputs stay safe)."""
+        self.firmware.safe_outputs()
+        self._powered = False
+
+    # --- the arm and the sensors --------------------------------------------------
+
+    def advance_plant(self) -> None:
+        """Integrate the plant up to the clock's present with the duties held."""
+        t_us = self.clock.t_us
+        hw = self.hw
+        while self._plant_us < t_us:
+            step = min(self._plant_step_us, t_us - self._plant_us)
+            self.plant.step(step * 1e-6, hw.pump, hw.vent)
+            self._plant_us += step
+
+    def _imu_slot(self) -> None:
+        self.advance_plant()
+        t_s = self.clock.now()
+        theta = self.plant.theta_rad
+        self.truth_t_s.append(t_s)
+        self.truth_rad.append(theta)
+        arrive_us = self.clock.t_us + self._imu_us
+        for index, notification in self.imus.slot(t_s, theta[0], theta[1]):
+            self.clock.call_at_us(arrive_us, self._delivery(index, notification))
+        self.clock.call_at_us(self.clock.t_us + self._slot_us, self._imu_slot)
+
+    def _delivery(self, index: int, notification: bytes) -> Callable[[], None]:
+        feed = self.feeds[index]
+        return lambda: feed.push(notification, self.clock.now())
+
+
+@dataclass
+class LockstepResult:
+    """One lockstep run: the host's result, the board's states and the true joint angles."""
+
+    run: RunResult
+    states: list[tuple[float, str]]  # (virtual time, state) at every change
+    t_s: np.ndarray  # virtual time of each true sample (one per IMU slot)
+    theta_rad: np.ndarray  # (N, 2) true joint angles
+    t0_s: float | None  # the run loop's start on the virtual clock (log t_host_s = t - t0)
+    wall_s: float
+    simulated_s: float
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def truth_at(self, t_host_s: np.ndarray | float) -> np.ndarray:
+        """True joint angles at log times ``t_host_s`` (linear between samples)."""
+        t = np.asarray(t_host_s, dtype=float) + (self.t0_s or 0.0)
+        return np.stack([np.interp(t, self.t_s, self.theta_rad[:, j]) for j in range(2)], -1)
+
+
+def run_lockstep(
+    target: str | tuple[float, float, float],
+    rig: str | None = None,
+    seed: int | None = None,
+    log_dir: str | Path = "runs/lockstep",
+    settle_s: float = 1.0,
+    hold_s: float = 2.0,
+    duration: str | float = "auto",
+    latencies: Latencies | None = None,
+) -> LockstepResult:
+    """Track ``target`` once in lockstep: calibrate, then the whole ``host run`` path."""
+    wall0 = time.perf_counter()
+    world = LockstepRig(load_rig(rig), seed=seed, latencies=latencies)
+    world.source.start()  # calibrates at the rest pose, the world running meanwhile
+    opts = RunOptions(
+        port="lockstep",
+        target=target,
+        imu="lockstep",
+        rig=rig,
+        log_dir=str(log_dir),
+        duration=duration,
+        settle_s=settle_s,
+        hold_s=hold_s,
+        status_line=False,
+    )
+    result = run(opts, source=world.source, out=io.StringIO(), clock=world.clock,
+                 transport=world.transport)  # fmt: skip
+    meta: dict[str, Any] = {}
+    if result.log_folder is not None:
+        meta = json.loads((result.log_folder / "run.json").read_text())
+    return LockstepResult(
+        run=result,
+        states=world.states,
+        t_s=np.asarray(world.truth_t_s),
+        theta_rad=np.asarray(world.truth_rad).reshape(-1, 2),
+        t0_s=meta.get("t0_monotonic"),
+        wall_s=time.perf_counter() - wall0,
+        simulated_s=world.clock.now(),
+        meta=meta,
+    )
