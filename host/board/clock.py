@@ -82,4 +82,8 @@ class VirtualClock:
 
 
 def _to_us(t_s: float) -> int:
-    return math.ceil(t_s * 1e6 - 1e-6)  # a float a hair above a whole microsecond is that one
+    """The first whole microsecond at or after ``t_s``: a sleep never wakes before its time."""
+    us = math.ceil(t_s * 1e6)
+    while us * 1e-6 < t_s:  # float rounding of the product
+        us += 1
+    return us

@@ -254,11 +254,18 @@ def run_lockstep(
     hold_s: float = 2.0,
     duration: str | float = "auto",
     latencies: Latencies | None = None,
+    prepare: Callable[[LockstepRig], None] | None = None,
 ) -> LockstepResult:
-    """Track ``target`` once in lockstep: calibrate, then the whole ``host run`` path."""
+    """Track ``target`` once in lockstep: calibrate, then the whole ``host run`` path.
+
+    ``prepare(world)`` is called once the sensors are calibrated, before the
+    host connects: the place to schedule a fault (``world.clock.call_at(t, world.power_off)``).
+    """
     wall0 = time.perf_counter()
     world = LockstepRig(load_rig(rig), seed=seed, latencies=latencies)
     world.source.start()  # calibrates at the rest pose, the world running meanwhile
+    if prepare is not None:
+        prepare(world)
     opts = RunOptions(
         port="lockstep",
         target=target,
