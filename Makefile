@@ -50,6 +50,7 @@ bench: $(STAMP)
 	$(VPY) bench/bench_tick.py
 	$(VPY) bench/bench_emulator.py
 	$(VPY) bench/latency_sweep.py
+	$(VPY) bench/bench_lockstep.py
 
 clean:
 	rm -rf $(VENV) build .pytest_cache .mypy_cache .ruff_cache tools/micropython/node_modules

@@ -12,7 +12,7 @@ from host.board.clock import VirtualClock
 from host.board.link import Link
 from host.board.session import Session
 from host.board.watch import FAULTED, HEALTHY, REBOOTED, SILENT, BoardWatch
-from host.experiment.lockstep import LockstepRig, run_lockstep
+from host.experiment.lockstep import Latencies, LockstepRig, run_lockstep
 from host.geometry.kinematics import forward
 from host.geometry.targets import get_target
 from host.rig import load_rig
@@ -71,6 +71,16 @@ def test_a_board_that_dies_mid_run_ends_the_run_by_name(tmp_path):
     assert r.run.exit_code == 3
     assert r.run.exit_reason.startswith("error: the board went silent: no TELEMETRY for 0.5")
     assert not r.run.summary["disarm_confirmed"]
+
+
+def test_the_link_latency_shows_in_the_round_trip(tmp_path):
+    slow = Latencies(link_s=0.004)
+    r = run_lockstep("P1", log_dir=tmp_path, settle_s=0.2, hold_s=0.2, latencies=slow)
+    rows = _rows(r)
+    col = rows[0].index("rtt_ms")
+    rtts = [float(x[col]) for x in rows[1:] if x[col]]
+    assert rtts and 8.0 <= min(rtts) and max(rtts) <= 8.0 + 10.0 + 0.01
+    assert r.run.summary["rtt_p50_ms"] == pytest.approx(np.median(rtts), abs=1e-3)
 
 
 # --- BoardWatch verdicts, on a lockstep board ---------------------------------------------

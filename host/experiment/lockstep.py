@@ -24,12 +24,13 @@ Python costs, not its duration.
     result.run.exit_code, result.states          # 0, [(t, "CONFIGURED"), (t, "ARMED"), ...]
     result.t_s, result.theta_rad                 # the true joint angles, every IMU sample
 
-Latencies (:class:`Latencies`) come from the rig's ``[sim]`` section when it
-has the keys (``imu_latency_s``, ``link_latency_s``, ``board_tick_phase_s``,
-``imu_phase_s``), else the defaults below: a BLE notification about a 10 ms
-connection event after its sample, a USB full-speed frame each way, and a
-board tick and an IMU slot falling in the middle of the host's stream period
-rather than on it (a real rig's clocks are not aligned).
+Latencies (:class:`Latencies`): the IMU sample period is the MetaMotionRL's
+fixed 100 Hz; the rest has no key in the rig file yet, so the defaults below
+hold (a BLE notification about one 10 ms connection event after its sample, a
+USB full-speed frame each way, a board tick and an IMU slot falling inside the
+host's stream period rather than on it: a real rig's clocks are not aligned).
+:meth:`Latencies.from_rig` takes ``[sim]`` ``imu_latency_s``, ``link_latency_s``,
+``board_tick_phase_s`` and ``imu_phase_s`` as soon as the rig schema has them.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ import io
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +47,7 @@ import numpy as np
 
 from device.firmware import Firmware
 from host.board.clock import VirtualClock
+from host.board.configure import config_fields
 from host.board.transport import PipeTransport
 from host.experiment.run import RunOptions, RunResult, run
 from host.imu.paired import PairedQuaternionSource
@@ -71,14 +73,14 @@ class Latencies:
 
     @classmethod
     def from_rig(cls, rig: Rig) -> Latencies:
-        sim = rig.sim
+        """The rig's ``[sim]`` values where it has them (see the module docstring)."""
         d = cls()
-        return cls(
-            imu_s=float(sim.get("imu_latency_s", d.imu_s)),
-            link_s=float(sim.get("link_latency_s", d.link_s)),
-            board_tick_phase_s=float(sim.get("board_tick_phase_s", d.board_tick_phase_s)),
-            imu_phase_s=float(sim.get("imu_phase_s", d.imu_phase_s)),
-        )
+        sim = rig.sim
+        return cls(*(float(getattr(sim, k, v)) for k, v in zip(_RIG_KEYS, astuple(d), strict=True)))
+
+
+# The [sim] keys a rig file may set, in Latencies' field order.
+_RIG_KEYS = ("imu_latency_s", "link_latency_s", "board_tick_phase_s", "imu_phase_s")
 
 
 class _PlantHardware:
@@ -118,7 +120,7 @@ class LockstepRig:
         plant_step_s: float = 0.001,
     ) -> None:
         self.rig = rig
-        self.seed = rig.sim["seed"] if seed is None else seed
+        self.seed = seed  # None: the rig's own [sim] seed
         self.latencies = latencies or Latencies.from_rig(rig)
         self.clock = clock or VirtualClock()
         lat = self.latencies
@@ -137,17 +139,18 @@ class LockstepRig:
             calibration_timeout_s=2.0,
         )
         # the arm starts where the sensors are calibrated, at rest there
-        self.plant = PlantSim.from_rig(rig, seed=self.seed)
+        self.plant = PlantSim.from_rig(rig, seed=seed)
         self.plant.reset(self.source.estimator.calibration_pose_rad)
         self._plant_us = self.clock.t_us
-        self.imus = SimulatedImus(rig, seed=self.seed)
+        self.imus = SimulatedImus(rig, seed=seed)
         self.transport = PipeTransport(self.clock, self._to_board, lat.link_s)
-        self.hw = _PlantHardware(self, rig.board["pressure_cap_kpa"] > 0)
+        # pressure sensors where the rig configures a cap (the board refuses a cap it cannot read)
+        self.hw = _PlantHardware(self, any(config_fields(rig)["pressure_cap"]))
         self.truth_t_s: list[float] = []
         self.truth_rad: list[tuple[float, float]] = []
         self.states: list[tuple[float, str]] = []
         self._powered = True
-        self._boot(self.seed & 0xFFFFFFFF, lat.board_tick_phase_s)
+        self._boot(0x5EED0000 | ((seed or 0) & 0xFFFF), lat.board_tick_phase_s)
         self.clock.call_at(self.clock.now() + lat.imu_phase_s, self._imu_slot)
 
     # --- the board ------------------------------------------------------------
