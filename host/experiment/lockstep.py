@@ -8,7 +8,10 @@ unchanged :func:`host.experiment.run.run` drives it through its seams:
   and fed every byte the host writes, as ``device/main.py`` does;
 - its hardware writes the duties into :class:`host.sim.plant.PlantSim`, held
   between writes (a zero-order hold, as a PWM output is) and integrated in
-  steps of at most ``plant_step_s``;
+  steps of at most ``plant_step_s`` (2 ms by default: the plant's steps are
+  exact for held duties but for the pressure fed to the joint models as its
+  step mean, and P4's final true angles at 2 ms differ from those at 0.5 ms by under
+  0.01 deg, at 1 ms as the emulator steps by under 0.005 deg, for half the cost);
 - :class:`host.sim.imu.SimulatedImus` turns the plant's angles into
   MetaMotionRL notifications every :data:`~host.sim.imu.SAMPLE_PERIOD_S`,
   which reach the host's parser, pairing and estimator (the ones ``--imu sim:``
@@ -117,7 +120,7 @@ class LockstepRig:
         seed: int | None = None,
         latencies: Latencies | None = None,
         clock: VirtualClock | None = None,
-        plant_step_s: float = 0.001,
+        plant_step_s: float = 0.002,
     ) -> None:
         self.rig = rig
         self.seed = seed  # None: the rig's own [sim] seed
