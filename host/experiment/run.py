@@ -191,9 +191,9 @@ def run(
         exit_reason, code = f"error: {exc}", 2
     finally:
         confirmed = False
-        if link is not None and link.lost is None:
+        if session is not None and session.link.lost is None:
             try:
-                confirmed = (session or Session(link, rig)).disarm(timeout=0.5)  # also unhelloed
+                confirmed = session.disarm(timeout=0.5)  # also when hello failed
             except (BoardError, LinkLost, UserError):
                 confirmed = False
         if link is not None:
