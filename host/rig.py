@@ -183,6 +183,12 @@ class Sim:
     plant_input_noise_time_constant_s: float = key(
         "s", "correlation time of the plant input noise", 0.001, 10.0
     )
+    imu_latency_s: float = key("s", "IMU sample to its notification at the host (BLE)", 0.0, 0.5)
+    link_latency_s: float = key("s", "host to board and back, each way (USB CDC)", 0.0, 0.1)
+    board_tick_phase_s: float = key(
+        "s", "lockstep: the board's first control tick after power-on", 0.0, 0.1
+    )
+    imu_phase_s: float = key("s", "lockstep: the IMUs' first sample slot after power-on", 0.0, 0.1)
 
 
 # Section name in the file -> its dataclass. Per-joint sections are tables of

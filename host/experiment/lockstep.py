@@ -28,12 +28,12 @@ Python costs, not its duration.
     result.t_s, result.theta_rad                 # the true joint angles, every IMU sample
 
 Latencies (:class:`Latencies`): the IMU sample period is the MetaMotionRL's
-fixed 100 Hz; the rest has no key in the rig file yet, so the defaults below
-hold (a BLE notification about one 10 ms connection event after its sample, a
-USB full-speed frame each way, a board tick and an IMU slot falling inside the
+fixed 100 Hz; the rest are the rig's ``[sim]`` ``imu_latency_s``,
+``link_latency_s``, ``board_tick_phase_s`` and ``imu_phase_s`` (a BLE
+notification about one 10 ms connection event after its sample, a USB
+full-speed frame each way, a board tick and an IMU slot falling inside the
 host's stream period rather than on it: a real rig's clocks are not aligned).
-:meth:`Latencies.from_rig` takes ``[sim]`` ``imu_latency_s``, ``link_latency_s``,
-``board_tick_phase_s`` and ``imu_phase_s`` as soon as the rig schema has them.
+The emulator's IMU server delays its notifications by the same ``imu_latency_s``.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ import io
 import json
 import time
 from collections.abc import Callable
-from dataclasses import astuple, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -76,14 +76,9 @@ class Latencies:
 
     @classmethod
     def from_rig(cls, rig: Rig) -> Latencies:
-        """The rig's ``[sim]`` values where it has them (see the module docstring)."""
-        d = cls()
+        """The rig's ``[sim]`` latencies."""
         sim = rig.sim
-        return cls(*(float(getattr(sim, k, v)) for k, v in zip(_RIG_KEYS, astuple(d), strict=True)))
-
-
-# The [sim] keys a rig file may set, in Latencies' field order.
-_RIG_KEYS = ("imu_latency_s", "link_latency_s", "board_tick_phase_s", "imu_phase_s")
+        return cls(sim.imu_latency_s, sim.link_latency_s, sim.board_tick_phase_s, sim.imu_phase_s)
 
 
 class _PlantHardware:
@@ -159,7 +154,9 @@ class LockstepRig:
     # --- the board ------------------------------------------------------------
 
     def _boot(self, boot_id: int, first_tick_s: float) -> None:
-        caps = 0x0001 | (0x0002 if self.hw.has_sensors else 0)  # as device/main.py reports
+        caps = codec.CAPABILITY_BITS["WATCHDOG"]  # as device/main.py reports
+        if self.hw.has_sensors:
+            caps |= codec.CAPABILITY_BITS["PRESSURE_SENSORS"]
         self.firmware = Firmware(
             self.hw, self.transport.from_board, b"lockstep", boot_id, False, caps
         )

@@ -55,8 +55,9 @@ class RunOptions:
     port: str
     target: str | tuple[float, float, float]
     imu: str
-    rig: str | None = None
+    rig: str | Rig | None = None  # a rig file, or a rig already read (a campaign's variant)
     log_dir: str = "runs"
+    log_folder: str | None = None  # the exact folder for this run's log, instead of a new one
     duration: str | float = "auto"
     settle_s: float = 1.0
     hold_s: float = 2.0
@@ -128,7 +129,7 @@ def run(
     own_source = source is None
     out = out or sys.stderr
     stop = _Stop()
-    rig = load_rig(opts.rig)
+    rig = opts.rig if isinstance(opts.rig, Rig) else load_rig(opts.rig)
     trajectory = plan(opts.target, rig, opts.duration)
     label = opts.target if isinstance(opts.target, str) else "xyz"
     if source is None:
@@ -175,7 +176,10 @@ def run(
         _check_stop(stop)
         schedule = Schedule(rig, trajectory, _first_valid(source, opts.imu, clock), opts)
         meta["return_to_start_s"] = schedule.return_s
-        log = RunLog.create(Path(opts.log_dir), str(label), meta)
+        if opts.log_folder is not None:
+            log = RunLog.at(Path(opts.log_folder), meta)
+        else:
+            log = RunLog.create(Path(opts.log_dir), str(label), meta)
         _check_stop(stop)
         session.arm()
         status = StatusLine(out, opts.target) if opts.status_line else None

@@ -135,6 +135,17 @@ class RunLog:
         except OSError as exc:
             raise UserError(f"cannot create the log folder in {root}: {exc.strerror}") from None
 
+    @classmethod
+    def at(cls, folder: Path, meta: dict[str, Any]) -> RunLog:
+        """A log in exactly ``folder`` (made, with its parents), which must hold no run yet."""
+        if (folder / "run.json").exists():
+            raise UserError(f"{folder} already holds a run log; choose another folder")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"cannot create the log folder {folder}: {exc.strerror}") from None
+        return cls(folder, meta)
+
     def tick(self, k: Tick) -> None:
         """One control tick's row."""
         self._write_row([_fmt(get(k)) for _name, get in _COLUMNS])

@@ -1,7 +1,8 @@
 """TCP server that streams the simulated IMUs' notifications, as the real sensors would over BLE.
 
 Every 10 ms it reads the plant's true joint angles and sends each connected
-client the notifications of both sensors. Framing (one record per
+client the notifications of both sensors, ``rig.sim.imu_latency_s`` after the
+sample (a BLE connection event; the lockstep engine uses the same delay). Framing (one record per
 notification)::
 
     1 byte sensor index (0 = upper arm, 1 = forearm) | 1 byte length n | n bytes notification
@@ -19,6 +20,7 @@ directly (:meth:`~host.sim.imu.SimulatedImus.slot`), or :func:`slots`.
 
 from __future__ import annotations
 
+import collections
 import math
 import select
 import socket
@@ -106,6 +108,8 @@ class ImuServer:
     ) -> None:
         self._angles_fn = plant_angles_fn
         self.imus = SimulatedImus(rig, seed=seed)
+        self._latency_s = rig.sim.imu_latency_s
+        self._due: collections.deque[tuple[float, bytes, int]] = collections.deque()
         try:
             self._listener = socket.create_server((host, port))
         except OSError as exc:
@@ -156,7 +160,7 @@ class ImuServer:
                 self._serve_until(next_slot)
                 if self._stop.is_set():
                     break
-                self._publish(next_slot - t_start)
+                self._sample(next_slot - t_start, next_slot + self._latency_s)
             except Exception as exc:  # the thread must outlive any one failure
                 self.last_error = f"{type(exc).__name__}: {exc}"
             next_slot += SAMPLE_PERIOD_S
@@ -165,11 +169,19 @@ class ImuServer:
                 next_slot = now
 
     def _serve_until(self, deadline: float) -> None:
-        """Accept clients, notice hang-ups and flush backlogs until ``deadline``."""
+        """Accept clients, notice hang-ups, deliver due samples and flush until ``deadline``."""
         while not self._stop.is_set():
-            wait = deadline - time.monotonic()
+            now = time.monotonic()
+            while self._due and self._due[0][0] <= now:
+                _, payload, n = self._due.popleft()
+                self._publish(payload, n)
+            wait = deadline - now
+            if self._due:
+                wait = min(wait, self._due[0][0] - now)
             if wait <= 0.0:
-                return
+                if now >= deadline:
+                    return
+                continue
             readers = [self._listener] + [c.sock for c in self._clients]
             writers = [c.sock for c in self._clients if c.pending]
             try:
@@ -229,7 +241,8 @@ class ImuServer:
             return
         del client.pending[:sent]
 
-    def _publish(self, t_s: float) -> None:
+    def _sample(self, t_s: float, due: float) -> None:
+        """Sample the arm at slot time ``t_s``; the notifications go out at ``due``."""
         try:
             theta_s, theta_e = self._angles_fn()
             theta_s, theta_e = float(theta_s), float(theta_e)
@@ -243,10 +256,16 @@ class ImuServer:
         payload = b"".join(encode_record(i, n) for i, n in records)
         if not payload:
             return
+        if due <= time.monotonic():
+            self._publish(payload, len(records))
+        else:
+            self._due.append((due, payload, len(records)))
+
+    def _publish(self, payload: bytes, n_records: int) -> None:
         for client in list(self._clients):
             if len(client.pending) > _MAX_BACKLOG_BYTES:
                 self._drop(client)
                 continue
             client.pending += payload
             self._flush(client)
-            self.records_sent += len(records)
+            self.records_sent += n_records
