@@ -25,7 +25,7 @@ COMMAND_MODULES = (
     "host.cli.imu",
     "host.cli.emulate",
     "host.cli.board",
-    "host.cli.demo",
+    "host.cli.campaign",
     "host.cli.rig",
 )
 

@@ -132,8 +132,8 @@ def target_detail(runs: Runs, target: str, path: Path) -> Path:
                 ax.plot(t, s.pump_pct[:, ch], lw=0.8, label=f"pump {ch}")
         for ch in range(s.vent_pct.shape[1]):
             if np.nanmin(s.vent_pct[:, ch], initial=100) < 100:
-                ax.plot(t, -s.vent_pct[:, ch], lw=0.8, ls=":", label=f"vent {ch} open (drawn down)")
-        ax.set_ylabel("duty (%)")
+                ax.plot(t, -s.vent_pct[:, ch], lw=0.8, ls=":", label=f"vent {ch}")
+        ax.set_ylabel("pump duty, vent open\n(%, vents drawn down)")
         ax.set_xlabel("time since the trajectory started (s)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=3)

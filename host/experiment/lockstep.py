@@ -250,9 +250,10 @@ class LockstepResult:
 
 def run_lockstep(
     target: str | tuple[float, float, float],
-    rig: str | None = None,
+    rig: str | Rig | None = None,
     seed: int | None = None,
     log_dir: str | Path = "runs/lockstep",
+    log_folder: str | Path | None = None,
     settle_s: float = 1.0,
     hold_s: float = 2.0,
     duration: str | float = "auto",
@@ -265,7 +266,8 @@ def run_lockstep(
     host connects: the place to schedule a fault (``world.clock.call_at(t, world.power_off)``).
     """
     wall0 = time.perf_counter()
-    world = LockstepRig(load_rig(rig), seed=seed, latencies=latencies)
+    the_rig = rig if isinstance(rig, Rig) else load_rig(rig)
+    world = LockstepRig(the_rig, seed=seed, latencies=latencies)
     world.source.start()  # calibrates at the rest pose, the world running meanwhile
     if prepare is not None:
         prepare(world)
@@ -273,8 +275,9 @@ def run_lockstep(
         port="lockstep",
         target=target,
         imu="lockstep",
-        rig=rig,
+        rig=the_rig,
         log_dir=str(log_dir),
+        log_folder=None if log_folder is None else str(log_folder),
         duration=duration,
         settle_s=settle_s,
         hold_s=hold_s,

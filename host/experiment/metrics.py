@@ -292,7 +292,7 @@ def aggregate(reps: list[dict[str, Any]]) -> dict[str, Any]:
     spread: dict[str, Any] = {}
     first = reps[0]
     for key, value in first.items():
-        if key in ("faults", "reachable"):
+        if key in ("faults", "reachable", "rep", "exit_reason"):
             continue
         if isinstance(value, dict) and key != "true":
             out[key], spread[key] = {}, {}

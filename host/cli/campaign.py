@@ -1,0 +1,137 @@
+"""``python -m host campaign`` and ``demo``: the paper's experiments and their report.
+
+python -m host campaign --engine lockstep --out runs/campaign
+python -m host campaign --engine board --port /dev/ttyACM0 --imu metawear: --out runs/rig
+python -m host demo          # 64 lockstep runs, then P1..P8 through the emulator
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from host.cli.argtypes import integer, seconds
+from host.errors import UserError
+from host.experiment.campaign import ENGINES, CampaignOptions, run_campaign, summary_lines
+from host.experiment.controllers import CONTROLLERS, parse_controllers
+from host.geometry.targets import get_target
+
+ALL_TARGETS = "P1,P2,P3,P4,P5,P6,P7,P8"
+
+
+def _targets(text: str) -> tuple[str, ...]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise UserError(f"--targets {text!r}: name at least one target, e.g. P1,P4")
+    return tuple(get_target(n).name for n in names)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--targets", default=ALL_TARGETS, help=f"comma-separated (default {ALL_TARGETS})"
+    )
+    p.add_argument("--reps", type=integer(1, 100), default=8, help="repetitions (default 8)")
+    p.add_argument(
+        "--controller",
+        default="paper",
+        help=f"comma-separated, compared side by side: {', '.join(CONTROLLERS)} (default paper)",
+    )
+    p.add_argument("--rig", help="rig TOML file (default: the paper's rig)")
+    p.add_argument("--seed", type=integer(0, 2**20), default=1, help="lockstep seed (default 1)")
+    p.add_argument(
+        "--jobs", type=integer(0, 64), default=0, help="lockstep processes (default one per core)"
+    )
+    p.add_argument("--settle", type=seconds, default=1.0, help="settle at P0 before each run (s)")
+    p.add_argument("--hold", type=seconds, default=2.0, help="hold each target (s)")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "campaign",
+        help="the paper's 64 experiments (controllers x targets x reps), metrics and a report",
+        description="Every controller x target x repetition: back to P0, settle, the quintic to "
+        "the target, hold; writes metrics.json, report.md and report.html in --out.",
+    )
+    p.add_argument("--engine", choices=ENGINES, default="lockstep")
+    _common(p)
+    p.add_argument("--port", help="the board's serial port (--engine board)")
+    p.add_argument("--imu", help="IMU source, e.g. metawear: (--engine board)")
+    p.add_argument("--out", required=True, help="campaign folder (new or empty)")
+    p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_campaign)
+
+    d = sub.add_parser(
+        "demo",
+        help="the paper's campaign in lockstep, then P1..P8 once on the emulated board",
+    )
+    _common(d)
+    d.add_argument("--log", default="runs", help="folder for the demo's campaigns (default runs)")
+    d.add_argument("--no-emulator", action="store_true", help="the lockstep campaign only")
+    d.set_defaults(func=cmd_demo)
+
+
+def _options(args: argparse.Namespace, engine: str, out: Path, reps: int) -> CampaignOptions:
+    return CampaignOptions(
+        out=str(out),
+        engine=engine,
+        targets=_targets(args.targets),
+        reps=reps,
+        controllers=tuple(parse_controllers(args.controller)),
+        rig=args.rig,
+        seed=args.seed,
+        jobs=args.jobs,
+        port=getattr(args, "port", None),
+        imu=getattr(args, "imu", None),
+        settle_s=args.settle,
+        hold_s=args.hold,
+        progress=not getattr(args, "no_progress", False),
+    )
+
+
+def _report(result: Any, out: Any = None) -> None:
+    out = out or sys.stdout
+    for line in summary_lines(result.metrics):
+        print(line, file=out)
+    m = result.metrics
+    print(
+        f"{m['runs_done']} of {m['runs_planned']} runs in {m['wall_s']:.1f} s"
+        + ("" if m["complete"] else " (interrupted)")
+        + (f"; {len(m['runs_failed'])} failed" if m["runs_failed"] else ""),
+        file=out,
+    )
+    if result.report_html:
+        print(f"report: {result.report_md} and {result.report_html}", file=out)
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    result = run_campaign(_options(args, args.engine, Path(args.out), args.reps))
+    if args.json:
+        print(json.dumps(result.metrics, indent=1))
+    else:
+        _report(result)
+    return result.exit_code
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    root = Path(args.log) / time.strftime("demo-%Y%m%dT%H%M%S")
+    if Path(args.log).exists() and not Path(args.log).is_dir():
+        raise UserError(f"--log {args.log}: is a file, not a folder")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--log {args.log}: cannot create {root} ({exc.strerror})") from None
+    print(f"lockstep campaign: the firmware, plant and IMUs on a virtual clock ({root}/lockstep)")
+    lock = run_campaign(_options(args, "lockstep", root / "lockstep", args.reps))
+    _report(lock)
+    if lock.exit_code == 130 or args.no_emulator:
+        return lock.exit_code
+    print()
+    print(f"emulator: the same targets once, in real time on the emulated board ({root}/emulator)")
+    emu = run_campaign(_options(args, "emulator", root / "emulator", 1))
+    _report(emu)
+    return max(lock.exit_code, emu.exit_code)

@@ -1,0 +1,106 @@
+"""The campaign: deterministic in lockstep, the engines agree, Ctrl-C leaves a valid report."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import host.experiment.lockstep as lockstep
+from host.cli import main
+from host.experiment.campaign import CampaignOptions, run_campaign
+
+
+def _opts(out, **kw):
+    base = dict(out=str(out), targets=("P4", "P6"), reps=2, progress=False, jobs=2)
+    base.update(kw)
+    return CampaignOptions(**base)
+
+
+def _without_wall(m):
+    return {k: v for k, v in m.items() if k != "wall_s"}
+
+
+def test_lockstep_campaign_is_deterministic_and_complete(tmp_path):
+    a = run_campaign(_opts(tmp_path / "a"))
+    b = run_campaign(_opts(tmp_path / "b", jobs=1))
+    ma = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    mb = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert _without_wall(ma) == _without_wall(mb)
+    assert ma["complete"] and ma["runs_done"] == ma["runs_planned"] == 4
+    assert a.exit_code == 0 and b.exit_code == 0
+    p4 = ma["controllers"]["paper"]["targets"]["P4"]
+    assert [r["rep"] for r in p4["reps"]] == [0, 1]
+    # repetitions differ (their seeds do), so the spread is not zero
+    assert p4["reps"][0]["rms_deg"] != p4["reps"][1]["rms_deg"]
+    assert p4["reachable"] == {"shoulder": True, "elbow": False}  # 45 deg > 43.7 deg
+    for key in ("rms_deg", "rms_achievable_deg", "final_deg", "overshoot_deg"):
+        assert set(p4[key]) == {"shoulder", "elbow"}
+        assert all(math.isfinite(v) for v in p4[key].values())
+    assert p4["true"]["rms_deg"]["elbow"] > 0.0
+    assert (tmp_path / "a" / "report.html").stat().st_size > 50_000
+    assert (tmp_path / "a" / "runs" / "paper" / "P6" / "rep1" / "truth.csv").exists()
+
+
+def test_another_seed_gives_other_figures(tmp_path):
+    a = run_campaign(_opts(tmp_path / "a", targets=("P4",), reps=1, jobs=1))
+    b = run_campaign(_opts(tmp_path / "b", targets=("P4",), reps=1, jobs=1, seed=2))
+    ra = a.metrics["controllers"]["paper"]["targets"]["P4"]["rms_deg"]
+    rb = b.metrics["controllers"]["paper"]["targets"]["P4"]["rms_deg"]
+    assert ra != rb
+
+
+def test_interrupted_campaign_leaves_a_valid_partial_report(tmp_path, monkeypatch):
+    real = lockstep.run_lockstep
+    calls = []
+
+    def stop_on_third(*a, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **kw)
+
+    monkeypatch.setattr(lockstep, "run_lockstep", stop_on_third)
+    result = run_campaign(_opts(tmp_path, jobs=1))
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert not m["complete"] and m["runs_done"] == 2 and m["runs_planned"] == 4
+    assert list(m["controllers"]["paper"]["targets"]) == ["P4"]
+    assert result.exit_code == 130
+    text = (tmp_path / "report.md").read_text()
+    assert "2 of 4 (INTERRUPTED: partial results)" in text
+
+
+def test_lockstep_and_emulator_agree(tmp_path):
+    targets = ("P3", "P4", "P6", "P2")
+    lock = run_campaign(_opts(tmp_path / "l", targets=targets, reps=1, jobs=2))
+    emu = run_campaign(_opts(tmp_path / "e", targets=targets, reps=1, engine="emulator"))
+    assert emu.metrics["complete"], emu.metrics["runs_failed"]
+    agree = []
+    for t in targets:
+        a = lock.metrics["controllers"]["paper"]["targets"][t]["true"]["rms_deg"]
+        b = emu.metrics["controllers"]["paper"]["targets"][t]["true"]["rms_deg"]
+        if all(abs(a[j] - b[j]) <= 1.0 for j in a):
+            agree.append(t)
+    assert len(agree) >= 2, (lock.metrics, emu.metrics)
+
+
+def test_campaign_cli_errors_are_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["campaign", "--out", str(blocker)]) == 2
+    assert main(["campaign", "--out", str(tmp_path / "x"), "--targets", ","]) == 2
+    assert main(["campaign", "--out", str(tmp_path / "y"), "--controller", "nope"]) == 2
+    assert main(["campaign", "--out", str(tmp_path / "z"), "--targets", "P0"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 4 and all(line.startswith("error: ") for line in err)
+    assert "is a file" in err[0] and "name at least one target" in err[1]
+    assert "unknown; expected one of paper" in err[2] and "P0 is the start pose" in err[3]
+
+
+def test_campaign_json_prints_the_metrics(tmp_path, capsys):
+    out = tmp_path / "c"
+    code = main(["campaign", "--out", str(out), "--targets", "P6", "--reps", "1", "--json",
+                 "--no-progress", "--jobs", "1"])  # fmt: skip
+    assert code == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads((out / "metrics.json").read_text())
+    assert printed["controllers"]["paper"]["targets"]["P6"]["reachable"]["elbow"] is True
