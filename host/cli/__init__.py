@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "host.cli.board",
     "host.cli.demo",
     "host.cli.rig",
+    "host.cli.sysid",
 )
 
 

@@ -141,9 +141,7 @@ def read_record(path: str | Path) -> StepRecord:
             meta = json.loads(side.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             meta = {}
-    rec = StepRecord(
-        p.name, *(np.asarray(cols[c], dtype=float) for c in COLUMNS), meta=meta
-    )
+    rec = StepRecord(p.name, *(np.asarray(cols[c], dtype=float) for c in COLUMNS), meta=meta)
     check_record(rec)
     return rec
 
@@ -344,7 +342,8 @@ def fit_records(records: Sequence[StepRecord], spec: ModelSpec | None = None) ->
         num_all.append(y - y_hat)
         den_all.append(y - np.mean(y))
     total = 100.0 * (
-        1.0 - float(np.linalg.norm(np.concatenate(num_all)))
+        1.0
+        - float(np.linalg.norm(np.concatenate(num_all)))
         / float(np.linalg.norm(np.concatenate(den_all)))
     )
     i_lag = 1 + n
@@ -382,7 +381,9 @@ def _covariance(jac: np.ndarray, s2: float) -> np.ndarray | None:
         return None
 
 
-def describe(fit: FitResult, reference: tuple[Sequence[float], Sequence[float]] | None = None) -> str:
+def describe(
+    fit: FitResult, reference: tuple[Sequence[float], Sequence[float]] | None = None
+) -> str:
     """The fit in words, one quantity a line; with ``reference`` (num, den), the deviations."""
 
     def pm(v: float, s: float | None) -> str:
@@ -413,7 +414,9 @@ def describe(fit: FitResult, reference: tuple[Sequence[float], Sequence[float]] 
     return "\n".join(lines)
 
 
-def deviations(fit: FitResult, reference: tuple[Sequence[float], Sequence[float]]) -> dict[str, float]:
+def deviations(
+    fit: FitResult, reference: tuple[Sequence[float], Sequence[float]]
+) -> dict[str, float]:
     """Relative deviation of b and each a_i from a reference model (same normalisation)."""
     num, den = reference
     d0 = float(den[0])

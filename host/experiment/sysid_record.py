@@ -184,7 +184,9 @@ def record(opts: RecordOptions, source: AngleSource | None = None, out: Any = No
         skip_above: float | None = None
         for i, (duty, rep) in enumerate(steps, start=1):
             if skip_above is not None and duty >= skip_above:
-                result.notes.append(f"skipped {duty:g} % rep {rep}: {skip_above:g} % left the range")
+                result.notes.append(
+                    f"skipped {duty:g} % rep {rep}: {skip_above:g} % left the range"
+                )
                 continue
             label = f"step {i}/{len(steps)}: {opts.joint} {duty:g} % (rep {rep})"
             _wait(opts.rest_s, link, stop, out, f"{label}: resting", opts.status_line)
