@@ -141,7 +141,8 @@ def read_record(path: str | Path) -> StepRecord:
             meta = json.loads(side.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             meta = {}
-    rec = StepRecord(p.name, *(np.asarray(cols[c], dtype=float) for c in COLUMNS), meta=meta)
+    t, u, y = (np.asarray(cols[c], dtype=float) for c in COLUMNS)
+    rec = StepRecord(p.name, t, u, y, meta=meta)
     check_record(rec)
     return rec
 

@@ -391,7 +391,7 @@ def plot(rig: Rig, r: TuneResult, step_deg: float, path: str) -> None:
     ax1.set_ylabel("angle from rest (deg)")
     ax1.set_title(
         f"{r.joint}: kp {r.kp_pct_per_deg:.3g} %/deg, kd {r.kd_pct_s_per_deg:.3g} %s/deg; "
-        f"PM {r.phase_margin_deg or float('nan'):.0f} deg, GM {r.gain_margin_db or float('nan'):.1f} dB",
+        f"PM {r.phase_margin_deg or math.nan:.0f} deg, GM {r.gain_margin_db or math.nan:.1f} dB",
         fontsize=9,
     )
     ax1.legend(fontsize=8)
