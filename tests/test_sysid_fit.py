@@ -105,9 +105,7 @@ def cli(*args: str) -> subprocess.CompletedProcess:
 def test_cli_fit_json_has_the_documented_keys(tmp_path):
     num, den = MODELS["paper elbow"]
     rec = simulated(num, den, 50, 6.0, 0.01, np.random.default_rng(1))
-    path = write_csv(
-        tmp_path / "s.csv", zip(rec.time_s, rec.duty_pct, rec.angle_rad, strict=True)
-    )
+    path = write_csv(tmp_path / "s.csv", zip(rec.time_s, rec.duty_pct, rec.angle_rad, strict=True))
     out = cli("sysid", "fit", str(path), "--json", "--plot", str(tmp_path / "f.png"))
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)

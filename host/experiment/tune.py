@@ -163,7 +163,7 @@ def simulate(
     x = [0.0] * len(ad_l)
     ys = np.zeros(n)
     us = np.zeros(n)
-    e_prev = step_deg  # reset at the operating point, as the board does (no derivative kick)
+    e_prev = 0.0  # at rest on target until the step: the derivative kicks, as in the linear TF
     for k in range(n):
         ys[k] = sum(c * xi for c, xi in zip(cd_l, x, strict=True))
         seen = ys[k - loop.delay_ticks] if k >= loop.delay_ticks else 0.0
@@ -316,36 +316,47 @@ def tune(
 
 
 def _search_settling(loop: Loop, target_s: float, pm: float, nyq: float) -> float:
-    """The lowest crossover whose linear step settles within ``target_s``."""
-    grid = np.geomspace(0.05, 0.5 * nyq, 120)
-    prev = None
-    feasible = False
+    """The crossover whose linear step settles closest to ``target_s``.
+
+    Settling time is not monotonic in the crossover (a lightly damped loop's
+    last excursion out of the band jumps from one peak to the next), so the
+    whole feasible range is scanned, then the best bracket refined by bisection.
+    """
+    grid = np.geomspace(0.05, 0.5 * nyq, 160)
+    ws: list[float] = []
+    st: list[float] = []
     for wc in grid:
         kp, kd, _ = design(loop, float(wc), pm)
-        if kp < 0 or kd < 0:
-            if feasible:
-                break
-            continue
-        if not feasible:
-            feasible, prev = True, None  # a bracket starts at the first feasible crossover
-        st = _linear_settling(loop, kp, kd, float(wc))
-        if st <= target_s:
-            if prev is None:
-                return float(wc)
-            lo, hi = prev, float(wc)
+        if kp >= 0 and kd >= 0:
+            ws.append(float(wc))
+            st.append(_linear_settling(loop, kp, kd, float(wc)))
+    if not ws:
+        raise UserError(f"--settling {target_s:g} s: no PD with {pm:g} deg of phase margin")
+    err = [abs(v - target_s) for v in st]
+    best = int(np.argmin(err))
+    for i in sorted(range(len(ws) - 1), key=lambda k: min(err[k], err[k + 1])):
+        if (st[i] - target_s) * (st[i + 1] - target_s) <= 0 and math.isfinite(st[i] + st[i + 1]):
+            lo, hi = ws[i], ws[i + 1]
+            lo_above = st[i] > target_s
             for _ in range(40):
                 mid = math.sqrt(lo * hi)
                 k = design(loop, mid, pm)
-                if _linear_settling(loop, k[0], k[1], mid) <= target_s:
-                    hi = mid
-                else:
-                    lo = mid
-            return hi
-        prev = float(wc)
-    raise UserError(
-        f"--settling {target_s:g} s: no PD with {pm:g} deg of phase margin settles that fast "
-        f"through {loop.delay_ticks * loop.ts * 1000:.0f} ms of latency; ask for a longer time"
-    )
+                above = _linear_settling(loop, k[0], k[1], mid) > target_s
+                lo, hi = (mid, hi) if above == lo_above else (lo, mid)
+            k = design(loop, lo, pm)
+            a = _linear_settling(loop, k[0], k[1], lo)
+            k = design(loop, hi, pm)
+            b = _linear_settling(loop, k[0], k[1], hi)
+            if min(abs(a - target_s), abs(b - target_s)) < err[best]:
+                return lo if abs(a - target_s) <= abs(b - target_s) else hi
+            break
+    if err[best] > 0.05 * target_s:
+        raise UserError(
+            f"--settling {target_s:g} s: with {pm:g} deg of phase margin and "
+            f"{loop.delay_ticks * loop.ts * 1000:.0f} ms of latency the closest a PD settles is "
+            f"{st[best]:.3g} s (at {ws[best]:.3g} rad/s); ask for that, or use --bandwidth"
+        )
+    return ws[best]
 
 
 def describe(r: TuneResult) -> str:
