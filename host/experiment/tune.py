@@ -10,8 +10,8 @@ Loop (and why)
 --------------
 The board samples at ``Ts = 1 / [control] loop_hz``, holds its output for a
 tick (zero-order hold) and computes ``u = kp e + kd (e_k - e_(k-1)) / Ts``
-(``device/pd.py``: backward difference, derivative on error); the angle it
-sees is ``d`` ticks old (``latency_s`` rounded to whole ticks: the IMU
+(``device/pd.py``: backward difference, derivative on error); the angle and the
+setpoint it sees (one STREAM frame) are ``d`` ticks old (``latency_s`` rounded to whole ticks: the IMU
 sample, the host tick and the link). So the loop is, exactly::
 
     L(z) = (kp + kd (1 - z^-1) / Ts) * G_zoh(z) * z^-d
@@ -166,8 +166,8 @@ def simulate(
     e_prev = 0.0  # at rest on target until the step: the derivative kicks, as in the linear TF
     for k in range(n):
         ys[k] = sum(c * xi for c, xi in zip(cd_l, x, strict=True))
-        seen = ys[k - loop.delay_ticks] if k >= loop.delay_ticks else 0.0
-        e = step_deg - seen
+        # setpoint and angle reach the board together (one STREAM frame), both d ticks old
+        e = step_deg - ys[k - loop.delay_ticks] if k >= loop.delay_ticks else 0.0
         u = kp * e + kd * (e - e_prev) / loop.ts
         e_prev = e
         u = min(max(u, u_lo), u_hi)
