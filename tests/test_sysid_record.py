@@ -1,0 +1,67 @@
+"""``sysid record`` on the emulated board: the files, the safe state between steps, the loop."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+from host.emulator import start_emulator
+from host.experiment.sysid import ModelSpec, deviations, fit_records, read_record
+from host.experiment.sysid_record import RecordOptions, record
+from host.rig import load_rig
+
+PUMP_PINS = (2, 3, 4, 5)  # device/board_config.py
+
+
+def test_record_on_the_emulator_writes_steps_that_recover_the_rigs_model(tmp_path):
+    trace = tmp_path / "trace.csv"
+    out = tmp_path / "steps"
+    hold = 5.0
+    with start_emulator(tmp_path, trace=trace) as emu:
+        result = record(
+            RecordOptions(
+                port=emu.port,
+                imu=f"sim:{emu.imu}",
+                joint="elbow",
+                duties=[40, 80],
+                out_dir=str(out),
+                hold_s=hold,
+                rest_s=1.0,
+                status_line=False,
+            )  # fmt: skip
+        )
+    assert result.exit_code == 0, result.exit_reason
+    assert [p.name for p in result.files] == ["elbow-40pct-1.csv", "elbow-80pct-1.csv"]
+    for p in result.files:
+        with open(p, newline="") as f:
+            assert next(csv.reader(f)) == ["time_s", "duty_pct", "angle_rad"]
+        meta = json.loads(p.with_suffix(".json").read_text())
+        assert meta["joint"] == "elbow" and meta["rig"]["rig"]["name"] == "paper-rig"
+        assert meta["board"]["fw_version"] and meta["software_version"]
+        assert 0.005 < meta["sample_time_s"] < 0.02
+
+    # from the board's side: a pump runs only within an OPEN_LOOP's hold, never between steps
+    with open(trace, newline="") as f:
+        rows = list(csv.DictReader(f))
+    starts = [float(r["t_s"]) for r in rows if r["event"] == "frame" and r["msg"] == "OPEN_LOOP"]
+    assert len(starts) == 2
+    on: dict[str, float] = {}
+    for r in rows:
+        if r["event"] == "pwm" and r["pin"] in {str(p) for p in PUMP_PINS}:
+            t, v = float(r["t_s"]), float(r["value"])
+            if v > 0:
+                on[r["pin"]] = t
+                assert any(0 <= t - s < 0.05 for s in starts), "pump on without an OPEN_LOOP"
+            elif r["pin"] in on:
+                t_on = on.pop(r["pin"])
+                began = max(s for s in starts if s <= t_on)
+                assert t - began <= hold + 0.05, "pump left on after its step"
+    assert not on, "a pump was still on at the end"
+
+    # the loop closes: the fit recovers the rig's eq. 9 elbow model
+    records = [read_record(p) for p in result.files]
+    fit = fit_records(records, ModelSpec(input_lag_s=None, delay_s=None))
+    plant = load_rig().plant["elbow"]
+    dev = deviations(fit, (plant.num, plant.den))
+    assert max(abs(v) for v in dev.values()) < 0.03, dev
+    assert fit.fit_percent > 85.0
