@@ -11,8 +11,8 @@ Loop (and why)
 The board samples at ``Ts = 1 / [control] loop_hz``, holds its output for a
 tick (zero-order hold) and computes ``u = kp e + kd (e_k - e_(k-1)) / Ts``
 (``device/pd.py``: backward difference, derivative on error); the angle and the
-setpoint it sees (one STREAM frame) are ``d`` ticks old (``latency_s`` rounded to whole ticks: the IMU
-sample, the host tick and the link). So the loop is, exactly::
+setpoint it sees (one STREAM frame) are ``d`` ticks old (``latency_s``
+rounded to whole ticks: the IMU sample, the host tick and the link). So the loop is, exactly::
 
     L(z) = (kp + kd (1 - z^-1) / Ts) * G_zoh(z) * z^-d
 
