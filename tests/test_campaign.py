@@ -70,7 +70,7 @@ def test_interrupted_campaign_leaves_a_valid_partial_report(tmp_path, monkeypatc
 
 
 def test_lockstep_and_emulator_agree(tmp_path):
-    targets = ("P3", "P4", "P6", "P2")
+    targets = ("P1", "P2", "P3", "P4", "P5", "P6", "P7", "P8")
     lock = run_campaign(_opts(tmp_path / "l", targets=targets, reps=1, jobs=2))
     emu = run_campaign(_opts(tmp_path / "e", targets=targets, reps=1, engine="emulator"))
     assert emu.metrics["complete"], emu.metrics["runs_failed"]
