@@ -73,3 +73,38 @@ def test_demo_with_an_unusable_log_folder_is_one_line(tmp_path, capsys):
     assert main(["demo", "--log", str(blocker / "sub"), "--targets", "P4"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: --log") and err.count("\n") == 1
+
+
+def test_an_unknown_option_is_reported_by_its_own_command(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["campaign", "--out", "x", "--bogus"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: ") and " campaign " in err.splitlines()[0]
+    assert "unrecognized arguments: --bogus" in err
+
+
+def test_a_missing_third_party_module_is_one_line(monkeypatch, capsys):
+    import host.cli as cli
+
+    def missing():
+        raise ModuleNotFoundError("No module named 'serial'", name="serial")
+
+    monkeypatch.setattr(cli, "build_parser", missing)
+    assert main(["status"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'serial' is not installed" in err and "make setup" in err
+
+
+def test_flash_mpy_without_mpy_cross_is_one_line(monkeypatch, tmp_path):
+    import importlib.util
+
+    from host.board import flash
+    from host.errors import UserError
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "mpy_cross" else real(n, *a)
+    )
+    with pytest.raises(UserError, match="pip install mpy-cross"):
+        flash.flash_files(True, tmp_path)

@@ -6,6 +6,7 @@ copy_with_mpremote("/dev/ttyACM0", pairs)       # then resets the board
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 import time
@@ -24,6 +25,11 @@ def flash_files(mpy: bool, build: Path, repo: Path = REPO) -> list[tuple[Path, s
     With ``mpy`` every module but ``main.py`` is compiled with ``mpy-cross`` into
     ``build`` first (MicroPython runs ``main.py`` only as source).
     """
+    if mpy and importlib.util.find_spec("mpy_cross") is None:
+        raise UserError(
+            "flash --mpy compiles with mpy-cross, which is not installed: "
+            "pip install mpy-cross (or make setup), or flash without --mpy"
+        )
     pairs: list[tuple[Path, str]] = []
     for rel, remote in manifest.board_files():
         src = repo / rel

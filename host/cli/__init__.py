@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -31,9 +32,15 @@ COMMAND_MODULES = (
 )
 
 
+def program_name(argv0: str | None = None) -> str:
+    """``softwear`` when run as the console script, else ``python -m host``."""
+    name = os.path.basename(argv0 if argv0 is not None else sys.argv[0])
+    return "softwear" if name.startswith("softwear") else "python -m host"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m host",
+        prog=program_name(),
         description="Closed-loop control of a pneumatic soft wearable: host supervisor and tools.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -46,13 +53,23 @@ def build_parser() -> argparse.ArgumentParser:
                 raise
             continue
         module.register(sub)
+    for name, p in sub.choices.items():
+        p.set_defaults(parser=p)  # so an unknown option is reported by its own command
+        for action in p._actions:  # nested groups (sysid record|fit) report their own
+            if isinstance(action, argparse._SubParsersAction):
+                for q in action.choices.values():
+                    q.set_defaults(parser=q)
+        del name
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         parser = build_parser()  # imports numpy, scipy...: Ctrl-C may come already
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # said by the command's own parser, with its own usage
+            sub = getattr(args, "parser", parser)
+            sub.error(f"unrecognized arguments: {' '.join(extra)}")
         if not getattr(args, "func", None):
             parser.print_help()
             return 2
@@ -63,3 +80,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").split(".")[0] in ("host", "protocol", "device"):
+            raise  # our own code: a bug, not a missing install
+        print(f"error: {missing_module_hint(exc.name)}", file=sys.stderr)
+        return 2
+
+
+def missing_module_hint(name: str | None) -> str:
+    return (
+        f"the Python module {name!r} is not installed here: run 'make setup' and use "
+        ".venv/bin/python -m host (or: pip install -e .)"
+    )
