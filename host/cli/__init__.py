@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "host.cli.board",
     "host.cli.campaign",
     "host.cli.rig",
+    "host.cli.faults",
 )
 
 

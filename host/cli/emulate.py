@@ -17,6 +17,7 @@ import signal
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +60,12 @@ def register(subparsers: Any) -> None:
         help="hold this GPIO low from outside (e.g. the REPL pin); repeatable",
     )
     p.add_argument("--no-imu", action="store_true", help="do not start the simulated IMU server")
+    p.add_argument(
+        "--stall-ms",
+        type=int,
+        default=50,
+        help="on SIGUSR2 the firmware loop blocks this long, once: a slow tick (default 50)",
+    )
     p.set_defaults(func=run)
 
 
@@ -126,6 +133,33 @@ def _start_imu(board: Any, rig: Rig) -> Any:
     return ImuServer(angles, rig).start()
 
 
+def _fault_hooks(board: Any, stall_ms: int) -> None:
+    """SIGUSR1 resets the board (its RUN pin); SIGUSR2 stalls the firmware loop once.
+
+    The stall blocks the firmware thread inside its next ``ticks_us()`` (the loop
+    reads it every pass), as a long GC pause or a slow tick would; the plant, the
+    IMUs and the line go on. Both are stamped in the trace (``fault_hook``).
+    """
+    stall = threading.Event()
+    plain_ticks_us = board.ticks.ticks_us
+
+    def ticks_us() -> int:
+        if stall.is_set() and threading.current_thread().name == "firmware":
+            stall.clear()
+            board.trace.event("fault_hook", value=stall_ms, detail="stall begins")
+            time.sleep(stall_ms / 1000)
+            board.trace.event("fault_hook", value=stall_ms, detail="stall ends")
+        return plain_ticks_us()
+
+    def on_reset(signum: int, frame: Any) -> None:
+        board.trace.event("fault_hook", detail="reset pin")
+        board.request_hard_reset("reset_pin")
+
+    board.ticks.ticks_us = ticks_us
+    signal.signal(signal.SIGUSR1, on_reset)
+    signal.signal(signal.SIGUSR2, lambda signum, frame: stall.set())
+
+
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
     rig = load_rig(args.rig)
@@ -160,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
             held_low=args.hold_low,
         )
         cleanup.callback(board.stop)
+        _fault_hooks(board, args.stall_ms)
         print("PORT", board.port_path, flush=True)
         board.start()
         imu = None if args.no_imu else _start_imu(board, rig)

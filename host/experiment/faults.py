@@ -1,0 +1,1018 @@
+"""The fault suite: what the emulated board survives, measured from the board's side.
+
+Each fault is one :class:`Fault`: how to provoke it while ``host run`` tracks
+a trajectory on the emulated board (plant and simulated IMUs through the real
+pseudo-terminal), and what it must do. Line faults go through
+:class:`~host.experiment.faultproxy.LineProxy`, IMU faults through
+:class:`~host.experiment.faultproxy.ImuProxy`; SIGKILL and SIGSTOP hit the
+real host process; a board reset and a slow tick use the emulator's own hooks
+(SIGUSR1, SIGUSR2 of ``host emulate``). The ground truth is the emulator's
+trace: its clock, every PWM change, every frame it received.
+
+The bounds come from the rig file. Where valid data stops (the host killed,
+frozen or cut off, frames refused), every pump must be off and every vent
+open within the joint timeout plus one board tick of the last valid frame,
+and stay so (a fault is sticky); IMU data may be held by the host for
+``[imu] stall_timeout_s`` first, by design. Where the design rides through (a
+byte lost now and then, a short pause of the board's loop), the board must
+stay STREAMING with no gap in accepted frames near the timeout. In every
+case: the two chambers of a bidirectional actuator never inflate together; a
+quiet line gets a HELLO answered within 100 ms; the host's exit status agrees
+with the board (non-zero when the board went safe, zero when it rode through);
+and the run log holds a row for every STREAM the board received.
+
+    report = run_suite(Path("build/faults"), quick=True)
+    print(report.markdown)
+
+``python -m host faults --quick --out DIR`` writes ``DIR/reliability.md`` and
+``DIR/reliability.json``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import csv
+import json
+import math
+import os
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from host.board.link import Link
+from host.board.session import Session
+from host.emulator import EmulatorHandle, start_emulator
+from host.emulator.board import load_board_config
+from host.experiment.faultproxy import ImuProxy, JunkWriter, LineProxy
+from host.rig import Rig, load_rig
+from protocol import codec
+
+REPO = Path(__file__).resolve().parents[2]
+SCHED_ALLOWANCE_MS = 5.0  # the emulator's thread scheduling on a shared machine
+HELLO_BOUND_MS = 100.0
+QUIET_S = 0.1  # the line is quiet this long before the HELLO
+HOST_STALL_MS = 100.0  # a host tick this late means the machine, not the fault, stalled it
+
+
+# --- the trace --------------------------------------------------------------------------
+
+
+@dataclass
+class Pins:
+    """The board's pump and vent pins per channel, and the bidirectional pairs."""
+
+    pump: list[int]
+    vent: list[int]
+    pairs: list[tuple[int, int]]  # channel indices that must never inflate together
+
+    @classmethod
+    def of(cls, rig: Rig) -> Pins:
+        cfg = load_board_config(REPO / "device" / "board_config.py")
+        pairs = [
+            (int(a.channels[0]), int(a.channels[1]))
+            for a in rig.actuators.values()
+            if a.kind == "bidirectional"
+        ]
+        return cls(list(cfg["PUMP_PINS"]), list(cfg["VALVE_PINS"]), pairs)
+
+
+class Trace:
+    """An emulator trace: rows, the clock origin, and the outputs over time."""
+
+    def __init__(self, path: Path, pins: Pins) -> None:
+        with open(path, newline="") as f:
+            self.rows = list(csv.DictReader(f))
+        start = next(r for r in self.rows if r["event"] == "start")
+        self.t0 = float(start["detail"].split("t0_monotonic=")[1].split()[0])
+        self.pins = pins
+        self.end = float(self.rows[-1]["t_s"]) if self.rows else 0.0
+        duty: dict[int, float] = {}
+        self.timeline: list[tuple[float, dict[int, float]]] = [(0.0, {})]
+        for r in self.rows:
+            if r["event"] == "pwm":
+                duty[int(r["pin"])] = float(r["value"])
+                self.timeline.append((float(r["t_s"]), dict(duty)))
+
+    def at(self, t: float) -> float:
+        """Trace time of a monotonic instant."""
+        return t - self.t0
+
+    def frames(self, direction: str, msg: str | None = None) -> list[dict[str, str]]:
+        return [
+            r
+            for r in self.rows
+            if r["event"] == "frame" and r["dir"] == direction and (msg is None or r["msg"] == msg)
+        ]
+
+    def safe(self, d: dict[int, float]) -> bool:
+        return all(d.get(p, 0.0) == 0.0 for p in self.pins.pump + self.pins.vent)
+
+    def first_safe_after(self, t: float) -> float | None:
+        """The moment from which the outputs stay safe to the end of the trace (not before t)."""
+        t_safe: float | None = None
+        for tt, d in self.timeline:
+            if not self.safe(d):
+                t_safe = None
+            elif t_safe is None:
+                t_safe = tt
+        return None if t_safe is None else max(t_safe, t)
+
+    def pumping_after(self, t: float) -> float | None:
+        """First moment after ``t`` with any pump on (None: none)."""
+        return next(
+            (
+                tt
+                for tt, d in self.timeline
+                if tt > t and any(d.get(p, 0) > 0 for p in self.pins.pump)
+            ),
+            None,
+        )
+
+    def closed_pump_after(self, t: float) -> float | None:
+        """First moment after ``t`` with a pump on and its vent closed."""
+        pv = list(zip(self.pins.pump, self.pins.vent, strict=True))
+        return next(
+            (
+                tt
+                for tt, d in self.timeline
+                if tt > t and any(d.get(p, 0) > 0 and d.get(v, 0) > 0 for p, v in pv)
+            ),
+            None,
+        )
+
+    def inflating(self, d: dict[int, float], ch: int) -> bool:
+        """Pump on and vent closed (normally-open vent valve energised)."""
+        return d.get(self.pins.pump[ch], 0) > 0 and d.get(self.pins.vent[ch], 0) > 0
+
+    def both_chambers(self) -> list[float]:
+        """Each stretch (s) when both chambers of a bidirectional actuator were inflating."""
+        spans: list[float] = []
+        start: float | None = None
+        for t, d in self.timeline:
+            both = any(self.inflating(d, a) and self.inflating(d, b) for a, b in self.pins.pairs)
+            if both and start is None:
+                start = t
+            elif not both and start is not None:
+                spans.append(t - start)
+                start = None
+        if start is not None:
+            spans.append(self.end - start)
+        return spans
+
+    def states_between(self, t_a: float, t_b: float) -> list[str]:
+        return [
+            r["detail"].split(" ")[0]
+            for r in self.rows
+            if r["event"] == "state" and t_a < float(r["t_s"]) <= t_b
+        ]
+
+    def faulted_after(self, t: float) -> bool:
+        return "FAULT" in self.states_between(t, math.inf)
+
+    def events(self, name: str) -> list[dict[str, str]]:
+        return [r for r in self.rows if r["event"] == name]
+
+
+# --- one repetition -----------------------------------------------------------------------
+
+
+@dataclass
+class World:
+    """What a fault acts on during one repetition."""
+
+    emu: EmulatorHandle
+    host: subprocess.Popen[bytes] | None
+    line: LineProxy | None
+    imu: ImuProxy | None
+    rig: Rig
+    junk: JunkWriter | None = None
+
+
+@dataclass
+class Rep:
+    figure_ms: float | None
+    ok: bool
+    notes: list[str] = field(default_factory=list)
+    host_exit: int | None = None
+    host_reason: str = ""
+    rows_lost: int | None = None
+    hello_ms: float | None = None
+    hello_checked: bool = False
+    host_stall_ms: float = 0.0  # the host's own longest tick gap (a loaded machine)
+    both_chambers: list[float] = field(default_factory=list)  # each overlap, s
+
+
+@dataclass
+class Fault:
+    """One fault: how to provoke it, which rule it is judged by, and the figure."""
+
+    key: str
+    what: str
+    kind: str  # "safe" | "ride" | "refuse" | "reset" | "fresh" | "offline"
+    inject: Callable[[World], None] = lambda w: None
+    line: bool = False
+    imu: bool = False
+    emu_args: tuple[str, ...] = ()
+    offline: Callable[[Path, Rig, int, bool], Rep] | None = None
+    imu_hold: bool = False  # the host may hold IMU data stall_timeout_s first
+    refused: bool = False  # the board gets frames it must refuse from the fault on
+
+    def bound_ms(self, rig: Rig) -> float:
+        timeout = 1000 * min(j.timeout_s for j in rig.joint_list)
+        tick = 1000 / rig.control.loop_hz
+        extra = 1000 * rig.imu.stall_timeout_s if self.imu_hold else 0.0
+        return timeout + tick + extra
+
+    def bound_text(self, rig: Rig) -> str:
+        b = self.bound_ms(rig)
+        if self.kind == "safe":
+            return "safe <= %.0f ms and stays safe" % b
+        if self.kind == "reset":
+            return "safe at once, stays safe, host exits non-zero"
+        if self.kind == "ride":
+            return "stays STREAMING, gap < %.0f ms" % (b - 1000 / rig.control.loop_hz)
+        if self.kind == "refuse":
+            return "ERROR reply, stays STREAMING"
+        if self.kind == "fresh":
+            return "never acts on data > %.0f ms old" % (b - 1000 / rig.control.loop_hz)
+        return "see detail"
+
+
+def _wait_streaming(log_dir: Path, host: subprocess.Popen[bytes], timeout_s: float = 40.0) -> Path:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for csv_path in log_dir.glob("*/telemetry.csv"):
+            if csv_path.read_text().count("STREAMING") > 20:
+                return csv_path.parent
+        if host.poll() is not None:
+            break
+        time.sleep(0.05)
+    raise RuntimeError("the run never started streaming (host exit %s)" % host.poll())
+
+
+def _reap(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def _hello_ms(port: str, rig: Rig) -> float | None:
+    """After a quiet line, how long the board takes to answer HELLO (None: it did not)."""
+    time.sleep(QUIET_S)
+    try:
+        with Link(port) as link:
+            t = time.monotonic()
+            Session(link, rig).hello(check=False)
+            return 1000 * (time.monotonic() - t)
+    except Exception:
+        return None
+
+
+def _log_rows(folder: Path | None) -> tuple[set[int], dict[str, Any], list[dict[str, str]]]:
+    if folder is None:
+        return set(), {}, []
+    with open(folder / "telemetry.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    seqs = {int(r["seq"]) for r in rows if r.get("seq")}
+    try:
+        meta = json.loads((folder / "run.json").read_text())
+    except (OSError, ValueError):
+        meta = {}
+    return seqs, meta, rows
+
+
+def _host_cmd(port: str, imu: str, log_dir: Path) -> list[str]:
+    return [sys.executable, "-m", "host", "run", "--port", port, "--target", "P6",
+            "--imu", "sim:" + imu, "--log", str(log_dir), "--settle", "0.3",
+            "--duration", "auto", "--hold", "1.5"]  # fmt: skip
+
+
+def run_rep(fault: Fault, tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
+    """One repetition of a fault; never raises (an error is a failed repetition)."""
+    try:
+        tmp.mkdir(parents=True, exist_ok=True)
+        if fault.offline is not None:
+            return fault.offline(tmp, rig, seed, long)
+        rep = _run_host_rep(fault, tmp, rig, seed)
+        if not rep.ok and fault.kind in ("ride", "refuse") and rep.host_stall_ms > HOST_STALL_MS:
+            # the host itself stalled (a loaded machine): the board was right to go safe,
+            # and the ride-through was not tested; try once more
+            again = _run_host_rep(fault, tmp.with_name(tmp.name + "-again"), rig, seed + 100)
+            again.notes.append("retried: the host stalled %.0f ms" % rep.host_stall_ms)
+            return again
+        return rep
+    except Exception as exc:
+        return Rep(None, False, ["suite error: %s: %s" % (type(exc).__name__, exc)])
+
+
+def _run_host_rep(fault: Fault, tmp: Path, rig: Rig, seed: int) -> Rep:
+    trace_path = tmp / "trace.csv"
+    log_dir = tmp / "runs"
+    pins = Pins.of(rig)
+    with contextlib.ExitStack() as stack:
+        emu = stack.enter_context(start_emulator(tmp, trace=trace_path, extra_args=fault.emu_args))
+        line = LineProxy(emu.port, seed).start() if fault.line else None
+        if line is not None:
+            stack.callback(line.close)
+        imu = ImuProxy(str(emu.imu)).start() if fault.imu else None
+        if imu is not None:
+            stack.callback(imu.close)
+        port = line.path if line is not None else emu.port
+        out = open(tmp / "host.err", "wb")  # noqa: SIM115 - closed by the stack
+        stack.callback(out.close)
+        host = subprocess.Popen(
+            _host_cmd(port, imu.address if imu else str(emu.imu), log_dir),
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=out,
+        )
+        stack.callback(_reap, host)
+        folder = _wait_streaming(log_dir, host)
+        time.sleep(0.3)
+        world = World(emu, host, line, imu, rig)
+        t_fault = time.monotonic()
+        fault.inject(world)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(host.pid, signal.SIGCONT)  # a stopped host must not hang the suite
+        try:
+            host.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            host.kill()
+            host.wait()
+        if world.junk is not None:
+            world.junk.close()
+        time.sleep(0.5)  # past the board's timeout: a killed host's board goes safe now
+        if line is not None:
+            line.close()  # it reads the board's port too: the HELLO reply must reach us
+        hello = _hello_ms(emu.port, rig)
+        emu.stop()
+    trace = Trace(trace_path, pins)
+    return judge(fault, trace, t_fault, host.returncode, folder, hello, rig)
+
+
+def _reason(meta: dict[str, Any], folder: Path) -> str:
+    if meta.get("exit_reason"):
+        return str(meta["exit_reason"])
+    try:
+        lines = (folder.parent.parent / "host.err").read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    runs = [ln for ln in lines if ln.startswith("run:")]
+    return runs[-1][5:] if runs else (lines[-1] if lines else "")
+
+
+def _loss_time(fault: Fault, trace: Trace, t_fault: float, streams: list[float]) -> float:
+    """When valid data stopped reaching the board (trace time)."""
+    if fault.imu_hold:
+        return t_fault  # the proxy passed the last valid sample then
+    if fault.refused:
+        errors = [
+            float(r["t_s"]) for r in trace.frames("tx", "ERROR") if float(r["t_s"]) >= t_fault
+        ]
+        before = [t for t in streams if t < errors[0]] if errors else []
+        return before[-2] if len(before) >= 2 else t_fault  # the last is the first refused one
+    # frames already on their way when the fault struck still arrive, then a gap
+    after = [t for t in streams if t >= t_fault - 0.02]
+    for a, b in zip(after, after[1:] + [math.inf], strict=True):
+        if b - a > 0.05:
+            return a
+    return t_fault
+
+
+def judge(
+    fault: Fault,
+    trace: Trace,
+    t_fault_mono: float,
+    host_exit: int | None,
+    folder: Path,
+    hello_ms: float | None,
+    rig: Rig,
+) -> Rep:
+    """The verdict of one repetition, from the trace first and the host's log second."""
+    t_fault = trace.at(t_fault_mono)
+    bound = fault.bound_ms(rig)
+    notes: list[str] = []
+    ok = True
+    figure: float | None = None
+    streams = [float(r["t_s"]) for r in trace.frames("rx", "STREAM")]
+    t_loss = _loss_time(fault, trace, t_fault, streams)
+    faulted = trace.faulted_after(t_fault)
+    if fault.kind in ("safe", "reset"):
+        if fault.kind == "reset":
+            resets = [float(r["t_s"]) for r in trace.events("fault_hook") if "reset" in r["detail"]]
+            t_loss = resets[0] if resets else t_fault
+        t_safe = trace.first_safe_after(t_loss)
+        if t_safe is None:
+            ok = False
+            notes.append("never safe")
+        else:
+            figure = 1000 * (t_safe - t_loss)
+            limit = 0.0 if fault.kind == "reset" else bound
+            if figure > limit + SCHED_ALLOWANCE_MS:
+                ok = False
+                notes.append("safe %.1f ms after the loss" % figure)
+    elif fault.kind in ("ride", "refuse", "fresh"):
+        host_end = [float(r["t_s"]) for r in trace.frames("rx", "DISARM")]
+        t_end = host_end[0] if host_end else trace.end
+        after = [t for t in streams if t_fault - 0.05 <= t <= t_end]
+        gaps = [b - a for a, b in zip(after, after[1:], strict=False)]
+        figure = 1000 * max(gaps) if gaps else None
+        if fault.kind != "fresh":
+            if faulted or figure is None or figure >= bound - 1000 / rig.control.loop_hz:
+                ok = False
+                notes.append("left STREAMING" if faulted else "gap %s ms" % figure)
+        if fault.kind == "refuse":
+            errors = [r for r in trace.frames("tx", "ERROR") if float(r["t_s"]) >= t_fault]
+            if not errors:
+                ok = False
+                notes.append("no ERROR reply")
+            else:
+                figure = 1000 * (float(errors[0]["t_s"]) - t_fault)
+    late = trace.closed_pump_after(t_loss + bound / 1000) if fault.kind != "ride" else None
+    if fault.kind in ("safe", "reset") and late is not None:
+        ok = False
+        notes.append("a pump on with its vent closed %.0f ms past the bound" % (1000 * late))
+    seqs, meta, rows = _log_rows(folder)
+    if fault.kind == "fresh":
+        rtts = [
+            float(r["rtt_ms"])
+            for r in rows
+            if r.get("rtt_ms") and r.get("state") == "STREAMING" and float(r["t_host_s"]) > 0
+        ]
+        t_run0 = float(meta.get("t0_monotonic", 0.0)) - trace.t0
+        late_rows = [
+            float(r["rtt_ms"])
+            for r in rows
+            if r.get("rtt_ms")
+            and r.get("state") == "STREAMING"
+            and t_run0 + float(r["t_host_s"]) >= t_fault
+        ]
+        figure = max(late_rows) if late_rows else (max(rtts) if rtts else None)
+        if figure is not None and figure > bound - 1000 / rig.control.loop_hz:
+            ok = False
+            notes.append("acted on data %.0f ms old" % figure)
+    board_seqs = {int(r["seq"]) for r in trace.frames("rx", "STREAM") if r["seq"]}
+    lost = len(board_seqs - seqs)
+    if lost:
+        ok = False
+        notes.append("%d rows lost" % lost)
+    if meta.get("exit_reason") in (None, "running") or "rows" not in meta:
+        ok = False
+        notes.append("run.json incomplete (exit_reason %r)" % meta.get("exit_reason"))
+    reason = _reason(meta, folder)
+    err = (folder.parent.parent / "host.err").read_text(errors="replace")
+    if "Traceback" in err:
+        ok = False
+        reason = err.strip().splitlines()[-1][:120]
+        notes.append("the host crashed: %s" % reason)
+    if faulted and host_exit == 0:
+        ok = False
+        notes.append("the board went safe but the host exited 0 (%s)" % reason)
+    if not faulted and fault.kind in ("ride", "refuse") and host_exit != 0:
+        ok = False
+        notes.append("the board rode through but the host exited %s" % host_exit)
+    if fault.kind == "reset" and host_exit == 0:
+        ok = False
+        notes.append("host exited 0 after a board reset")
+    if hello_ms is None or hello_ms > HELLO_BOUND_MS:
+        ok = False
+        notes.append("HELLO %s" % ("unanswered" if hello_ms is None else "%.0f ms" % hello_ms))
+    ticks = sorted(float(r["t_host_s"]) for r in rows if r.get("t_host_s"))
+    stall = 1000 * max((b - a for a, b in zip(ticks, ticks[1:], strict=False)), default=0.0)
+    return Rep(
+        figure, ok, notes, host_exit, reason, lost, hello_ms, True, stall, trace.both_chambers()
+    )
+
+
+# --- the faults ---------------------------------------------------------------------------
+
+
+def _kill(w: World) -> None:
+    assert w.host is not None
+    os.kill(w.host.pid, signal.SIGKILL)
+
+
+def _freeze(w: World) -> None:
+    assert w.host is not None
+    os.kill(w.host.pid, signal.SIGSTOP)
+    time.sleep(0.6)
+    os.kill(w.host.pid, signal.SIGCONT)
+
+
+def _cut(w: World) -> None:
+    assert w.line is not None
+    w.line.host_to_board.cut = w.line.board_to_host.cut = True
+    time.sleep(0.6)
+    w.line.host_to_board.cut = w.line.board_to_host.cut = False
+
+
+def _stall(w: World) -> None:
+    assert w.line is not None
+    w.line.host_to_board.hold = True
+    time.sleep(0.5)
+    w.line.host_to_board.hold = False  # the backlog goes out at once
+
+
+def _rate(attr: str, rate: float) -> Callable[[World], None]:
+    def inject(w: World) -> None:
+        assert w.line is not None
+        for d in (w.line.host_to_board, w.line.board_to_host):
+            setattr(d, attr, rate)
+
+    return inject
+
+
+def _junk(w: World) -> None:
+    w.junk = JunkWriter(w.emu.port).start()
+    time.sleep(1.5)
+    w.junk.close()
+
+
+def _escape(w: World) -> None:
+    assert w.line is not None
+    for seq in (b"\x00\x03\x03", b"\x00\x0d\x03", b"\r\x03\r\x03"):
+        w.line.inject(seq)
+        time.sleep(0.1)
+
+
+def _signal_emu(sig: int) -> Callable[[World], None]:
+    return lambda w: os.kill(w.emu.proc.pid, sig)
+
+
+def _imu(mode: str) -> Callable[[World], None]:
+    def inject(w: World) -> None:
+        assert w.imu is not None
+        w.imu.mode = mode
+
+    return inject
+
+
+def _rewrite_stream(field_name: str, raw_value: int) -> Callable[[World], None]:
+    """From now on every STREAM carries ``raw_value`` (wire units) in ``field_name``."""
+
+    def rewrite(frame: codec.Frame) -> bytes | None:
+        if frame.msg != "STREAM":
+            return None
+        raw = codec.decode_payload(
+            codec.encode_payload("STREAM", frame.seq, frame.t_ms, frame.fields), raw=True
+        ).fields
+        raw[field_name] = (raw_value,) * len(raw[field_name])
+        return codec.encode_frame("STREAM", frame.seq, frame.t_ms, raw, raw=True, check=False)
+
+    def inject(w: World) -> None:
+        assert w.line is not None
+        w.line.host_to_board.rewrite = rewrite
+
+    return inject
+
+
+def _inject_frame(name: str, change: Callable[[dict[str, Any]], None]) -> Callable[[World], None]:
+    def inject(w: World) -> None:
+        assert w.line is not None
+        fields = _template(name, w.rig)
+        change(fields)
+        w.line.inject(codec.encode_frame(name, 60000, 0, fields, raw=True, check=False))
+
+    return inject
+
+
+def _template(name: str, rig: Rig) -> dict[str, Any]:
+    if name == "CONFIG":
+        from host.board.configure import config_fields
+
+        fields = config_fields(rig)
+        return dict(
+            codec.decode_payload(codec.encode_payload("CONFIG", 0, 0, fields), raw=True).fields
+        )
+    return {"pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}
+
+
+def _bad_config(fields: dict[str, Any]) -> None:
+    key = next(k for k, v in fields.items() if isinstance(v, tuple | list))
+    v = fields[key]
+    fields[key] = tuple([65535] * len(v)) if isinstance(v, tuple | list) else 65535
+
+
+def _long_open_loop(fields: dict[str, Any]) -> None:
+    fields["duration_ms"] = 60000
+
+
+# --- faults measured without a run --------------------------------------------------------
+
+
+def fuzzed_frames(n: int, seed: int) -> bytes:
+    """``n`` random and mutated frames, without the REPL escape (its own fault)."""
+    rnd = random.Random(seed)
+    templates = [
+        codec.encode_frame(
+            "STREAM", 1, 0, {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4)}
+        ),
+        codec.encode_frame("ARM", 2, 0, {"joint_mask": 3}),
+        codec.encode_frame(
+            "OPEN_LOOP", 3, 0, {"pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}
+        ),
+        codec.encode_frame("CLEAR_FAULTS", 4, 0, {"mask": 0xFFFF}),
+    ]
+    chunks = []
+    for i in range(n):
+        if i % 3 == 0:
+            chunks.append(rnd.randbytes(rnd.randrange(1, 40)).replace(b"\x00", b"\x01") + b"\x00")
+        else:
+            b = bytearray(rnd.choice(templates))
+            for _ in range(rnd.randint(1, 3)):
+                b[rnd.randrange(len(b) - 1)] = rnd.randrange(256)
+            chunks.append(bytes(b))
+    data = b"".join(chunks)
+    return data.replace(b"\x03\x03", b"\x03\x04").replace(b"\x0d\x03", b"\x0d\x04")
+
+
+def _fuzz_board(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
+    n = 1_000_000 if long else 5_000
+    data = fuzzed_frames(n, seed)
+    trace_path = tmp / "trace.csv"
+    notes: list[str] = []
+    with start_emulator(tmp, trace=trace_path) as emu:
+        with Link(emu.port) as link:
+            s = Session(link, rig)
+            s.hello()
+            s.configure()
+            for i in range(0, len(data), 65536):
+                link.write_raw(data[i : i + 65536])
+            t_quiet = time.monotonic()
+        hello = _hello_ms(emu.port, rig)
+        deadline = time.monotonic() + (600 if long else 60)
+        tel: dict[str, Any] = {}
+        while not tel and time.monotonic() < deadline:
+            with contextlib.suppress(Exception), Link(emu.port) as link:
+                tel = Session(link, rig).status().fields
+        t_answer = time.monotonic()
+        alive = emu.proc.poll() is None
+    trace = Trace(trace_path, Pins.of(rig))
+    ok = alive and hello is not None and hello <= HELLO_BOUND_MS
+    if not alive:
+        notes.append("the emulator died")
+    if hello is None or hello > HELLO_BOUND_MS:
+        notes.append("HELLO %s" % ("unanswered" if hello is None else "%.0f ms" % hello))
+        notes.append("answered %.1f s after the line went quiet" % (t_answer - t_quiet))
+    host_bad = sum(isinstance(x, codec.ProtocolError) for x in codec.FrameDecoder().feed(data))
+    if tel and tel.get("rx_bad") != host_bad % 65536:
+        ok = False
+        notes.append("rx_bad %s, the host's decoder %d" % (tel.get("rx_bad"), host_bad % 65536))
+    late = trace.first_safe_after(trace.at(t_quiet))
+    if late is None or late > trace.at(t_quiet) + HELLO_BOUND_MS / 1000:
+        ok = False
+        notes.append("outputs not safe once the line was quiet")
+    notes.append("%d frames" % n)
+    return Rep(hello, ok, notes, hello_ms=hello, hello_checked=True)
+
+
+def _fuzz_dump(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
+    n = 1_000_000 if long else 20_000
+    data = fuzzed_frames(n, seed)
+    path = tmp / "fuzz.bin"
+    path.write_bytes(data)
+    t = time.monotonic()
+    res = subprocess.run(
+        [sys.executable, "-m", "protocol", "dump", "--json", str(path)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
+    elapsed_ms = 1000 * (time.monotonic() - t)
+    notes = ["%d frames in %.1f s" % (n, elapsed_ms / 1000)]
+    ok = res.returncode == 0 and "Traceback" not in res.stderr
+    if not ok:
+        notes.append("exit %d: %s" % (res.returncode, res.stderr.strip()[-200:]))
+    lines = res.stdout.strip().splitlines()
+    summary = json.loads(lines[-1]) if lines else {}
+    items = codec.FrameDecoder().feed(data)
+    bad = sum(isinstance(x, codec.ProtocolError) for x in items)
+    if summary.get("bad") != bad or summary.get("good") != len(items) - bad:
+        ok = False
+        notes.append(
+            "dump says %s good %s bad, the codec %d good %d bad"
+            % (summary.get("good"), summary.get("bad"), len(items) - bad, bad)
+        )
+    return Rep(elapsed_ms, ok, notes, host_exit=res.returncode)
+
+
+def _non_finite_target(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
+    notes: list[str] = []
+    ok = True
+    codes = []
+    with start_emulator(tmp, trace=tmp / "trace.csv") as emu:
+        for target in ("nan,0.05,0.05", "0.05,inf,0.05", "0.05,0.05,-inf"):
+            res = subprocess.run(
+                _host_cmd(emu.port, str(emu.imu), tmp / "runs")[:6]
+                + ["--target", target, "--imu", "sim:%s" % emu.imu, "--log", str(tmp / "runs")],
+                cwd=REPO,
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+            codes.append(res.returncode)
+            err = res.stderr.strip().splitlines()
+            if res.returncode == 0 or "Traceback" in res.stderr or len(err) != 1:
+                ok = False
+                notes.append("--target %s: exit %d, %r" % (target, res.returncode, err[-1:]))
+    trace = Trace(tmp / "trace.csv", Pins.of(rig))
+    if trace.frames("rx", "ARM") or trace.pumping_after(0.0) is not None:
+        ok = False
+        notes.append("the board was armed")
+    return Rep(None, ok, notes, host_exit=max(codes), host_reason="refused")
+
+
+ALL_FAULTS: tuple[Fault, ...] = (
+    Fault("host_sigkill", "host SIGKILL", "safe", _kill),
+    Fault("host_sigstop", "host SIGSTOP 0.6 s, SIGCONT", "safe", _freeze),
+    Fault("link_cut", "link cut 0.6 s and reopened", "safe", _cut, line=True),
+    Fault("link_stall", "link stalled 0.5 s, backlog released", "safe", _stall, line=True),
+    Fault("bytes_dropped", "bytes dropped at 0.1 %", "ride", _rate("drop", 0.001), line=True),
+    Fault(
+        "bytes_duplicated",
+        "bytes duplicated at 0.1 %",
+        "ride",
+        _rate("duplicate", 0.001),
+        line=True,
+    ),
+    Fault(
+        "bits_flipped", "bits flipped at 0.1 % of bytes", "ride", _rate("flip", 0.001), line=True
+    ),
+    Fault("junk_second_writer", "junk from a second writer, 200 kB/s 1.5 s", "fresh", _junk),
+    Fault(
+        "escape_in_noise", "REPL escape bytes in line noise while armed", "ride", _escape, line=True
+    ),
+    Fault("board_reset", "board reset mid-run", "reset", _signal_emu(signal.SIGUSR1)),
+    Fault(
+        "gc_pause_50",
+        "board loop stalled 50 ms (GC pause)",
+        "ride",
+        _signal_emu(signal.SIGUSR2),
+        emu_args=("--stall-ms", "50"),
+    ),  # fmt: skip
+    Fault(
+        "slow_tick_150",
+        "board loop stalled 150 ms (slow tick)",
+        "ride",
+        _signal_emu(signal.SIGUSR2),
+        emu_args=("--stall-ms", "150"),
+    ),  # fmt: skip
+    Fault(
+        "imu_one_stalled", "forearm IMU stalled", "safe", _imu("stall1"), imu=True, imu_hold=True
+    ),
+    Fault(
+        "imu_garbage",
+        "forearm IMU sends garbage",
+        "safe",
+        _imu("garbage1"),
+        imu=True,
+        imu_hold=True,
+    ),
+    Fault("imu_both_gone", "both IMUs gone", "safe", _imu("gone"), imu=True, imu_hold=True),
+    Fault(
+        "imu_clock_jump",
+        "IMU stream jumps 0.3 s back",
+        "safe",
+        _imu("delay"),
+        imu=True,
+        imu_hold=True,
+    ),
+    Fault(
+        "meas_nan",
+        "measurement NaN (forearm quaternion)",
+        "safe",
+        _imu("nan1"),
+        imu=True,
+        imu_hold=True,
+    ),
+    Fault(
+        "meas_inf",
+        "measurement inf (forearm quaternion)",
+        "safe",
+        _imu("inf1"),
+        imu=True,
+        imu_hold=True,
+    ),
+    Fault(
+        "meas_out_of_range",
+        "measurement out of range on the wire",
+        "safe",
+        _rewrite_stream("meas", 32000),
+        line=True,
+        refused=True,
+    ),  # fmt: skip
+    Fault(
+        "setpoint_out_of_range",
+        "setpoint out of range on the wire",
+        "safe",
+        _rewrite_stream("setpoint", -20000),
+        line=True,
+        refused=True,
+    ),  # fmt: skip
+    Fault("setpoint_non_finite", "NaN and inf targets", "offline", offline=_non_finite_target),
+    Fault(
+        "bad_config",
+        "bad CONFIG while streaming",
+        "refuse",
+        _inject_frame("CONFIG", _bad_config),
+        line=True,
+    ),  # fmt: skip
+    Fault(
+        "open_loop_too_long",
+        "OPEN_LOOP longer than open_loop_max_s",
+        "refuse",
+        _inject_frame("OPEN_LOOP", _long_open_loop),
+        line=True,
+    ),  # fmt: skip
+    Fault("fuzz_board", "fuzzed frames into the board", "offline", offline=_fuzz_board),
+    Fault("fuzz_dump", "fuzzed frames into protocol dump", "offline", offline=_fuzz_dump),
+)
+
+
+# --- the suite ----------------------------------------------------------------------------
+
+
+@dataclass
+class Row:
+    key: str
+    what: str
+    bound: str
+    reps: list[Rep]
+
+    @property
+    def ok(self) -> bool:
+        return all(r.ok for r in self.reps)
+
+    def figures(self) -> list[float]:
+        return [r.figure_ms for r in self.reps if r.figure_ms is not None]
+
+    def as_dict(self) -> dict[str, Any]:
+        figs = self.figures()
+        return {
+            "key": self.key,
+            "fault": self.what,
+            "figure_median_ms": statistics.median(figs) if figs else None,
+            "figure_worst_ms": max(figs) if figs else None,
+            "bound": self.bound,
+            "verdict": "pass" if self.ok else "fail",
+            "repetitions": [
+                {
+                    "figure_ms": r.figure_ms,
+                    "pass": r.ok,
+                    "host_exit": r.host_exit,
+                    "host_reason": r.host_reason,
+                    "rows_lost": r.rows_lost,
+                    "hello_ms": r.hello_ms,
+                    "notes": r.notes,
+                }
+                for r in self.reps
+            ],
+        }
+
+
+@dataclass
+class Report:
+    rows: list[Row]
+    quick: bool
+    elapsed_s: float
+
+    @property
+    def ok(self) -> bool:
+        return all(r.ok for r in self.rows)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "quick": self.quick,
+            "elapsed_s": round(self.elapsed_s, 1),
+            "passed": sum(r.ok for r in self.rows),
+            "failed": sum(not r.ok for r in self.rows),
+            "rows": [r.as_dict() for r in self.rows],
+        }
+
+    @property
+    def markdown(self) -> str:
+        out = [
+            "# Fault table",
+            "",
+            "Measured on the emulated board from its own trace (`python -m host faults%s`); "
+            "figures in ms, median / worst over %d repetition(s); %.0f s."
+            % (
+                " --quick" if self.quick else "",
+                max(len(r.reps) for r in self.rows),
+                self.elapsed_s,
+            ),
+            "",
+            "| fault | figure (median / worst) | bound | verdict | host exit | detail |",
+            "|---|---|---|---|---|---|",
+        ]
+        for row in self.rows:
+            d = row.as_dict()
+            fig = (
+                "%.1f / %.1f" % (d["figure_median_ms"], d["figure_worst_ms"])
+                if d["figure_median_ms"] is not None
+                else "-"
+            )
+            exits = ",".join(
+                sorted({str(r.host_exit) for r in row.reps if r.host_exit is not None})
+            )
+            notes = "; ".join(sorted({n for r in row.reps for n in r.notes}))[:200]
+            out.append(
+                "| %s | %s | %s | %s | %s | %s |"
+                % (row.what, fig, row.bound, d["verdict"], exits or "-", notes.replace("|", "/"))
+            )
+        out += [
+            "",
+            "Figures: time from the last valid frame (IMU faults: the last valid sample) to "
+            "every pump off and vent open; for ride-through rows the longest gap between "
+            "accepted STREAMs; for refusals the time to the ERROR; for junk the oldest data "
+            "the board acted on (the host's round trip while STREAMING); offline rows: HELLO "
+            "time or decode time. Every row also requires: both chambers never inflating, "
+            "HELLO answered within %.0f ms of a quiet line, the host's exit status agreeing "
+            "with the board, no row lost. Safe bounds include %.0f ms for the emulator's "
+            "scheduling." % (HELLO_BOUND_MS, SCHED_ALLOWANCE_MS),
+            "",
+        ]
+        return "\n".join(out)
+
+
+def _across_runs(reps: list[Rep]) -> list[Row]:
+    """The rules every run must keep, as rows of their own: one repetition per run."""
+    both = []
+    hello = []
+    for r in reps:
+        spans = r.both_chambers
+        note = ["%d overlap(s), longest %.3f ms" % (len(spans), 1000 * max(spans))] if spans else []
+        both.append(Rep(1000 * max(spans, default=0.0), not spans, note))
+        if r.hello_checked:
+            ms = r.hello_ms
+            ok = ms is not None and ms <= HELLO_BOUND_MS
+            hello.append(
+                Rep(
+                    ms,
+                    ok,
+                    [] if ok else ["HELLO %s" % ("unanswered" if ms is None else "%.0f ms" % ms)],
+                )
+            )
+    return [
+        Row(
+            "both_chambers",
+            "both chambers of a bidirectional actuator inflating (every run)",
+            "never",
+            both,
+        ),  # fmt: skip
+        Row(
+            "hello_after_quiet",
+            "HELLO %.0f ms after the line goes quiet (every run)" % (1000 * QUIET_S),
+            "reply <= %.0f ms" % HELLO_BOUND_MS,
+            hello,
+        ),  # fmt: skip
+    ]
+
+
+def run_suite(
+    out: Path,
+    quick: bool = True,
+    reps: int | None = None,
+    only: list[str] | None = None,
+    jobs: int = 2,
+    rig: Rig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Report:
+    """Run every fault ``reps`` times (quick: once) and write the table into ``out``."""
+    rig = rig or load_rig()
+    n = reps if reps is not None else (1 if quick else 5)
+    faults = [f for f in ALL_FAULTS if not only or f.key in only]
+    out.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="faults-", dir=out))
+    t0 = time.monotonic()
+    results: dict[str, list[Rep]] = {f.key: [] for f in faults}
+    tasks = [(f, k) for k in range(n) for f in faults]
+    with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        futures = {
+            pool.submit(run_rep, f, work / ("%s-%d" % (f.key, k)), rig, k + 1, not quick): f
+            for f, k in tasks
+        }
+        for fut in concurrent.futures.as_completed(futures):
+            f = futures[fut]
+            rep = fut.result()
+            results[f.key].append(rep)
+            if progress is not None:
+                progress(
+                    "%-22s %s %s" % (f.key, "pass" if rep.ok else "FAIL", "; ".join(rep.notes))
+                )
+    rows = [Row(f.key, f.what, f.bound_text(rig), results[f.key]) for f in faults]
+    rows += _across_runs([r for f in faults for r in results[f.key]])
+    report = Report(rows, quick, time.monotonic() - t0)
+    (out / "reliability.json").write_text(json.dumps(report.as_dict(), indent=2) + "\n")
+    (out / "reliability.md").write_text(report.markdown)
+    return report
