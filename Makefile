@@ -6,7 +6,7 @@ VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 PORT    ?= /dev/ttyACM0
 
-.PHONY: setup test lint typecheck check-device demo emulate flash flash-mpy bench clean
+.PHONY: setup test lint typecheck check-device demo emulate flash flash-mpy bench soak clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -51,6 +51,10 @@ bench: $(STAMP)
 	$(VPY) bench/bench_emulator.py
 	$(VPY) bench/latency_sweep.py
 	$(VPY) bench/bench_lockstep.py
+
+# the fault suite, long form: 5 repetitions, 1,000,000 fuzzed frames (build/faults/reliability.md)
+soak: $(STAMP)
+	$(VPY) -m host faults --out build/faults
 
 clean:
 	rm -rf $(VENV) build .pytest_cache .mypy_cache .ruff_cache tools/micropython/node_modules

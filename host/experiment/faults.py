@@ -405,7 +405,17 @@ def judge(
     figure: float | None = None
     streams = [float(r["t_s"]) for r in trace.frames("rx", "STREAM")]
     t_loss = _loss_time(fault, trace, t_fault, streams)
-    faulted = trace.faulted_after(t_fault)
+    disarms = [float(r["t_s"]) for r in trace.frames("rx", "DISARM") if float(r["t_s"]) > t_fault]
+    t_disarm = disarms[0] if disarms else math.inf
+    # control must go on while the host streams; a fault after its last STREAM (a late
+    # DISARM) is the run's end, noted but not the fault's doing
+    last_stream = max(streams, default=t_fault)
+    faulted = "FAULT" in trace.states_between(t_fault, min(t_disarm, last_stream + 0.05))
+    if not faulted and "FAULT" in trace.states_between(t_fault, t_disarm):
+        notes.append(
+            "the board faulted STALE after the last STREAM, before a DISARM %.0f ms later"
+            % (1000 * (t_disarm - last_stream) if disarms else -1)
+        )
     if fault.kind in ("safe", "reset"):
         if fault.kind == "reset":
             resets = [float(r["t_s"]) for r in trace.events("fault_hook") if "reset" in r["detail"]]
@@ -429,7 +439,7 @@ def judge(
         if fault.kind != "fresh":
             if faulted or figure is None or figure >= bound - 1000 / rig.control.loop_hz:
                 ok = False
-                notes.append("left STREAMING" if faulted else "gap %s ms" % figure)
+                notes.append("left STREAMING" if faulted else "gap %.0f ms" % (figure or 0))
         if fault.kind == "refuse":
             errors = [r for r in trace.frames("tx", "ERROR") if float(r["t_s"]) >= t_fault]
             if not errors:
