@@ -385,7 +385,7 @@ def _loss_time(fault: Fault, trace: Trace, t_fault: float, streams: list[float])
         return before[-2] if len(before) >= 2 else t_fault  # the last is the first refused one
     # frames already on their way when the fault struck still arrive, then a gap
     after = [t for t in streams if t >= t_fault - 0.02]
-    for a, b in zip(after, after[1:] + [math.inf], strict=True):
+    for a, b in zip(after, after[1:] + [math.inf], strict=False):
         if b - a > 0.05:
             return a
     return t_fault
