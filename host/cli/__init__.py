@@ -29,6 +29,7 @@ COMMAND_MODULES = (
     "host.cli.campaign",
     "host.cli.rig",
     "host.cli.sysid",
+    "host.cli.faults",
 )
 
 
