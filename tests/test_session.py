@@ -42,8 +42,9 @@ def test_capture_into_a_folder_is_one_line(tmp_path, capsys):
     data = "tests/data/metabase/"
     imu = f"replay:{data}android.csv,{data}ios_legacy.csv"
     code = main(
-        ["run", "--port", "loop://", "--target", "P1", "--imu", imu, "--capture", str(tmp_path)]
-    )
+        ["run", "--port", "loop://", "--target", "P1", "--imu", imu, "--capture", str(tmp_path),
+         "--open-loop-replay"]
+    )  # fmt: skip
     err = capsys.readouterr().err
     assert code == 2 and "cannot write the capture file" in err and "Traceback" not in err
 

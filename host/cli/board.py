@@ -52,6 +52,11 @@ def register(sub: Any) -> None:
     p.add_argument("--settle", type=seconds, default=1.0, help="hold the start pose first (s)")
     p.add_argument("--hold", type=seconds, default=2.0, help="hold the target afterwards (s)")
     p.add_argument("--capture", help="append every byte received to this file (protocol dump)")
+    p.add_argument(
+        "--open-loop-replay",
+        action="store_true",
+        help="allow --imu replay: (the recording, not the arm, is the feedback: the loop is open)",
+    )
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("status", help="HELLO fields, state, faults and counters of a board")
@@ -106,6 +111,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         hold_s=args.hold,
         baudrate=args.baud,
         capture=args.capture,
+        open_loop_replay=args.open_loop_replay,
     )
     result = run(opts)
     print_summary(result)

@@ -64,6 +64,7 @@ class RunOptions:
     baudrate: int = 115200
     status_line: bool = True
     capture: str | None = None
+    open_loop_replay: bool = False  # let a replay stand in for the arm (the loop is open)
 
 
 @dataclass
@@ -133,8 +134,9 @@ def run(
     trajectory = plan(opts.target, rig, opts.duration)
     label = opts.target if isinstance(opts.target, str) else "xyz"
     if source is None:
-        from host.experiment.sources import open_source
+        from host.experiment.sources import check_closed_loop, open_source
 
+        check_closed_loop(opts.imu, opts.open_loop_replay)
         source = open_source(opts.imu, rig)
     link: Link | None = None
     session: Session | None = None

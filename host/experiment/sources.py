@@ -35,6 +35,21 @@ def split_spec(spec: str) -> tuple[str, str]:
     return kind, rest.strip()
 
 
+def check_closed_loop(spec: str, open_loop_replay: bool) -> None:
+    """Refuse a recording as the feedback of a run unless the user said the loop is open.
+
+    A replay's angles are not this arm's: the board would drive the actuators
+    against a recording, blind to what the arm does.
+    """
+    kind, _rest = split_spec(spec)
+    if kind == "replay" and not open_loop_replay:
+        raise UserError(
+            f"--imu {spec!r} replays a recording as the measured angles: the board would "
+            "drive this arm blind to where it is; use --imu sim: or metawear: for "
+            "feedback, or add --open-loop-replay to run the recording with the loop open"
+        )
+
+
 def open_source(spec: str, rig: Rig) -> AngleSource:
     """Build (not start) the AngleSource for ``spec``."""
     kind, rest = split_spec(spec)
