@@ -27,7 +27,7 @@ import serial
 
 from host.board import fastcodec
 from host.board.clock import REAL_CLOCK, Clock
-from host.board.transport import SerialTransport, Transport
+from host.board.transport import SerialTransport, Transport, port_holder
 from host.errors import BoardError, LinkLost, UserError
 from protocol import codec, table
 from protocol.dump import error_target
@@ -42,10 +42,19 @@ class Received:
 
 
 def open_serial(port: str, baudrate: int = 115200) -> serial.SerialBase:
-    """Open a port by path or pyserial URL; UserError naming the port if that fails."""
+    """Open a port by path or pyserial URL, exclusively; UserError naming the port (and who
+    holds it) if that fails. Two hosts on one port would steal each other's frames."""
     try:
-        return serial.serial_for_url(port, baudrate=baudrate, timeout=0.02, write_timeout=1.0)
+        return serial.serial_for_url(
+            port, baudrate=baudrate, timeout=0.02, write_timeout=1.0, exclusive=True
+        )
     except (serial.SerialException, OSError, ValueError) as exc:
+        if "exclusively lock" in str(exc):
+            holder = port_holder(port)
+            who = f"by {holder}" if holder else "by another process"
+            raise UserError(
+                f"the port {port} is in use {who}; stop it first (one program per port)"
+            ) from None
         raise UserError(f"cannot open port {port}: {exc}") from None
 
 

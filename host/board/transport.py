@@ -16,7 +16,9 @@ thread. A thread cannot be deterministic; a pump can.
 from __future__ import annotations
 
 import collections
+import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Protocol
 
 import serial
@@ -94,3 +96,48 @@ class PipeTransport:
 
     def close(self) -> None:
         self.closed = True
+
+
+def port_holder(path: str, proc: Path = Path("/proc")) -> str | None:
+    """'PID n (cmdline)' of the process that holds ``path`` locked (or at least open), if any.
+
+    The lock pyserial's ``exclusive=True`` takes is a flock, listed in /proc/locks
+    by device and inode; failing that, any other process with the file open.
+    """
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    me = os.getpid()
+    pids: list[int] = []
+    try:
+        for line in (proc / "locks").read_text().splitlines():
+            parts = line.split()
+            if len(parts) > 5 and parts[1] == "FLOCK" and parts[4].isdigit():
+                major, minor, inode = parts[5].split(":")
+                dev = os.makedev(int(major, 16), int(minor, 16))
+                if int(inode) == st.st_ino and dev == st.st_dev and int(parts[4]) != me:
+                    pids.append(int(parts[4]))
+    except (OSError, ValueError):
+        pass
+    if not pids:
+        real = os.path.realpath(path)
+        for fd_dir in proc.glob("[0-9]*/fd"):
+            if int(fd_dir.parent.name) == me:
+                continue
+            try:
+                if any(os.readlink(fd) == real for fd in fd_dir.iterdir()):
+                    pids.append(int(fd_dir.parent.name))
+            except OSError:
+                continue  # another user's process, or gone
+    if not pids:
+        return None
+    pid = pids[0]
+    try:
+        raw = (proc / str(pid) / "cmdline").read_bytes()
+        cmdline = " ".join(raw.decode(errors="replace").split())  # one line, whatever it holds
+        if len(cmdline) > 100:
+            cmdline = cmdline[:97] + "..."
+    except OSError:
+        cmdline = "?"
+    return f"PID {pid} ({cmdline})"
