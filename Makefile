@@ -51,6 +51,7 @@ bench: $(STAMP)
 	$(VPY) bench/bench_emulator.py
 	$(VPY) bench/latency_sweep.py
 	$(VPY) bench/bench_lockstep.py
+	$(VPY) bench/bench_runlog.py
 
 clean:
 	rm -rf $(VENV) build .pytest_cache .mypy_cache .ruff_cache tools/micropython/node_modules

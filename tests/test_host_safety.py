@@ -3,12 +3,18 @@ board's side (the lockstep world or the emulator's trace) as the reference."""
 
 from __future__ import annotations
 
+import csv
+import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from host.cli import main
 from host.emulator import start_emulator
+from tests.emulator_fixtures import read_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data" / "metabase"
@@ -52,3 +58,40 @@ link = Link(sys.argv[1])
 print("open", flush=True)
 time.sleep(60)
 """
+
+
+def test_sigkill_of_the_host_loses_no_log_row_and_leaves_an_identified_sidecar(tmp_path):
+    trace = tmp_path / "trace.csv"
+    log_dir = tmp_path / "runs"
+    with start_emulator(tmp_path, trace=trace) as emu:
+        cmd = [sys.executable, "-m", "host", "run", "--port", emu.port, "--target", "P6",
+               "--imu", f"sim:{emu.imu}", "--log", str(log_dir), "--hold", "10"]  # fmt: skip
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 20
+        folder = None
+        while folder is None and time.monotonic() < deadline:
+            for csv_path in log_dir.glob("*/telemetry.csv"):
+                if csv_path.read_text().count("STREAMING") > 50:
+                    folder = csv_path.parent
+            time.sleep(0.05)
+        assert folder is not None, "the run never streamed"
+        time.sleep(0.237)  # anywhere between two of the old once-a-half-second syncs
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        time.sleep(0.3)
+    with open(folder / "telemetry.csv", newline="") as f:
+        logged = [int(r["seq"]) for r in csv.DictReader(f)]
+    seen = [
+        int(r["seq"]) for r in read_csv(trace) if r["event"] == "frame" and r["msg"] == "STREAM"
+    ]
+    assert len(seen) > 50
+    missing = sorted(set(seen) - set(logged))
+    assert missing == [], f"{len(missing)} STREAMs the board saw have no row"
+    assert logged[: len(seen)] == seen  # in order; a last row may be of a frame still on its way
+    assert len(logged) - len(seen) <= 1
+    meta = json.loads((folder / "run.json").read_text())
+    assert meta["exit_reason"] == "running"  # killed: never finished
+    start = next(r for r in read_csv(trace) if r["event"] == "start")
+    assert meta["t0_monotonic"] > float(start["detail"].split("t0_monotonic=")[1].split()[0])
+    assert meta["trajectory_start_s"] > 0 and meta["board"]["boot_id"].startswith("0x")
+    assert meta["git_commit"] is not None and meta["software_version"] and meta["rig"]

@@ -149,8 +149,17 @@ class Link:
             self.lost = exc
             raise LinkLost(f"lost the serial port {self.port}: {exc}") from None
 
-    def send(self, name: str, fields: dict[str, Any] | None = None, **options: Any) -> int:
-        """Encode and send one frame; returns its sequence number."""
+    def send(
+        self,
+        name: str,
+        fields: dict[str, Any] | None = None,
+        before_write: Callable[[int], None] | None = None,
+        **options: Any,
+    ) -> int:
+        """Encode and send one frame; returns its sequence number.
+
+        ``before_write(seq)`` runs between encoding and writing (a log row that
+        must exist for every frame the board may have seen)."""
         self.check()
         with self._lock:
             self.seq = (self.seq + 1) & 0xFFFF
@@ -159,6 +168,8 @@ class Link:
             wire = fastcodec.encode_frame(name, seq, self._host_ms(), fields or {}, **options)
         except codec.ProtocolError as exc:
             raise UserError(f"cannot send {name}: {exc}") from None
+        if before_write is not None:
+            before_write(seq)
         self._write(wire)
         self.sent += 1
         return seq

@@ -17,6 +17,7 @@ so the figure means the same on a serial port and in lockstep.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -134,7 +135,9 @@ class Session:
         theta_rad: tuple[float, float],
         valid: tuple[bool, bool],
         setpoint_rad: tuple[float, float],
+        before_send: Callable[[int], None] | None = None,
     ) -> int:
+        """Send one STREAM; ``before_send(seq)`` runs once its seq is known, before it goes out."""
         # An angle the wire cannot carry (NaN, inf, beyond +/-pi) is sent as invalid:
         # never a stand-in value with its valid bit set.
         ok = [
@@ -144,7 +147,11 @@ class Session:
         mask = sum(1 << j for j, v in enumerate(ok) if v)
         meas = tuple(t if v else 0.0 for t, v in zip(theta_rad, ok, strict=True))
         sent = self.link.clock.now()
-        seq = self.link.send("STREAM", {"meas": meas, "valid": mask, "setpoint": setpoint_rad})
+        seq = self.link.send(
+            "STREAM",
+            {"meas": meas, "valid": mask, "setpoint": setpoint_rad},
+            before_write=before_send,
+        )
         self.send_times[seq] = sent
         if len(self.send_times) > 4096:
             for k in list(self.send_times)[:2048]:

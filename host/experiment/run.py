@@ -327,9 +327,8 @@ class TickLoop:
     def run(self, stop: _Stop) -> tuple[str, int]:
         clock = self.clock
         t0 = clock.now()
-        # so a run can be laid over other processes' records (the emulator's trace)
-        self.log.meta["t0_monotonic"] = t0
-        self.log.meta["trajectory_start_s"] = self.schedule.t_traj
+        # on disk now, so a run, even a killed one, can be laid over the emulator's trace
+        self.log.started(t0_monotonic=t0, trajectory_start_s=self.schedule.t_traj)
         next_t = t0
         while True:
             now = clock.now()
@@ -349,14 +348,19 @@ class TickLoop:
         session.link.pump()
         sp = self.schedule.setpoint(t)
         sample = self.source.read()
-        seq = session.stream(sample.theta_rad, sample.valid, sp)
+        last = session.last_telemetry
+        rtt = session.rtt_ms[-1] if session.rtt_ms else None
+        ticks: list[Tick] = []
+
+        def log_row(seq: int) -> None:  # before the STREAM goes out: a kill loses no row
+            ticks.append(Tick(t, seq, sp, sample, rtt, last.frame if last else None))
+            self.log.tick(ticks[0])
+
+        session.stream(sample.theta_rad, sample.valid, sp, before_send=log_row)
+        tick = ticks[0]
         verdict = self.watch.check(now)
         if not verdict.ok:
             raise BoardError(verdict.message)
-        last = session.last_telemetry
-        rtt = session.rtt_ms[-1] if session.rtt_ms else None
-        tick = Tick(t, seq, sp, sample, rtt, last.frame if last else None)
-        self.log.tick(tick)
         if self.status is not None:
             self.status.show(now, tick, session.link.bad)
         return tick

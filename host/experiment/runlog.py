@@ -7,10 +7,13 @@ board state and fault bits, and ``rtt_ms``: from sending a STREAM to the
 first TELEMETRY that echoes its seq (it includes the wait for the board's
 next control tick).
 
-The CSV is written as the run goes and flushed to disk at least once a
-second, so a crash or a power cut leaves a readable file with everything up
-to the last second. The sidecar is written at the start (exit reason
-"running") and replaced atomically at the end.
+Every row goes to the operating system as it is written (a killed host
+loses none: the run loop logs a tick's row before it sends its STREAM, so
+every STREAM the board saw has its row) and is synced to disk at least every
+half second (a power cut loses at most that). The sidecar is written at the
+start (exit reason "running") with what identifies the run, again when the
+loop starts (:meth:`RunLog.started`: its clock origin ``t0_monotonic``, to lay
+the log over the emulator's trace), and replaced atomically at the end.
 
     with RunLog.create(Path("runs"), "P5", meta) as log:
         log.tick(Tick(t_host_s, seq, setpoint_rad, sample, rtt_ms, telemetry_frame))
@@ -159,6 +162,7 @@ class RunLog:
             raise UserError(f"the log {self.csv_path} is closed")
         try:
             self._csv.writerow(cells)
+            self._fh.flush()  # to the OS now: about 6 us a row (bench/bench_runlog.py)
             self.rows += 1
             now = time.monotonic()
             if now - self._last_sync >= 0.5:
@@ -166,6 +170,11 @@ class RunLog:
                 self._last_sync = now
         except OSError as exc:
             self._fail(exc)
+
+    def started(self, **fields: Any) -> None:
+        """Add identifying fields (the loop's clock origin...) to the sidecar, on disk now."""
+        self.meta.update(fields)
+        self._write_json(dict(self.meta, exit_reason="running"))
 
     def sync(self) -> None:
         self._fh.flush()
