@@ -14,6 +14,7 @@ from pathlib import Path
 
 from host.cli import main
 from host.emulator import start_emulator
+from host.experiment.lockstep import LockstepRig, run_lockstep
 from tests.emulator_fixtures import read_csv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,3 +96,28 @@ def test_sigkill_of_the_host_loses_no_log_row_and_leaves_an_identified_sidecar(t
     assert meta["t0_monotonic"] > float(start["detail"].split("t0_monotonic=")[1].split()[0])
     assert meta["trajectory_start_s"] > 0 and meta["board"]["boot_id"].startswith("0x")
     assert meta["git_commit"] is not None and meta["software_version"] and meta["rig"]
+
+
+def test_a_round_trip_beyond_the_joints_timeout_stops_the_run(tmp_path):
+    # The line gets slow (a second writer's junk queued ahead of the host's frames):
+    # 150 ms each way from some moment on. The board sees frames arrive at its usual
+    # pace and finds them fresh by its own clock; only the host can tell they are old.
+    jammed: list[float] = []
+
+    def jam(world: LockstepRig) -> None:
+        def slow() -> None:
+            world.transport.latency_us = 150_000
+            jammed.append(world.clock.now())
+
+        world.clock.call_at(world.clock.now() + 2.0, slow)
+
+    r = run_lockstep("P4", log_dir=tmp_path, prepare=jam, hold_s=1.0)
+    reason = r.run.exit_reason
+    assert r.run.exit_code != 0 and "round trip" in reason and "200 ms timeout" in reason, reason
+    measured = float(reason.split("reached ")[1].split(" ms")[0])
+    assert 200 < measured <= 200 + 10 + 1  # caught within a stream period of the bound
+    with open(r.run.log_folder / "telemetry.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert r.t0_s is not None and jammed
+    t_stop = float(rows[-1]["t_host_s"]) + r.t0_s
+    assert t_stop - jammed[0] < 0.2 + 0.02  # the bound, give or take a stream period

@@ -92,6 +92,18 @@ class Session:
             if sent is not None:
                 self.rtt_ms.append((rec.t_s - sent) * 1000.0)
 
+    def pending_age_s(self, now: float) -> float:
+        """How long the oldest STREAM the board has not yet echoed has been on its way.
+
+        A round trip still in flight: on a jammed line it grows before any late
+        TELEMETRY can report it. A STREAM the board dropped is passed over by
+        the next one it echoes."""
+        if self._acked >= 0:
+            sent = self.send_times.get((self._acked + 1) & 0xFFFF)
+        else:
+            sent = next(iter(self.send_times.values()), None)
+        return 0.0 if sent is None else max(0.0, now - sent)
+
     def hello(self, check: bool = True) -> BoardInfo:
         reply = self.link.request(
             "HELLO",

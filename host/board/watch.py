@@ -5,7 +5,10 @@ here raises. A board that has sent no TELEMETRY for ``rig.control.board_silence_
 is probed with HELLO: no answer means it went silent, another boot id means it
 rebooted, the same boot id means it is alive but stopped streaming (also
 "silent": the run cannot go on without telemetry). A TELEMETRY in the FAULT
-state is "faulted", with the fault names and the board's last refusal.
+state is "faulted", with the fault names and the board's last refusal. A
+round trip (measured, or still in flight) longer than the shortest joint
+timeout is "lagging": the board would act on data older than the rig allows,
+while its own clock, which sees only arrivals, finds it fresh.
 
     watch = BoardWatch(session, silence_s=rig.control.board_silence_s)
     verdict = watch.check(now)
@@ -26,12 +29,13 @@ HEALTHY = "healthy"
 SILENT = "silent"
 REBOOTED = "rebooted"
 FAULTED = "faulted"
+LAGGING = "lagging"
 _FAULT_STATE = codec.STATE_CODES["FAULT"]
 
 
 @dataclass(frozen=True)
 class Verdict:
-    kind: str  # HEALTHY, SILENT, REBOOTED or FAULTED
+    kind: str  # HEALTHY, SILENT, REBOOTED, FAULTED or LAGGING
     message: str = ""
 
     @property
@@ -49,6 +53,7 @@ class BoardWatch:
         self.session = session
         self.silence_s = silence_s
         self.boot_id = session.info.boot_id if session.info else None
+        self.rtt_bound_s = min(j.timeout_s for j in session.rig.joint_list)
         self._since: float | None = None  # when watching began: the silence before any TELEMETRY
 
     def check(self, now: float) -> Verdict:
@@ -63,6 +68,16 @@ class BoardWatch:
             errors = self.session.link.errors
             why = f"; its last refusal: {describe_error(errors[-1].frame)}" if errors else ""
             return Verdict(FAULTED, f"the board faulted: {names} (outputs safe){why}")
+        rtt_s = self.session.rtt_ms[-1] / 1000.0 if self.session.rtt_ms else 0.0
+        if quiet < self.rtt_bound_s / 2:  # still talking, yet not echoing: a slow line
+            rtt_s = max(rtt_s, self.session.pending_age_s(now))  # (a dead board goes silent)
+        if rtt_s > self.rtt_bound_s:
+            return Verdict(
+                LAGGING,
+                f"the round trip to the board reached {rtt_s * 1000:.0f} ms, above the joints' "
+                f"{self.rtt_bound_s * 1000:.0f} ms timeout: the board would act on data that "
+                "old (is another program writing to the port?)",
+            )
         return _OK
 
     def _silent(self, quiet: float) -> Verdict:
