@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from host.cli import main
 from host.emulator import start_emulator
 from host.experiment.lockstep import LockstepRig, run_lockstep
@@ -121,3 +123,44 @@ def test_a_round_trip_beyond_the_joints_timeout_stops_the_run(tmp_path):
     assert r.t0_s is not None and jammed
     t_stop = float(rows[-1]["t_host_s"]) + r.t0_s
     assert t_stop - jammed[0] < 0.2 + 0.02  # the bound, give or take a stream period
+
+
+@pytest.mark.parametrize("hold_s", [1.0, 4.0])  # the stall runs past the schedule's end, or not
+def test_a_host_that_stalls_names_its_own_stall_as_the_cause(tmp_path, hold_s):
+    # The host freezes for 2 s mid-run (SIGSTOP, a swapping machine): the board goes
+    # safe on its own, and the run must say the host stalled, not that the board did.
+    frozen: list[float] = []
+
+    def freeze(world: LockstepRig) -> None:
+        read = world.source.read
+        t_freeze = world.clock.now() + 2.5
+
+        def stalling_read():  # noqa: ANN202
+            if not frozen and world.clock.now() > t_freeze:
+                frozen.append(world.clock.now())
+                world.clock.sleep_until(world.clock.now() + 2.0)
+            return read()
+
+        world.source.read = stalling_read  # type: ignore[method-assign]
+
+    r = run_lockstep("P4", log_dir=tmp_path, prepare=freeze, hold_s=hold_s)
+    reason = r.run.exit_reason
+    assert frozen and r.run.exit_code == 3, reason
+    assert reason.startswith("error: this host stalled for 2.0 s"), reason
+    assert "the board went safe (STALE_" in reason and "TELEMETRY" not in reason
+    assert len(reason.splitlines()) == 1
+    # the board's own record: it went FAULT while the host was frozen, not after
+    t_fault = next(t for t, name in r.states if name == "FAULT")
+    assert frozen[0] < t_fault < frozen[0] + 0.2 + 0.02
+
+
+def test_the_fault_verdict_names_no_refusal_that_the_fault_itself_caused():
+    from tests.test_lockstep import _quiet, _streaming
+
+    world, link, session, watch = _streaming()
+    _quiet(world, link, 0.3)  # the board goes STALE
+    session.stream(world.plant.theta_rad, (True, True), session.rig.start_pose())
+    now = _quiet(world, link, 0.02)  # the board refuses it in FAULT: BAD_STATE
+    assert any(e.frame.fields["code"] == 10 for e in link.errors)  # the table's BAD_STATE
+    v = watch.check(now)
+    assert v.message == "the board faulted: STALE_MEASUREMENT, STALE_SETPOINT (outputs safe)"

@@ -31,6 +31,7 @@ REBOOTED = "rebooted"
 FAULTED = "faulted"
 LAGGING = "lagging"
 _FAULT_STATE = codec.STATE_CODES["FAULT"]
+_BAD_STATE = codec.ERROR_CODES["BAD_STATE"]
 
 
 @dataclass(frozen=True)
@@ -65,7 +66,8 @@ class BoardWatch:
             return self._silent(quiet)
         if last is not None and last.frame.fields["state"] == _FAULT_STATE:
             names = ", ".join(codec.fault_names(last.frame.fields["faults"])) or "no fault bits"
-            errors = self.session.link.errors
+            # a refusal in the FAULT state (BAD_STATE) is a consequence, not a cause
+            errors = [e for e in self.session.link.errors if e.frame.fields["code"] != _BAD_STATE]
             why = f"; its last refusal: {describe_error(errors[-1].frame)}" if errors else ""
             return Verdict(FAULTED, f"the board faulted: {names} (outputs safe){why}")
         rtt_s = self.session.rtt_ms[-1] / 1000.0 if self.session.rtt_ms else 0.0

@@ -323,6 +323,7 @@ class TickLoop:
         self.clock = clock
         self.status = status
         self.watch = BoardWatch(session, session.rig.control.board_silence_s)
+        self._last_sent: float | None = None  # when the last STREAM went out
 
     def run(self, stop: _Stop) -> tuple[str, int]:
         clock = self.clock
@@ -335,6 +336,7 @@ class TickLoop:
             if stop.reason:
                 return stop.reason, stop.code
             if now - t0 >= self.schedule.end_s:
+                self._check_end(now)  # a stall or a fault in the last period is no completion
                 return "completed", 0
             self.tick(now, now - t0)
             next_t += self.period_s
@@ -356,7 +358,11 @@ class TickLoop:
             ticks.append(Tick(t, seq, sp, sample, rtt, last.frame if last else None))
             self.log.tick(ticks[0])
 
+        sent = self.clock.now()
+        if self._last_sent is not None and sent - self._last_sent > self.watch.rtt_bound_s:
+            raise BoardError(self._stalled(sent - self._last_sent))  # the first cause
         session.stream(sample.theta_rad, sample.valid, sp, before_send=log_row)
+        self._last_sent = sent
         tick = ticks[0]
         verdict = self.watch.check(now)
         if not verdict.ok:
@@ -364,6 +370,26 @@ class TickLoop:
         if self.status is not None:
             self.status.show(now, tick, session.link.bad)
         return tick
+
+    def _check_end(self, now: float) -> None:
+        if self._last_sent is not None and now - self._last_sent > self.watch.rtt_bound_s:
+            raise BoardError(self._stalled(now - self._last_sent))
+        verdict = self.watch.check(now)
+        if not verdict.ok:
+            raise BoardError(verdict.message)
+
+    def _stalled(self, gap_s: float) -> str:
+        """This host went quiet longer than the joints' timeout: say so first, then the board."""
+        what = f"this host stalled for {gap_s:.1f} s (the joints' timeout is " + (
+            f"{self.watch.rtt_bound_s * 1000:.0f} ms)"
+        )
+        try:
+            faults = codec.fault_names(self.session.status().fields["faults"])
+        except BoardError:
+            return f"{what}; the board did not answer STATUS after it (check it: status)"
+        if faults:
+            return f"{what}; the board went safe ({', '.join(faults)}) as designed"
+        return f"{what}; the board reports no fault (check it: status)"
 
 
 class StatusLine:
