@@ -4,6 +4,7 @@ board's side (the lockstep world or the emulator's trace) as the reference."""
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import signal
@@ -17,6 +18,9 @@ import pytest
 from host.cli import main
 from host.emulator import start_emulator
 from host.experiment.lockstep import LockstepRig, run_lockstep
+from host.experiment.run import RunOptions, run
+from host.rig import load_rig
+from protocol import codec
 from tests.emulator_fixtures import read_csv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -164,3 +168,118 @@ def test_the_fault_verdict_names_no_refusal_that_the_fault_itself_caused():
     assert any(e.frame.fields["code"] == 10 for e in link.errors)  # the table's BAD_STATE
     v = watch.check(now)
     assert v.message == "the board faulted: STALE_MEASUREMENT, STALE_SETPOINT (outputs safe)"
+
+
+# --- faults: never cleared unasked ------------------------------------------------------------
+
+
+def _faulted_lockstep_run(tmp_path, names, **opts):
+    """A run on a lockstep board that is already in FAULT with ``names`` when the host connects."""
+    rig = load_rig(None)
+    world = LockstepRig(rig)
+    world.source.start()
+    world.firmware.fault(sum(codec.FAULT_BITS[n] for n in names), world._ms())
+    seen: list[str] = []
+    to_board = world.transport.to_board
+
+    def spy(data: bytes) -> None:
+        for f in codec.FrameDecoder().feed(data):
+            if isinstance(f, codec.Frame):
+                seen.append(f.msg)
+        to_board(data)
+
+    world.transport.to_board = spy
+    out = io.StringIO()
+    o = RunOptions(port="lockstep", target="P4", imu="lockstep", log_dir=str(tmp_path),
+                   settle_s=0.2, hold_s=0.2, status_line=False, **opts)  # fmt: skip
+    result = run(o, source=world.source, out=out, clock=world.clock, transport=world.transport)
+    return result, seen, out.getvalue()
+
+
+@pytest.mark.parametrize("names", [["STALE_SETPOINT"], ["STALE_MEASUREMENT", "STALE_SETPOINT"]])
+def test_run_names_stale_faults_and_never_clears_them_by_itself(tmp_path, names):
+    result, seen, out = _faulted_lockstep_run(tmp_path, names)
+    assert result.exit_code == 3, result.exit_reason
+    assert all(n in result.exit_reason for n in names) and "within the" in result.exit_reason
+    assert "python -m host clear-faults --port lockstep" in result.exit_reason
+    assert "CLEAR_FAULTS" not in seen and "ARM" not in seen and "CONFIG" not in seen
+    assert "clearing" not in out
+
+
+def test_run_clear_faults_clears_only_what_it_names_then_runs(tmp_path):
+    result, seen, out = _faulted_lockstep_run(tmp_path, ["STALE_SETPOINT"], clear_faults=True)
+    assert result.exit_code == 0, result.exit_reason
+    assert out.startswith("clearing, as --clear-faults asks: STALE_SETPOINT (")
+    assert seen.index("CLEAR_FAULTS") < seen.index("ARM")
+
+
+@pytest.mark.parametrize("names", [["OVERPRESSURE"], ["INTERNAL"], ["STALE_SETPOINT", "INTERNAL"]])
+@pytest.mark.parametrize("clear", [False, True])
+def test_hardware_faults_need_a_reset_not_a_flag(tmp_path, names, clear):
+    result, seen, _out = _faulted_lockstep_run(tmp_path, names, clear_faults=clear)
+    reason = result.exit_reason
+    assert result.exit_code == 3 and "misbehaved" in reason, reason
+    assert reason.endswith("python -m host reset --port lockstep") and len(reason.splitlines()) == 1
+    assert "CLEAR_FAULTS" not in seen and "ARM" not in seen
+
+
+def test_a_watchdog_reset_flag_is_informational_and_not_cleared(tmp_path):
+    rig = load_rig(None)
+    world = LockstepRig(rig)
+    world.source.start()
+    world.firmware.faults |= codec.FAULT_BITS["WATCHDOG_RESET"]  # as after a reset on rp2
+    o = RunOptions(port="lockstep", target="P4", imu="lockstep", log_dir=str(tmp_path),
+                   settle_s=0.2, hold_s=0.2, status_line=False)  # fmt: skip
+    result = run(o, source=world.source, out=io.StringIO(), clock=world.clock,
+                 transport=world.transport)  # fmt: skip
+    assert result.exit_code == 0, result.exit_reason
+    assert result.summary["faults"] == ["WATCHDOG_RESET"]  # still there: nobody asked
+
+
+def test_after_a_killed_host_run_refuses_until_a_person_clears_or_resets(tmp_path, capsys):
+    with start_emulator(tmp_path) as emu:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "host", "run", "--port", emu.port, "--target", "P4",
+             "--imu", f"sim:{emu.imu}", "--log", str(tmp_path / "runs"), "--hold", "10"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        )  # fmt: skip
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            if any(p.read_text().count("STREAMING") > 20 for p in tmp_path.glob("runs/*/*.csv")):
+                break
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        time.sleep(0.5)  # the board goes STALE on its own
+        capsys.readouterr()
+        args = ["--port", emu.port, "--target", "P1", "--imu", f"sim:{emu.imu}",
+                "--log", str(tmp_path / "runs2"), "--settle", "0.2", "--hold", "0.2"]  # fmt: skip
+        assert main(["run", *args]) == 3
+        err = capsys.readouterr().err
+        assert "is in FAULT: STALE_MEASUREMENT (" in err and "clear-faults --port" in err
+        assert main(["clear-faults", "--port", emu.port]) == 0
+        assert capsys.readouterr().out.startswith("cleared STALE_MEASUREMENT (")
+        assert main(["run", *args]) == 0
+        # an armed board: the reset goes through the watchdog's hard reset
+        before = _boot_id(main, emu.port, capsys)
+        assert main(["reset", "--port", emu.port]) == 0
+        said = capsys.readouterr().out
+        after = _boot_id(main, emu.port, capsys)
+        assert after != before and f"boot {after} (was {before})" in said, said
+        assert "faults none" in said
+
+
+def _boot_id(main, port, capsys) -> str:  # noqa: ANN001
+    assert main(["status", "--port", port, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)["boot_id"]
+
+
+def test_a_watchdog_reset_during_a_run_is_named_with_what_to_run():
+    from tests.test_lockstep import _quiet, _streaming
+
+    world, link, session, watch = _streaming()
+    world.reboot(boot_id=session.info.boot_id ^ 0x5A5A)
+    world.firmware.faults |= codec.FAULT_BITS["WATCHDOG_RESET"]  # the reset's cause, as on rp2
+    v = watch.check(_quiet(world, link, 0.6))
+    assert v.message.startswith("the board's watchdog reset it during the run")
+    assert v.message.endswith("python -m host reset --port lockstep")

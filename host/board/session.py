@@ -134,8 +134,11 @@ class Session:
         self.sent_config = fields
         return raw
 
-    def clear_faults(self) -> None:
-        self.link.request("CLEAR_FAULTS", {"mask": 0xFFFF}, "ACK")
+    def clear_faults(self, mask: int) -> str:
+        """CLEAR_FAULTS for exactly ``mask`` (see :mod:`host.board.faults` for who may);
+        returns the board's state after it."""
+        ack = self.link.request("CLEAR_FAULTS", {"mask": mask}, "ACK")
+        return codec.STATE_NAMES.get(ack.fields["state"], str(ack.fields["state"]))
 
     def arm(self, joint_mask: int = (1 << table.N_JOINTS) - 1) -> None:
         ack = self.link.request("ARM", {"joint_mask": joint_mask}, "ACK")

@@ -84,9 +84,16 @@ class BoardWatch:
 
     def _silent(self, quiet: float) -> Verdict:
         try:
-            boot_id = self.session.hello(check=False).boot_id
+            info = self.session.hello(check=False)
         except BoardError:
             return Verdict(SILENT, f"the board went silent: no TELEMETRY for {quiet:.2f} s")
-        if self.boot_id is not None and boot_id != self.boot_id:
+        if self.boot_id is not None and info.boot_id != self.boot_id:
+            if "WATCHDOG_RESET" in info.faults:  # armed, nobody asked: its loop hung
+                port = self.session.link.port
+                return Verdict(
+                    REBOOTED,
+                    "the board's watchdog reset it during the run (its loop hung while armed); "
+                    f"check the firmware, then: python -m host reset --port {port}",
+                )
             return Verdict(REBOOTED, "the board rebooted during the run (boot id changed)")
         return Verdict(SILENT, f"the board stopped sending TELEMETRY for {quiet:.2f} s")

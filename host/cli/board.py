@@ -1,8 +1,10 @@
-"""Commands that talk to a board: run, status, disarm, ports, repl, flash.
+"""Commands that talk to a board: run, status, disarm, clear-faults, reset, ports, repl, flash.
 
 python -m host ports
 python -m host status --port /dev/ttyACM0 [--json]
 python -m host run --port /dev/ttyACM0 --target P5 --imu sim:127.0.0.1:7000
+python -m host clear-faults --port /dev/ttyACM0
+python -m host reset --port /dev/ttyACM0
 python -m host flash --port /dev/ttyACM0
 """
 
@@ -13,9 +15,11 @@ import json
 import time
 from typing import Any
 
+from host.board.faults import describe, sort_faults
 from host.board.flash import REPO, copy_with_mpremote, flash_files, wait_for_port
 from host.board.link import Link
 from host.board.repl import escape_to_repl
+from host.board.reset import reset_board
 from host.board.session import Session
 from host.cli.argtypes import seconds
 from host.errors import BoardError, UserError
@@ -57,6 +61,11 @@ def register(sub: Any) -> None:
         action="store_true",
         help="allow --imu replay: (the recording, not the arm, is the feedback: the loop is open)",
     )
+    p.add_argument(
+        "--clear-faults",
+        action="store_true",
+        help="clear stale-data faults (STALE_*) first, saying which; others need: reset",
+    )
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("status", help="HELLO fields, state, faults and counters of a board")
@@ -67,6 +76,16 @@ def register(sub: Any) -> None:
     p = sub.add_parser("disarm", help="send DISARM and wait for the board's confirmation")
     _add_port(p)
     p.set_defaults(func=cmd_disarm)
+
+    p = sub.add_parser(
+        "clear-faults", help="clear the board's stale-data faults (STALE_*), naming them"
+    )
+    _add_port(p)
+    p.set_defaults(func=cmd_clear_faults)
+
+    p = sub.add_parser("reset", help="restart the board's firmware, confirmed by a new boot id")
+    _add_port(p)
+    p.set_defaults(func=cmd_reset)
 
     p = sub.add_parser("ports", help="list serial ports, marking likely MicroPython boards")
     p.set_defaults(func=cmd_ports)
@@ -112,6 +131,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         baudrate=args.baud,
         capture=args.capture,
         open_loop_replay=args.open_loop_replay,
+        clear_faults=args.clear_faults,
     )
     result = run(opts)
     print_summary(result)
@@ -167,6 +187,34 @@ def cmd_disarm(args: argparse.Namespace) -> int:
             raise BoardError(f"the board on {args.port} did not confirm DISARM")
         tel = s.status().fields
     print(f"disarmed: state {codec.STATE_NAMES.get(tel['state'])}, outputs safe")
+    return 0
+
+
+def cmd_clear_faults(args: argparse.Namespace) -> int:
+    link, s = _open(args)
+    with link:
+        names = s.hello(check=False).faults
+        plan = sort_faults(names)
+        if plan.hardware:
+            raise BoardError(plan.reset_refusal(args.port))
+        if not names:
+            print(f"the board on {args.port} reports no faults")
+            return 0
+        state = s.clear_faults(plan.clearable_mask)
+    print(f"cleared {describe(names)}; state {state}")
+    return 0
+
+
+def cmd_reset(args: argparse.Namespace) -> int:
+    old, info = reset_board(args.port, load_rig(None), args.baud)
+    was = f"0x{old:08x}" if old is not None else "unknown"
+    plan = sort_faults(info.faults)
+    note = f" ({', '.join(plan.informational)}: informational)" if plan.informational else ""
+    faults = ", ".join(n for n in info.faults if n not in plan.informational) or "none"
+    print(
+        f"the board on {args.port} restarted: boot 0x{info.boot_id:08x} (was {was}), "
+        f"state {info.state}, faults {faults}{note}"
+    )
     return 0
 
 

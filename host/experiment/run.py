@@ -36,6 +36,7 @@ import numpy as np
 
 from host import __version__
 from host.board.clock import REAL_CLOCK, Clock
+from host.board.faults import describe, sort_faults
 from host.board.link import Link, describe_error
 from host.board.session import Session
 from host.board.transport import Transport
@@ -65,6 +66,7 @@ class RunOptions:
     status_line: bool = True
     capture: str | None = None
     open_loop_replay: bool = False  # let a replay stand in for the arm (the loop is open)
+    clear_faults: bool = False  # the user asks to clear stale-data faults before arming
 
 
 @dataclass
@@ -152,9 +154,7 @@ def run(
         session = Session(link, rig)
         info = session.hello()
         _check_stop(stop)
-        if info.faults:
-            print(f"note: the board reports {', '.join(info.faults)}; clearing", file=out)
-            session.clear_faults()
+        _face_faults(session, info.faults, opts, out)  # never cleared unasked
         session.configure()
         _check_stop(stop)
         meta = {
@@ -223,6 +223,18 @@ def run(
                 pass
         stop.restore()
     return RunResult(code, exit_reason, log.folder if log else None, summary)
+
+
+def _face_faults(session: Session, names: list[str], opts: RunOptions, out: Any) -> None:
+    """Refuse a faulted board, naming the faults; clear stale ones only when asked to."""
+    plan = sort_faults(names)
+    if plan.hardware:
+        raise BoardError(plan.reset_refusal(opts.port))
+    if plan.stale and not opts.clear_faults:
+        raise BoardError(plan.clear_refusal(opts.port))
+    if plan.stale:
+        print(f"clearing, as --clear-faults asks: {describe(plan.stale)}", file=out)
+        session.clear_faults(sum(codec.FAULT_BITS[n] for n in plan.stale))
 
 
 def _first_valid(

@@ -1,0 +1,55 @@
+"""Restarting a board's firmware from the host, confirmed by a new boot id.
+
+The firmware leaves for the REPL on the REPL command (an armed board through a
+hard reset into a boot that stays at the REPL once); at the REPL, Ctrl-D on an
+empty line is MicroPython's soft reset, which runs ``main.py`` afresh. The new
+firmware's HELLO_REPLY carries a new random boot id: that, not an ACK, is the
+proof that the board started again (its faults and configuration forgotten).
+
+    old, info = reset_board("/dev/ttyACM0", rig)     # BoardError if no new boot came
+"""
+
+from __future__ import annotations
+
+import time
+
+from host.board.flash import wait_for_port
+from host.board.link import Link
+from host.board.session import BoardInfo, Session
+from host.errors import BoardError, UserError
+from host.rig import Rig
+from protocol import table
+
+SOFT_RESET = b"\r\x04"  # at the friendly REPL: an empty line, then Ctrl-D
+
+
+def reset_board(
+    port: str, rig: Rig, baud: int = 115200, timeout_s: float = 15.0
+) -> tuple[int | None, BoardInfo]:
+    """Reset the firmware on ``port``; (the old boot id or None, the new board's HELLO)."""
+    old: int | None = None
+    with Link(port, baud) as link:
+        try:
+            old = Session(link, rig).hello(check=False).boot_id
+            link.request("REPL", {"magic": table.REPL_MAGIC}, "ACK")
+        except BoardError:
+            pass  # no firmware answering (at the REPL already?): the soft reset starts it
+    deadline = time.monotonic() + timeout_s
+    last: Exception | None = None
+    while time.monotonic() < deadline:
+        time.sleep(0.3)  # an armed board resets (and a USB one re-enumerates)
+        try:
+            wait_for_port(port, max(0.1, deadline - time.monotonic()))
+            with Link(port, baud) as link:
+                # at the REPL a soft reset into main.py; to running firmware, noise it drops
+                link.write_raw(SOFT_RESET)
+                info = Session(link, rig).hello(check=False)
+            if info.boot_id != old:
+                return old, info
+            last = BoardError("the boot id did not change")
+        except UserError as exc:  # the port not back yet, no answer yet
+            last = exc
+    raise BoardError(
+        f"the board on {port} did not come back with a new boot within {timeout_s:.0f} s "
+        f"({last}); unplug it and plug it in again, then: python -m host status --port {port}"
+    )
