@@ -4,8 +4,10 @@ board's side (the lockstep world or the emulator's trace) as the reference."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
+import math
 import os
 import signal
 import subprocess
@@ -13,12 +15,18 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from host.cli import main
 from host.emulator import start_emulator
 from host.experiment.lockstep import LockstepRig, run_lockstep
 from host.experiment.run import RunOptions, run
+from host.geometry.kinematics import link_frames
+from host.imu import angles
+from host.imu.angles import JointAngleEstimator, MountingError
+from host.sim.imu import _wxyz
 from host.rig import load_rig
 from protocol import codec
 from tests.emulator_fixtures import read_csv
@@ -283,3 +291,71 @@ def test_a_watchdog_reset_during_a_run_is_named_with_what_to_run():
     v = watch.check(_quiet(world, link, 0.6))
     assert v.message.startswith("the board's watchdog reset it during the run")
     assert v.message.endswith("python -m host reset --port lockstep")
+
+
+# --- IMU mounting that would reverse a joint ---------------------------------------------------
+
+
+def _readings(rig, m_upper: Rotation, m_forearm: Rotation, theta, world: Rotation):
+    """Noise-free fusion quaternions (w, x, y, z) of both sensors at joint angles ``theta``."""
+    t01, t02 = link_frames(theta[0], theta[1], rig.geometry.upper_arm_m, rig.geometry.forearm_m)
+    out = []
+    for t, m in ((t01, m_upper), (t02, m_forearm)):
+        x, y, z, w = (world * Rotation.from_matrix(t[:3, :3]) * m).as_quat()
+        out.append(np.array([w, x, y, z]))
+    return out
+
+
+def _elbow_reading(rig, m_upper, m_forearm) -> float:
+    world = Rotation.from_rotvec([0.3, -1.1, 0.7])
+    est = JointAngleEstimator(rig)
+    rest = est.calibration_pose_rad
+    est.calibrate(*_readings(rig, m_upper, m_forearm, rest, world))
+    reading = 0.0
+    for k in range(1, 51):  # the elbow bends to rest + 0.785 rad, the axis learnt on the way
+        theta = (rest[0], rest[1] + 0.785 * k / 50)
+        reading = est.estimate(*_readings(rig, m_upper, m_forearm, theta, world))[1]
+    return reading - rest[1]
+
+
+@pytest.mark.parametrize("turn_deg", [90.0, 100.0, 150.0])
+@pytest.mark.parametrize("sensor", ["forearm", "upper arm"])
+def test_a_sensor_turned_about_its_segment_is_refused_before_any_arming(turn_deg, sensor):
+    rig = load_rig(None)
+    small = Rotation.from_rotvec(np.radians(12.0) * np.array([0.6, 0.0, 0.8]))
+    turned = Rotation.from_rotvec([math.radians(turn_deg), 0.0, 0.0])  # about the long axis x
+    m_upper, m_forearm = (small, turned) if sensor == "forearm" else (turned, small)
+    with pytest.raises(MountingError, match="strap both with the same face out") as err:
+        _elbow_reading(rig, m_upper, m_forearm)
+    assert len(str(err.value).splitlines()) == 1 and "reversed" in str(err.value)
+
+
+def test_the_refused_mounting_would_indeed_reverse_the_elbow(monkeypatch):
+    # the reference for the refusal: without it, the elbow reads the wrong sign, all valid
+    rig = load_rig(None)
+    monkeypatch.setattr(angles, "MAX_HINGE_MISALIGNMENT_DEG", 180.0)
+    turned = Rotation.from_rotvec([math.radians(100.0), 0.0, 0.0])
+    assert _elbow_reading(rig, Rotation.identity(), turned) == pytest.approx(-0.785, abs=0.05)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_ordinary_mounting_errors_pass_and_read_the_right_sign(seed):
+    rig = load_rig(None)
+    rng = np.random.default_rng(seed)
+    m = [Rotation.from_rotvec(np.radians(deg) * a / np.linalg.norm(a))
+         for deg, a in ((12.0, rng.normal(size=3)), (15.0, rng.normal(size=3)))]  # fmt: skip
+    assert _elbow_reading(rig, m[0], m[1]) == pytest.approx(0.785, abs=0.03)
+
+
+def test_lockstep_sensors_strapped_turned_stop_the_run_before_it_connects():
+    rig = load_rig(None)
+    with pytest.raises(MountingError):
+        world = LockstepRig(rig, seed=1)
+        turned = Rotation.from_rotvec([math.radians(100.0), 0.0, 0.0])
+        forearm = world.imus._sensors[1]
+        world.imus._sensors = (
+            world.imus._sensors[0],
+            dataclasses.replace(forearm, mounting=turned, mounting_q=_wxyz(turned)),
+        )
+        world.source.start()
+    assert not world.source.calibrated

@@ -38,6 +38,21 @@ Assumptions: both sensors report in the same earth frame (a common heading
 drift cancels for the elbow; it enters the shoulder); the torso does not
 move; the joints are hinges; each mounting error is below 90 deg (the
 nominal axis decides the sign); the calibration pose is held when calibrating.
+
+The one mounting check a rest pose allows
+-----------------------------------------
+A sensor strapped far off (say turned 100 deg about the forearm's long axis)
+breaks the sign assumption: the elbow then reads -45 deg for a true +45,
+valid all along, and at 90 deg its sign flips from sample to sample; a
+controller fed that drives the joint the wrong way. The elbow is the same
+physical axis for both sensors, so at the calibration pose the relative
+reading ``Q0 = q_u0^-1 q_f0 = M_u^-1 R12 M_f`` carries the forearm's nominal
+elbow axis into the upper-arm sensor's frame, where it must lie near the
+upper arm's nominal elbow axis. :meth:`JointAngleEstimator.calibrate` refuses
+(:class:`MountingError`) when the two differ by more than
+:data:`MAX_HINGE_MISALIGNMENT_DEG`. It sees a sensor turned about its
+segment's long axis (either sensor), not one turned about the elbow axis
+itself, which leaves that axis in place.
 """
 
 from __future__ import annotations
@@ -47,6 +62,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from host.errors import UserError
 from host.geometry.kinematics import link_frames
 from host.rig import Rig
 
@@ -56,6 +72,20 @@ Vec3 = tuple[float, float, float]
 # Weight of the nominal axis in the learnt-axis sum, in rad^2: equal to one
 # sample rotated 0.22 rad (13 deg) about the axis.
 AXIS_PRIOR_WEIGHT_RAD2 = 0.05
+
+# The elbow axis as the two sensors see it at the calibration pose may differ by
+# the sum of their mounting errors; beyond this the sign of a joint is in doubt.
+MAX_HINGE_MISALIGNMENT_DEG = 60.0
+
+
+class MountingError(UserError):
+    """The sensors are strapped so that a joint's direction cannot be told."""
+
+
+def rotate(q: Quat, v: Sequence[float]) -> Vec3:
+    """The vector ``v`` rotated by unit quaternion ``q`` (q v q^-1)."""
+    w, x, y, z = qmul(qmul(q, (0.0, float(v[0]), float(v[1]), float(v[2]))), qconj(q))
+    return (x, y, z)
 
 
 def as_quat(q: Sequence[float] | np.ndarray, what: str = "quaternion") -> Quat:
@@ -222,6 +252,25 @@ class JointAngleEstimator:
             _HingeAxis(shoulder_axis, self.learn_axes),
             _HingeAxis(elbow_axis, self.learn_axes),
         )
+        self.hinge_misalignment_deg = self._hinge_misalignment_deg(elbow_axis)
+        if self.hinge_misalignment_deg > MAX_HINGE_MISALIGNMENT_DEG:
+            self._ref_upper_inv = self._ref_rel_inv = None  # not calibrated: nothing to run on
+            raise MountingError(
+                f"the IMUs disagree on the elbow axis by {self.hinge_misalignment_deg:.0f} deg "
+                f"at the calibration pose (at most {MAX_HINGE_MISALIGNMENT_DEG:.0f}): one is "
+                "strapped turned about its segment and the elbow would read reversed; strap "
+                "both with the same face out and their x axis along the arm toward the hand, "
+                "then start again"
+            )
+
+    def _hinge_misalignment_deg(self, elbow_in_forearm: np.ndarray) -> float:
+        """Angle between the elbow axis of the upper-arm frame and the forearm's, carried over."""
+        assert self._ref_rel_inv is not None
+        seen = rotate(qconj(self._ref_rel_inv), elbow_in_forearm)  # in the upper-arm sensor
+        t01, _t02 = link_frames(self._pose[0], self._pose[1], self._upper_arm_m, self._forearm_m)
+        nominal = t01[:3, :3].T @ t01[:3, 2]  # z1, the elbow axis, in the upper-arm frame
+        cos = float(np.dot(seen, nominal)) / float(np.linalg.norm(seen) * np.linalg.norm(nominal))
+        return math.degrees(math.acos(max(-1.0, min(1.0, cos))))
 
     def _require(self) -> None:
         if self._ref_upper_inv is None:
