@@ -26,8 +26,8 @@ from host.experiment.run import RunOptions, run
 from host.geometry.kinematics import link_frames
 from host.imu import angles
 from host.imu.angles import JointAngleEstimator, MountingError
-from host.sim.imu import _wxyz
 from host.rig import load_rig
+from host.sim.imu import _wxyz
 from protocol import codec
 from tests.emulator_fixtures import read_csv
 
