@@ -82,7 +82,7 @@ class MountingError(UserError):
     """The sensors are strapped so that a joint's direction cannot be told."""
 
 
-def rotate(q: Quat, v: Sequence[float]) -> Vec3:
+def rotate(q: Quat, v: Sequence[float] | np.ndarray) -> Vec3:
     """The vector ``v`` rotated by unit quaternion ``q`` (q v q^-1)."""
     w, x, y, z = qmul(qmul(q, (0.0, float(v[0]), float(v[1]), float(v[2]))), qconj(q))
     return (x, y, z)
