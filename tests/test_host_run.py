@@ -137,7 +137,9 @@ def test_a_board_that_reboots_mid_run_stops_the_run_by_name(tmp_path):
     with start_emulator(tmp_path, extra_args=["--flash", str(flash)]) as emu:
         result = run(_opts(emu, tmp_path, "P6", hold_s=5.0))
     assert result.exit_code == 3
-    assert result.exit_reason == "error: the board rebooted during the run (boot id changed)"
+    assert result.exit_reason.startswith(
+        "error: the board rebooted during the run (boot id changed)"
+    )
 
 
 def test_a_board_that_goes_silent_mid_run_stops_the_run(tmp_path):

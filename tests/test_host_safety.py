@@ -289,7 +289,8 @@ def test_a_watchdog_reset_during_a_run_is_named_with_what_to_run():
     world.reboot(boot_id=session.info.boot_id ^ 0x5A5A)
     world.firmware.faults |= codec.FAULT_BITS["WATCHDOG_RESET"]  # the reset's cause, as on rp2
     v = watch.check(_quiet(world, link, 0.6))
-    assert v.message.startswith("the board's watchdog reset it during the run")
+    assert v.message.startswith("the board rebooted during the run (boot id changed); it ")
+    assert "WATCHDOG_RESET" in v.message
     assert v.message.endswith("python -m host reset --port lockstep")
 
 

@@ -88,12 +88,12 @@ class BoardWatch:
         except BoardError:
             return Verdict(SILENT, f"the board went silent: no TELEMETRY for {quiet:.2f} s")
         if self.boot_id is not None and info.boot_id != self.boot_id:
-            if "WATCHDOG_RESET" in info.faults:  # armed, nobody asked: its loop hung
+            why = "the board rebooted during the run (boot id changed)"
+            if "WATCHDOG_RESET" in info.faults:  # armed, and nobody asked for a reset
                 port = self.session.link.port
-                return Verdict(
-                    REBOOTED,
-                    "the board's watchdog reset it during the run (its loop hung while armed); "
-                    f"check the firmware, then: python -m host reset --port {port}",
+                why += (
+                    "; it reports WATCHDOG_RESET: its loop hung, or it reset itself while "
+                    f"armed; check the firmware, then: python -m host reset --port {port}"
                 )
-            return Verdict(REBOOTED, "the board rebooted during the run (boot id changed)")
+            return Verdict(REBOOTED, why)
         return Verdict(SILENT, f"the board stopped sending TELEMETRY for {quiet:.2f} s")
