@@ -360,3 +360,24 @@ def test_lockstep_sensors_strapped_turned_stop_the_run_before_it_connects():
         )
         world.source.start()
     assert not world.source.calibrated
+
+
+def test_a_host_frozen_by_sigstop_names_its_own_stall(tmp_path):
+    log_dir = tmp_path / "runs"
+    with start_emulator(tmp_path) as emu:
+        cmd = [sys.executable, "-m", "host", "run", "--port", emu.port, "--target", "P6",
+               "--imu", f"sim:{emu.imu}", "--log", str(log_dir), "--hold", "10"]  # fmt: skip
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            if any(p.read_text().count("STREAMING") > 30 for p in log_dir.glob("*/telemetry.csv")):
+                break
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGSTOP)
+        time.sleep(2.0)
+        os.kill(proc.pid, signal.SIGCONT)
+        _out, err = proc.communicate(timeout=20)
+    text = err.decode()
+    assert proc.returncode == 3, text
+    assert "run: error: this host stalled for 2." in text, text
+    assert "the board went safe (STALE_" in text and "stopped sending TELEMETRY" not in text
