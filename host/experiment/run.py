@@ -335,7 +335,7 @@ class TickLoop:
         self.clock = clock
         self.status = status
         self.watch = BoardWatch(session, session.rig.control.board_silence_s)
-        self._last_sent: float | None = None  # when the last STREAM went out
+        self._last_sent: float | None = None  # when the last STREAM's write returned
 
     def run(self, stop: _Stop) -> tuple[str, int]:
         clock = self.clock
@@ -370,11 +370,13 @@ class TickLoop:
             ticks.append(Tick(t, seq, sp, sample, rtt, last.frame if last else None))
             self.log.tick(ticks[0])
 
-        sent = self.clock.now()
-        if self._last_sent is not None and sent - self._last_sent > self.watch.rtt_bound_s:
-            raise BoardError(self._stalled(sent - self._last_sent))  # the first cause
+        # The host's own stall: from the end of the last STREAM's write to this one (a
+        # write blocked by a board that stopped reading is the board's doing, not ours).
+        start = self.clock.now()
+        if self._last_sent is not None and start - self._last_sent > self.watch.rtt_bound_s:
+            raise BoardError(self._stalled(start - self._last_sent))  # the first cause
         session.stream(sample.theta_rad, sample.valid, sp, before_send=log_row)
-        self._last_sent = sent
+        self._last_sent = self.clock.now()
         tick = ticks[0]
         verdict = self.watch.check(now)
         if not verdict.ok:
