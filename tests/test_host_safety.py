@@ -265,6 +265,10 @@ def test_after_a_killed_host_run_refuses_until_a_person_clears_or_resets(tmp_pat
         assert main(["run", *args]) == 3
         err = capsys.readouterr().err
         assert "is in FAULT: STALE_MEASUREMENT (" in err and "clear-faults --port" in err
+        assert main(["status", "--port", emu.port]) == 0
+        said = capsys.readouterr().out
+        assert "faults: STALE_MEASUREMENT (no fresh measurement" in said
+        assert f"to clear them: python -m host clear-faults --port {emu.port}" in said
         assert main(["clear-faults", "--port", emu.port]) == 0
         assert capsys.readouterr().out.startswith("cleared STALE_MEASUREMENT (")
         assert main(["run", *args]) == 0

@@ -168,7 +168,12 @@ def cmd_status(args: argparse.Namespace) -> int:
         f"protocol v{report['proto_version']} hash {report['proto_hash']} ({match} "
         f"{report['host_proto_hash']})"
     )
-    print(f"state {report['state']}; faults: {', '.join(report['faults']) or 'none'}")
+    print(f"state {report['state']}; faults: {describe(report['faults']) or 'none'}")
+    plan = sort_faults(report["faults"])
+    if plan.hardware:
+        print(f"to restart the firmware: python -m host reset --port {args.port}")
+    elif plan.stale:
+        print(f"to clear them: python -m host clear-faults --port {args.port}")
     print("capabilities: " + (", ".join(report["capabilities"]) or "none"))
     c = report["counters"]
     print(
