@@ -51,6 +51,7 @@ bench: $(STAMP)
 	$(VPY) bench/bench_emulator.py
 	$(VPY) bench/latency_sweep.py
 	$(VPY) bench/bench_lockstep.py
+	$(VPY) bench/bench_runlog.py
 
 # the fault suite, long form: 5 repetitions, 1,000,000 fuzzed frames (build/faults/reliability.md)
 soak: $(STAMP)

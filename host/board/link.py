@@ -27,7 +27,7 @@ import serial
 
 from host.board import fastcodec
 from host.board.clock import REAL_CLOCK, Clock
-from host.board.transport import SerialTransport, Transport
+from host.board.transport import SerialTransport, Transport, port_holder
 from host.errors import BoardError, LinkLost, UserError
 from protocol import codec, table
 from protocol.dump import error_target
@@ -42,10 +42,19 @@ class Received:
 
 
 def open_serial(port: str, baudrate: int = 115200) -> serial.SerialBase:
-    """Open a port by path or pyserial URL; UserError naming the port if that fails."""
+    """Open a port by path or pyserial URL, exclusively; UserError naming the port (and who
+    holds it) if that fails. Two hosts on one port would steal each other's frames."""
     try:
-        return serial.serial_for_url(port, baudrate=baudrate, timeout=0.02, write_timeout=1.0)
+        return serial.serial_for_url(
+            port, baudrate=baudrate, timeout=0.02, write_timeout=1.0, exclusive=True
+        )
     except (serial.SerialException, OSError, ValueError) as exc:
+        if "exclusively lock" in str(exc):
+            holder = port_holder(port)
+            who = f"by {holder}" if holder else "by another process"
+            raise UserError(
+                f"the port {port} is in use {who}; stop it first (one program per port)"
+            ) from None
         raise UserError(f"cannot open port {port}: {exc}") from None
 
 
@@ -140,8 +149,17 @@ class Link:
             self.lost = exc
             raise LinkLost(f"lost the serial port {self.port}: {exc}") from None
 
-    def send(self, name: str, fields: dict[str, Any] | None = None, **options: Any) -> int:
-        """Encode and send one frame; returns its sequence number."""
+    def send(
+        self,
+        name: str,
+        fields: dict[str, Any] | None = None,
+        before_write: Callable[[int], None] | None = None,
+        **options: Any,
+    ) -> int:
+        """Encode and send one frame; returns its sequence number.
+
+        ``before_write(seq)`` runs between encoding and writing (a log row that
+        must exist for every frame the board may have seen)."""
         self.check()
         with self._lock:
             self.seq = (self.seq + 1) & 0xFFFF
@@ -150,6 +168,8 @@ class Link:
             wire = fastcodec.encode_frame(name, seq, self._host_ms(), fields or {}, **options)
         except codec.ProtocolError as exc:
             raise UserError(f"cannot send {name}: {exc}") from None
+        if before_write is not None:
+            before_write(seq)
         self._write(wire)
         self.sent += 1
         return seq

@@ -17,6 +17,7 @@ so the figure means the same on a serial port and in lockstep.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -91,6 +92,18 @@ class Session:
             if sent is not None:
                 self.rtt_ms.append((rec.t_s - sent) * 1000.0)
 
+    def pending_age_s(self, now: float) -> float:
+        """How long the oldest STREAM the board has not yet echoed has been on its way.
+
+        A round trip still in flight: on a jammed line it grows before any late
+        TELEMETRY can report it. A STREAM the board dropped is passed over by
+        the next one it echoes."""
+        if self._acked >= 0:
+            sent = self.send_times.get((self._acked + 1) & 0xFFFF)
+        else:
+            sent = next(iter(self.send_times.values()), None)
+        return 0.0 if sent is None else max(0.0, now - sent)
+
     def hello(self, check: bool = True) -> BoardInfo:
         reply = self.link.request(
             "HELLO",
@@ -121,8 +134,11 @@ class Session:
         self.sent_config = fields
         return raw
 
-    def clear_faults(self) -> None:
-        self.link.request("CLEAR_FAULTS", {"mask": 0xFFFF}, "ACK")
+    def clear_faults(self, mask: int) -> str:
+        """CLEAR_FAULTS for exactly ``mask`` (see :mod:`host.board.faults` for who may);
+        returns the board's state after it."""
+        ack = self.link.request("CLEAR_FAULTS", {"mask": mask}, "ACK")
+        return codec.STATE_NAMES.get(ack.fields["state"], str(ack.fields["state"]))
 
     def arm(self, joint_mask: int = (1 << table.N_JOINTS) - 1) -> None:
         ack = self.link.request("ARM", {"joint_mask": joint_mask}, "ACK")
@@ -134,7 +150,9 @@ class Session:
         theta_rad: tuple[float, float],
         valid: tuple[bool, bool],
         setpoint_rad: tuple[float, float],
+        before_send: Callable[[int], None] | None = None,
     ) -> int:
+        """Send one STREAM; ``before_send(seq)`` runs once its seq is known, before it goes out."""
         # An angle the wire cannot carry (NaN, inf, beyond +/-pi) is sent as invalid:
         # never a stand-in value with its valid bit set.
         ok = [
@@ -144,7 +162,11 @@ class Session:
         mask = sum(1 << j for j, v in enumerate(ok) if v)
         meas = tuple(t if v else 0.0 for t, v in zip(theta_rad, ok, strict=True))
         sent = self.link.clock.now()
-        seq = self.link.send("STREAM", {"meas": meas, "valid": mask, "setpoint": setpoint_rad})
+        seq = self.link.send(
+            "STREAM",
+            {"meas": meas, "valid": mask, "setpoint": setpoint_rad},
+            before_write=before_send,
+        )
         self.send_times[seq] = sent
         if len(self.send_times) > 4096:
             for k in list(self.send_times)[:2048]:

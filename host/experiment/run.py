@@ -36,6 +36,7 @@ import numpy as np
 
 from host import __version__
 from host.board.clock import REAL_CLOCK, Clock
+from host.board.faults import describe, sort_faults
 from host.board.link import Link, describe_error
 from host.board.session import Session
 from host.board.transport import Transport
@@ -64,6 +65,8 @@ class RunOptions:
     baudrate: int = 115200
     status_line: bool = True
     capture: str | None = None
+    open_loop_replay: bool = False  # let a replay stand in for the arm (the loop is open)
+    clear_faults: bool = False  # the user asks to clear stale-data faults before arming
 
 
 @dataclass
@@ -133,8 +136,9 @@ def run(
     trajectory = plan(opts.target, rig, opts.duration)
     label = opts.target if isinstance(opts.target, str) else "xyz"
     if source is None:
-        from host.experiment.sources import open_source
+        from host.experiment.sources import check_closed_loop, open_source
 
+        check_closed_loop(opts.imu, opts.open_loop_replay)
         source = open_source(opts.imu, rig)
     link: Link | None = None
     session: Session | None = None
@@ -150,9 +154,7 @@ def run(
         session = Session(link, rig)
         info = session.hello()
         _check_stop(stop)
-        if info.faults:
-            print(f"note: the board reports {', '.join(info.faults)}; clearing", file=out)
-            session.clear_faults()
+        _face_faults(session, info.faults, opts, out)  # never cleared unasked
         session.configure()
         _check_stop(stop)
         meta = {
@@ -221,6 +223,18 @@ def run(
                 pass
         stop.restore()
     return RunResult(code, exit_reason, log.folder if log else None, summary)
+
+
+def _face_faults(session: Session, names: list[str], opts: RunOptions, out: Any) -> None:
+    """Refuse a faulted board, naming the faults; clear stale ones only when asked to."""
+    plan = sort_faults(names)
+    if plan.hardware:
+        raise BoardError(plan.reset_refusal(opts.port))
+    if plan.stale and not opts.clear_faults:
+        raise BoardError(plan.clear_refusal(opts.port))
+    if plan.stale:
+        print(f"clearing, as --clear-faults asks: {describe(plan.stale)}", file=out)
+        session.clear_faults(sum(codec.FAULT_BITS[n] for n in plan.stale))
 
 
 def _first_valid(
@@ -321,19 +335,20 @@ class TickLoop:
         self.clock = clock
         self.status = status
         self.watch = BoardWatch(session, session.rig.control.board_silence_s)
+        self._last_sent: float | None = None  # when the last STREAM's write returned
 
     def run(self, stop: _Stop) -> tuple[str, int]:
         clock = self.clock
         t0 = clock.now()
-        # so a run can be laid over other processes' records (the emulator's trace)
-        self.log.meta["t0_monotonic"] = t0
-        self.log.meta["trajectory_start_s"] = self.schedule.t_traj
+        # on disk now, so a run, even a killed one, can be laid over the emulator's trace
+        self.log.started(t0_monotonic=t0, trajectory_start_s=self.schedule.t_traj)
         next_t = t0
         while True:
             now = clock.now()
             if stop.reason:
                 return stop.reason, stop.code
             if now - t0 >= self.schedule.end_s:
+                self._check_end(now)  # a stall or a fault in the last period is no completion
                 return "completed", 0
             self.tick(now, now - t0)
             next_t += self.period_s
@@ -347,17 +362,48 @@ class TickLoop:
         session.link.pump()
         sp = self.schedule.setpoint(t)
         sample = self.source.read()
-        seq = session.stream(sample.theta_rad, sample.valid, sp)
+        last = session.last_telemetry
+        rtt = session.rtt_ms[-1] if session.rtt_ms else None
+        ticks: list[Tick] = []
+
+        def log_row(seq: int) -> None:  # before the STREAM goes out: a kill loses no row
+            ticks.append(Tick(t, seq, sp, sample, rtt, last.frame if last else None))
+            self.log.tick(ticks[0])
+
+        # The host's own stall: from the end of the last STREAM's write to this one (a
+        # write blocked by a board that stopped reading is the board's doing, not ours).
+        start = self.clock.now()
+        if self._last_sent is not None and start - self._last_sent > self.watch.rtt_bound_s:
+            raise BoardError(self._stalled(start - self._last_sent))  # the first cause
+        session.stream(sample.theta_rad, sample.valid, sp, before_send=log_row)
+        self._last_sent = self.clock.now()
+        tick = ticks[0]
         verdict = self.watch.check(now)
         if not verdict.ok:
             raise BoardError(verdict.message)
-        last = session.last_telemetry
-        rtt = session.rtt_ms[-1] if session.rtt_ms else None
-        tick = Tick(t, seq, sp, sample, rtt, last.frame if last else None)
-        self.log.tick(tick)
         if self.status is not None:
             self.status.show(now, tick, session.link.bad)
         return tick
+
+    def _check_end(self, now: float) -> None:
+        if self._last_sent is not None and now - self._last_sent > self.watch.rtt_bound_s:
+            raise BoardError(self._stalled(now - self._last_sent))
+        verdict = self.watch.check(now)
+        if not verdict.ok:
+            raise BoardError(verdict.message)
+
+    def _stalled(self, gap_s: float) -> str:
+        """This host went quiet longer than the joints' timeout: say so first, then the board."""
+        what = f"this host stalled for {gap_s:.1f} s (the joints' timeout is " + (
+            f"{self.watch.rtt_bound_s * 1000:.0f} ms)"
+        )
+        try:
+            faults = codec.fault_names(self.session.status().fields["faults"])
+        except BoardError:
+            return f"{what}; the board did not answer STATUS after it (check it: status)"
+        if faults:
+            return f"{what}; the board went safe ({', '.join(faults)}) as designed"
+        return f"{what}; the board reports no fault (check it: status)"
 
 
 class StatusLine:
