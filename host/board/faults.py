@@ -20,7 +20,9 @@ their cause); a person clears them, knowing why they happened:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
+from host.errors import BoardError
 from protocol import codec, table
 
 STALE = ("STALE_MEASUREMENT", "STALE_SETPOINT")
@@ -76,3 +78,15 @@ def sort_faults(names: list[str]) -> FaultPlan:
         hardware=tuple(n for n in names if n not in known),  # unknown: the cautious side
         informational=tuple(n for n in names if n in INFORMATIONAL),
     )
+
+
+def face_faults(session: Any, names: list[str], port: str, clear: bool, out: Any) -> None:
+    """Refuse a faulted board, naming the faults; clear stale ones only when ``clear`` says so."""
+    plan = sort_faults(names)
+    if plan.hardware:
+        raise BoardError(plan.reset_refusal(port))
+    if plan.stale and not clear:
+        raise BoardError(plan.clear_refusal(port))
+    if plan.stale:
+        print(f"clearing, as --clear-faults asks: {describe(plan.stale)}", file=out)
+        session.clear_faults(sum(codec.FAULT_BITS[n] for n in plan.stale))

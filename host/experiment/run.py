@@ -36,7 +36,7 @@ import numpy as np
 
 from host import __version__
 from host.board.clock import REAL_CLOCK, Clock
-from host.board.faults import describe, sort_faults
+from host.board.faults import face_faults
 from host.board.link import Link, describe_error
 from host.board.session import Session
 from host.board.transport import Transport
@@ -154,7 +154,7 @@ def run(
         session = Session(link, rig)
         info = session.hello()
         _check_stop(stop)
-        _face_faults(session, info.faults, opts, out)  # never cleared unasked
+        face_faults(session, info.faults, opts.port, opts.clear_faults, out)  # never unasked
         session.configure()
         _check_stop(stop)
         meta = {
@@ -223,18 +223,6 @@ def run(
                 pass
         stop.restore()
     return RunResult(code, exit_reason, log.folder if log else None, summary)
-
-
-def _face_faults(session: Session, names: list[str], opts: RunOptions, out: Any) -> None:
-    """Refuse a faulted board, naming the faults; clear stale ones only when asked to."""
-    plan = sort_faults(names)
-    if plan.hardware:
-        raise BoardError(plan.reset_refusal(opts.port))
-    if plan.stale and not opts.clear_faults:
-        raise BoardError(plan.clear_refusal(opts.port))
-    if plan.stale:
-        print(f"clearing, as --clear-faults asks: {describe(plan.stale)}", file=out)
-        session.clear_faults(sum(codec.FAULT_BITS[n] for n in plan.stale))
 
 
 def _first_valid(

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from host import __version__
+from host.board.faults import face_faults
 from host.board.link import Link
 from host.board.session import Session
 from host.errors import BoardError, LinkLost, UserError
@@ -158,9 +159,7 @@ def record(opts: RecordOptions, source: AngleSource | None = None, out: Any = No
         link = Link(opts.port, opts.baudrate)
         session = Session(link, rig)
         info = session.hello()
-        if info.faults:
-            print(f"note: the board reports {', '.join(info.faults)}; clearing", file=out)
-            session.clear_faults()
+        face_faults(session, info.faults, opts.port, False, out)  # never cleared unasked
         session.configure()
         if own_source:
             source.start()
