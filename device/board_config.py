@@ -32,6 +32,10 @@ UART_RX_PIN = 1
 
 # Hardware watchdog: a hung interpreter resets the board, which boots safe.
 WDT_TIMEOUT_MS = 1000
+# Registers that survive a watchdog reset but not power-on (the RP2040's watchdog
+# SCRATCH0, then SCRATCH1): the reset marker and the carried faults. None = no such
+# registers, then every watchdog reset counts as unexpected.
+WDT_SCRATCH_ADDR = 0x4005800C
 
 # Hold this pin low at reset to skip the firmware and stay in the REPL (None = no pin).
 REPL_PIN = 15

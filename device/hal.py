@@ -6,13 +6,24 @@ hw = Hardware(board_config)    # every output safe before anything else runs
 hw.write(pump, vent)           # duties in 0.01 % per channel
 link = open_link(board_config)
 b = link.read_byte(timeout_ms) # -1 when nothing arrived
+link.write(frame)              # queued whole or dropped (counted): never blocks
+link.pump(budget)              # move queued bytes out while the port takes them
 wdt = start_watchdog(timeout_ms); wdt.feed()
+marker = take_reset_marker()   # what the previous boot wrote before it reset
 """
 
 import select
 import sys
 
 import machine
+
+try:
+    from micropython import const
+except ImportError:  # CPython tests of the link with a fake machine
+
+    def const(x):  # type: ignore[misc]  # same behaviour, simpler signature
+        return x
+
 
 _FULL = 10000
 
@@ -70,13 +81,35 @@ class Hardware:
         self.write([0] * n, [_FULL] * n)
 
 
+# The transmit queue: a few frames (TELEMETRY is 64 bytes on the wire). A frame that
+# does not fit whole is dropped and counted, never cut.
+_TX_QUEUE = const(512)
+# Room kept for replies (ACK, ERROR, HELLO_REPLY): TELEMETRY may not use it.
+_TX_RESERVE = const(192)
+
+
 class _Link:
-    def __init__(self, rx, tx):
+    """The host line: byte reads with a timeout, and writes that never block.
+
+    On rp2 a USB CDC write waits up to 500 ms (MICROPY_HW_USB_CDC_TX_TIMEOUT)
+    for room when the host holds the port but does not read; a UART write
+    waits for its FIFO. Both report POLLOUT only while at least one byte fits
+    (``tud_cdc_write_available() > 0``), so ``pump`` writes one byte per
+    POLLOUT and never waits; ``write`` only queues.
+    """
+
+    def __init__(self, rx, tx, rx_poller, tx_poller):
         self.rx = rx
         self.tx = tx
         self.one = bytearray(1)
-        self.poller = select.poll()
-        self.poller.register(rx, select.POLLIN)
+        self.one_tx = bytearray(1)
+        self.poller = rx_poller  # registered for POLLIN on the receive stream
+        self.tx_poller = tx_poller  # registered for POLLOUT on the transmit stream
+        self.q = bytearray(_TX_QUEUE)
+        self.q_head = 0
+        self.q_n = 0
+        self.bulk = None  # the buffer whose frames yield to replies (the TELEMETRY frame)
+        self.tx_dropped = 0  # frames dropped whole because the queue had no room
 
     def read_byte(self, timeout_ms):
         """One byte, waiting at most ``timeout_ms``; -1 if none came."""
@@ -87,7 +120,35 @@ class _Link:
         return self.one[0]
 
     def write(self, buf):
-        self.tx.write(buf)
+        """Queue a whole frame, or drop it and count it; never waits for the port."""
+        n = len(buf)
+        room = _TX_QUEUE - self.q_n
+        if buf is self.bulk:
+            room -= _TX_RESERVE
+        if n > room:
+            self.tx_dropped += 1
+            return
+        q = self.q
+        i = self.q_head + self.q_n
+        for k in range(n):
+            if i >= _TX_QUEUE:
+                i -= _TX_QUEUE
+            q[i] = buf[k]
+            i += 1
+        self.q_n += n
+
+    def pump(self, budget):
+        """Write up to ``budget`` queued bytes, each only while the port reports room."""
+        one = self.one_tx
+        while self.q_n and budget > 0 and self.tx_poller.poll(0):
+            one[0] = self.q[self.q_head]
+            self.tx.write(one)
+            self.q_head += 1
+            if self.q_head >= _TX_QUEUE:
+                self.q_head = 0
+            self.q_n -= 1
+            budget -= 1
+        return self.q_n
 
 
 def open_link(cfg):
@@ -98,11 +159,20 @@ def open_link(cfg):
             tx=machine.Pin(cfg.UART_TX_PIN),
             rx=machine.Pin(cfg.UART_RX_PIN),
         )
-        return _Link(uart, uart)
-    # poll sys.stdin (what select accepts), read raw bytes from its buffer
-    link = _Link(sys.stdin, sys.stdout.buffer)
-    link.rx = sys.stdin.buffer
-    return link
+        return _Link(uart, uart, _poller(uart, select.POLLIN), _poller(uart, select.POLLOUT))
+    # poll sys.stdin / sys.stdout (what select accepts), move raw bytes through their buffers
+    return _Link(
+        sys.stdin.buffer,
+        sys.stdout.buffer,
+        _poller(sys.stdin, select.POLLIN),
+        _poller(sys.stdout, select.POLLOUT),
+    )
+
+
+def _poller(stream, mask):
+    p = select.poll()
+    p.register(stream, mask)
+    return p
 
 
 def pin_is_low(pin):
@@ -120,11 +190,41 @@ def reset_by_watchdog():
     return machine.reset_cause() == machine.WDT_RESET
 
 
+# The RP2040's watchdog scratch registers 0..3 (the SDK's reboot uses 4..7): kept across a
+# watchdog reset and machine.reset(), cleared at power-on. Two words carry what a boot
+# must know of the one before: why it reset (a marker written just before a requested
+# reset) and its sticky faults (an unfed watchdog erases RAM, not these).
+def _scratch(cfg, i):
+    return cfg.WDT_SCRATCH_ADDR + 4 * i
+
+
+def take_reset_marker(cfg):
+    """(reset marker, carried word) from the previous boot, both cleared; (0, 0) if none."""
+    if cfg.WDT_SCRATCH_ADDR is None:
+        return 0, 0
+    a = _scratch(cfg, 0)
+    b = _scratch(cfg, 1)
+    marker = machine.mem32[a] & 0xFFFFFFFF
+    carried = machine.mem32[b] & 0xFFFFFFFF
+    machine.mem32[a] = 0
+    machine.mem32[b] = 0
+    return marker, carried
+
+
+def carry(cfg, word):
+    """Keep ``word`` across a watchdog reset (one register store: cheap, cannot fail)."""
+    if cfg.WDT_SCRATCH_ADDR is not None:
+        machine.mem32[_scratch(cfg, 1)] = word
+
+
 def unique_id():
     """The chip's unique id (bytes)."""
     return machine.unique_id()
 
 
-def reset():
-    """Hard reset now: the watchdog stops, outputs go to their reset state, the board boots."""
+def reset(cfg=None, marker=0):
+    """Hard reset now, leaving ``marker`` for the next boot (so it can tell this reset from
+    an unfed watchdog): the watchdog stops, outputs go to their reset state, the board boots."""
+    if cfg is not None and cfg.WDT_SCRATCH_ADDR is not None:
+        machine.mem32[_scratch(cfg, 0)] = marker
     machine.reset()

@@ -1,12 +1,21 @@
 """Board entry point (copied to the board as /main.py): boot safe, then run the control loop.
 
 The loop never returns on its own and never raises out: a stray exception
-becomes the sticky INTERNAL fault with outputs safe. It leaves for the
-MicroPython REPL only when asked (the REPL command, or Ctrl-C Ctrl-C /
-mpremote's ``\\r\\x03`` at a frame start); if the watchdog is already running
-(it starts at the first ARM and cannot be stopped), the board resets into a
-boot that stays in the REPL once. Holding REPL_PIN low at reset skips the
-firmware.
+becomes the sticky INTERNAL fault with outputs safe, and the schedule, the
+receive budget and the watchdog feed run whatever the tick did. Writes to the
+host never block (``hal._Link``): TELEMETRY that does not fit is dropped and
+counted. It leaves for the MicroPython REPL only when asked (the REPL
+command, or Ctrl-C Ctrl-C / mpremote's ``\\r\\x03`` at a frame start); if the
+watchdog is already running (it starts at the first ARM and cannot be
+stopped), the board resets into a boot that stays in the REPL once. Holding
+REPL_PIN low at reset skips the firmware.
+
+A reset the firmware asks for leaves a marker in a register that survives it
+(``hal.reset``); a watchdog reset without one is unexpected: the board boots
+with WATCHDOG_RESET and the faults it had (carried the same way) in FAULT,
+so ARM is refused until CLEAR_FAULTS.
+
+    loop(fw, link, Board(cfg))   # what main() runs; tests pass a fake Board
 """
 
 import micropython
@@ -15,16 +24,59 @@ import micropython
 # board that has just reset; Ctrl-C must not interrupt the boot.
 micropython.kbd_intr(-1)
 
+import gc  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
 
 from device import board_config as cfg  # noqa: E402
 from device import hal  # noqa: E402
-from device.firmware import F_INTERNAL, Firmware  # noqa: E402
+from device.firmware import F_INTERNAL, F_WDT, Firmware  # noqa: E402
 from device.ticks import ticks_add, ticks_diff, ticks_ms, ticks_us  # noqa: E402
+from protocol import codec  # noqa: E402
 from protocol.codec import CAPABILITY_BITS  # noqa: E402
 
 REPL_FLAG = "/repl_next_boot"
+
+# Markers left by a requested reset (small ints: no allocation on the board).
+MARK_RESET = 0x1E5E0001  # a plain requested reset
+MARK_REPL = 0x1E5E0002  # a reset into a boot that stays in the REPL once
+_CARRY_TAG = 0x1FA0000  # carried word = tag | watchdog running | fault bits (in 16)
+_CARRY_WDT = 0x10000
+_CARRY_MASK = 0xFFFF
+
+# Bytes read per loop iteration even when the tick is late: the link is served
+# every period whatever the tick costs (one STREAM frame is 24 bytes).
+RX_BUDGET = 64
+# Queued bytes written per iteration (one byte per POLLOUT).
+TX_BUDGET = 128
+# This many consecutive late ticks while active is a fault: the board does not
+# hold the configured rate.
+OVERRUN_LIMIT = 5
+F_OVERRUN = codec.FAULT_BITS.get("OVERRUN", F_INTERNAL)
+_ACTIVE = (
+    codec.STATE_CODES["ARMED"],
+    codec.STATE_CODES["STREAMING"],
+    codec.STATE_CODES["OPEN_LOOP"],
+)
+
+
+class Board:
+    """What the loop needs of the board: the clock and the watchdog (a test fakes it)."""
+
+    def __init__(self, config):
+        self.cfg = config
+
+    def ticks_us(self):
+        return ticks_us()
+
+    def ticks_ms(self):
+        return ticks_ms()
+
+    def start_watchdog(self):
+        return hal.start_watchdog(self.cfg.WDT_TIMEOUT_MS)
+
+    def carry(self, word):
+        hal.carry(self.cfg, word)
 
 
 def _skip_firmware():
@@ -48,68 +100,237 @@ def _boot_id():
         return ticks_us()
 
 
-def loop(fw, link):
-    """Run ticks on time and feed received bytes in between, until the REPL is asked for.
+def _receive(fw, link, board, wait_ms, budget):
+    """Feed up to ``budget`` bytes, waiting at most ``wait_ms`` for the first."""
+    while budget > 0 and not fw.exit_requested:
+        b = link.read_byte(wait_ms)
+        if b < 0:
+            return
+        wait_ms = 0
+        budget -= 1
+        try:
+            fw.rx_byte(b, board.ticks_ms())
+        except Exception:  # noqa: PERF203 -- never leave the loop: fault safe, keep serving
+            _internal(fw, board)
 
-    Returns the watchdog if it was started (at the first ARM), else None.
+
+def _internal(fw, board):
+    try:
+        fw.fault(F_INTERNAL, board.ticks_ms())
+    except Exception:  # noqa: S110 -- the loop must go on; outputs are written each tick
+        pass
+
+
+def loop(fw, link, board):
+    """Run ticks on time and serve the link every period, until the REPL is asked for.
+
+    Each iteration: a tick when due (its exceptions are the INTERNAL fault),
+    then -- in a ``finally``, so a raising tick cannot skip them -- the next
+    deadline, the partial-frame check, the watchdog feed and the fault word
+    kept across a reset; then up to RX_BUDGET received bytes and TX_BUDGET
+    sent ones even when the tick ran late. Returns the watchdog if it was
+    started (at the first ARM), else None.
     """
     wdt = None
-    next_t = ticks_add(ticks_us(), fw.period_us)
+    period = fw.period_us
+    next_t = ticks_add(board.ticks_us(), period)
+    late = 0
+    carried = -1
+    running = 0
     while not fw.exit_requested:
-        try:
-            now_us = ticks_us()
-            wait = ticks_diff(next_t, now_us)
-            if wait <= 0:
-                if -wait > fw.period_us:
+        now_us = board.ticks_us()
+        wait = ticks_diff(next_t, now_us)
+        if wait <= 0:
+            try:
+                period = fw.period_us
+                if -wait > period:
                     fw.overruns += 1  # late by more than a period: skip, do not catch up
                     next_t = now_us
-                fw.tick(ticks_ms())
-                spent = ticks_diff(ticks_us(), now_us)
-                if spent > fw.tick_us:
-                    fw.tick_us = spent
-                next_t = ticks_add(next_t, fw.period_us)
-                fw.rx_idle(ticks_ms())
-                if wdt is not None:
-                    wdt.feed()
-                elif fw.wants_watchdog:
-                    wdt = hal.start_watchdog(cfg.WDT_TIMEOUT_MS)
-                continue
-            b = link.read_byte(wait // 1000)
-            if b >= 0:
-                fw.rx_byte(b, ticks_ms())
-        except Exception:  # never leave the loop on an error: fault safe, keep serving
-            try:
-                fw.fault(F_INTERNAL, ticks_ms())
-            except Exception:
-                pass
+                # late by a quarter period, tick after tick: the rate is not being held
+                late = late + 1 if -wait > period >> 2 else 0
+                if late >= OVERRUN_LIMIT and fw.state in _ACTIVE:
+                    fw.fault(F_OVERRUN, board.ticks_ms())
+                fw.tick(board.ticks_ms())
+            except Exception:  # never leave the loop on an error: fault safe, keep serving
+                _internal(fw, board)
+            finally:
+                try:
+                    spent = ticks_diff(board.ticks_us(), now_us)
+                    if spent > fw.tick_us:
+                        fw.tick_us = spent
+                    next_t = ticks_add(next_t, period)
+                    if wdt is not None:
+                        wdt.feed()
+                    elif fw.wants_watchdog:
+                        wdt = board.start_watchdog()
+                        running = _CARRY_WDT
+                    if fw.faults | running != carried:
+                        carried = fw.faults | running
+                        board.carry(_CARRY_TAG | running | (fw.faults & _CARRY_MASK))
+                    fw.rx_idle(board.ticks_ms())
+                except Exception:
+                    _internal(fw, board)
+            _receive(fw, link, board, 0, RX_BUDGET)
+        else:
+            _receive(fw, link, board, wait // 1000, RX_BUDGET)
+        try:
+            link.pump(TX_BUDGET)
+        except Exception:
+            _internal(fw, board)
     return wdt
+
+
+# The workload the capacity is measured on: both joints armed and streaming (wire units,
+# as the host's CONFIG sends them), one STREAM frame received and one tick with TELEMETRY.
+_PROBE_CONFIG = {
+    "loop_hz": 100,
+    "telemetry_div": 1,
+    "kp": (12089.35, 12203.94),
+    "kd": (859.44, 1546.99),
+    "angle_min": (0, 0),
+    "angle_max": (15708, 15708),
+    "meas_margin": (3491, 3491),
+    "timeout_ms": (200, 200),
+    "d_filter_ms": (20, 20),
+    "rate_limit": (5000.0, 5000.0),
+    "d_on_meas": (1, 1),
+    "act_kind": (2, 1),
+    "act_a": (0, 2),
+    "act_b": (1, 255),
+    "max_duty": (10000, 10000, 10000, 0),
+    "pressure_cap": (0, 0, 0, 0),
+    "open_loop_max_ms": 10000,
+}
+# The rate reported leaves this factor of the period for GC pauses, the link and jitter.
+CAPACITY_MARGIN = 2
+
+
+class _ProbeHw:
+    def write(self, pump, vent):
+        pass
+
+    def pressure(self, ch):
+        return -1
+
+
+def _nothing(buf):
+    pass
+
+
+def measure_capacity_hz(board, runs=16):
+    """The highest loop rate this board holds: 1 s over CAPACITY_MARGIN x the worst
+    period's work (one STREAM frame received byte by byte, one tick with TELEMETRY)
+    of a scratch firmware, streaming both joints. 0 when the probe could not stream."""
+    try:
+        fw = Firmware(_ProbeHw(), _nothing, b"", 0)
+        now = board.ticks_ms()
+        hello = {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
+        setup = (
+            codec.encode_frame("HELLO", 1, 0, hello),
+            codec.encode_frame("CONFIG", 2, 0, _PROBE_CONFIG, raw=True),
+            codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}),
+        )
+        for frame in setup:
+            for b in frame:
+                fw.rx_byte(b, now)
+        stream = codec.encode_frame(
+            "STREAM", 4, 0, {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500)}, raw=True
+        )
+        worst = 1
+        for k in range(runs):
+            t0 = board.ticks_us()
+            now = board.ticks_ms()
+            for b in stream:
+                fw.rx_byte(b, now)
+            fw.tick(now)
+            spent = ticks_diff(board.ticks_us(), t0)
+            if spent > worst:
+                worst = spent
+        if fw.state != codec.STATE_CODES["STREAMING"]:
+            return 0
+        return 1000000 // (worst * CAPACITY_MARGIN)
+    except Exception:  # a probe failure must not stop the board; 0 = not measured
+        return 0
+
+
+def tell_capacity(fw, hz):
+    """Hand the measured rate to the firmware (HELLO reports it, CONFIG refuses above it)."""
+    setter = getattr(fw, "set_tick_capacity_hz", None)
+    if setter is not None:
+        setter(hz)
+    else:
+        fw.tick_capacity_hz = hz
+
+
+def boot_faults(by_watchdog, marker, carried):
+    """(unexpected watchdog reset, faults to restore, REPL asked) from the reset registers.
+
+    A watchdog reset is unexpected when the previous boot had started the watchdog
+    and left no marker: on rp2 ``machine.reset()`` is a watchdog reset too, and one
+    typed at the REPL (``mpremote reset`` after a flash) never ran the firmware's.
+    """
+    tagged = carried & ~(_CARRY_WDT | _CARRY_MASK) == _CARRY_TAG
+    requested = marker == MARK_RESET or marker == MARK_REPL
+    unexpected = by_watchdog and not requested and tagged and carried & _CARRY_WDT != 0
+    faults = 0
+    if unexpected:
+        faults = F_WDT | (carried & _CARRY_MASK)
+    return unexpected, faults, by_watchdog and marker == MARK_REPL
+
+
+def make_firmware(hw, send, board_id, boot_id, unexpected, capabilities):
+    """The Firmware, told whether this boot follows an unexpected watchdog reset."""
+    # by name, so that this file runs with a firmware.py from before the keyword as well
+    kw = {"capabilities": capabilities, "unexpected_watchdog_reset": unexpected}
+    try:
+        return Firmware(hw, send, board_id, boot_id, **kw)
+    except TypeError:  # a firmware.py from before the keyword: the same meaning, by position
+        return Firmware(hw, send, board_id, boot_id, unexpected, capabilities)
+
+
+def leave(wdt):
+    """Leave the loop: with the watchdog running, reset into the REPL -- in every case."""
+    if wdt is None:
+        micropython.kbd_intr(3)
+        sys.stdout.write("\r\nfirmware stopped: MicroPython REPL\r\n")
+        return
+    # The watchdog cannot be stopped, and a timer feeding it would die with the soft
+    # reset mpremote does on entering the raw REPL: reset instead, into a boot that
+    # stays in the REPL once (a hard reset stops the watchdog). The marker is one
+    # register store, written before anything that could raise; Ctrl-C stays off.
+    try:
+        wdt.feed()
+    finally:
+        hal.reset(cfg, MARK_REPL)
 
 
 def main():
     hw = hal.Hardware(cfg)  # outputs safe before anything else
-    if _skip_firmware():
+    marker, carried = hal.take_reset_marker(cfg)
+    unexpected, faults, repl_asked = boot_faults(hal.reset_by_watchdog(), marker, carried)
+    if repl_asked or _skip_firmware():
         micropython.kbd_intr(3)
         print("firmware skipped: staying in the REPL")
         return
-    wdt_reset = hal.reset_by_watchdog()
     caps = CAPABILITY_BITS["WATCHDOG"]
     if hw.has_pressure:
         caps |= CAPABILITY_BITS["PRESSURE_SENSORS"]
+    board = Board(cfg)
+    capacity = measure_capacity_hz(board)
+    gc.collect()  # the probe's garbage, before the loop starts
     link = hal.open_link(cfg)
-    fw = Firmware(hw, link.write, hal.unique_id(), _boot_id(), wdt_reset, caps)
+    fw = make_firmware(hw, link.write, hal.unique_id(), _boot_id(), unexpected, caps)
+    link.bulk = getattr(fw, "tel_wire", None)
+    tell_capacity(fw, capacity)
+    if faults:
+        fw.fault(faults, ticks_ms())  # sticky: ARM waits for CLEAR_FAULTS
+    wdt = None
     try:
-        wdt = loop(fw, link)
+        wdt = loop(fw, link, board)
     finally:
         hw.safe()
-        micropython.kbd_intr(3)
-    if wdt is not None:
-        # The watchdog cannot be stopped, and a timer feeding it would die with the
-        # soft reset mpremote does on entering the raw REPL: reset instead, into a
-        # boot that stays in the REPL once (a hard reset stops the watchdog).
-        with open(REPL_FLAG, "w") as f:
-            f.write("1")
-        hal.reset()
-    sys.stdout.write("\r\nfirmware stopped: MicroPython REPL\r\n")
+        leave(wdt)
 
 
-main()
+if __name__ == "__main__":
+    main()

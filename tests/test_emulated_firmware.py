@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+import serial
 from cobs import cobs as ref_cobs
 
 from host.board.link import Link
@@ -228,8 +229,13 @@ def test_100000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
     with start_emulator(tmp_path) as emu:
         link, s = ready_session(emu.port)
         with link:
-            for i in range(0, len(data), 65536):
-                link.write_raw(data[i : i + 65536])
+            # The board's receive FIFO is bounded: the flood's writes block while it works
+            # through them (USB back-pressure), so they go through a port without a timeout.
+            t0 = time.monotonic()
+            with serial.Serial(emu.port, write_timeout=None) as flood:
+                flood.write(data)
+                flood.flush()
+            print("flood of %d bytes taken in %.1f s" % (len(data), time.monotonic() - t0))
             deadline = time.monotonic() + 90
             info = None
             while info is None and time.monotonic() < deadline:

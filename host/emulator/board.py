@@ -42,6 +42,7 @@ from host.emulator import rp2, stubs
 from host.emulator.pty_port import PtyPort
 from host.emulator.repl import FORCED_EXIT, Repl, format_exception
 from host.emulator.trace import FrameSniffer, Trace
+from host.emulator.usb_cdc import CdcRx, CdcTx
 from host.emulator.vfs import Vfs
 
 DEFAULT_PWM_FREQ_HZ = 1907  # rp2 slice after reset: 125 MHz / 65536
@@ -69,69 +70,6 @@ def _async_raise(thread_id: int, exc: type[BaseException] | None) -> None:
 
 
 # --- console input ------------------------------------------------------------------
-
-
-class StdinQueue:
-    """Bytes from the host, waiting for the firmware; one consumer (the firmware thread).
-
-    Every wait is sliced into 20 ms steps in Python code, so an interrupt
-    raised into the firmware thread is seen within one slice.
-    """
-
-    def __init__(self) -> None:
-        self._q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-        self._buf = bytearray()
-
-    def put(self, data: bytes) -> None:
-        if data:
-            self._q.put(data)
-
-    def _drain(self) -> None:
-        while True:
-            try:
-                self._buf += self._q.get_nowait()
-            except queue.Empty:
-                return
-
-    def _fill(self, timeout_s: float) -> bool:
-        try:
-            self._buf += self._q.get(timeout=max(0.0, timeout_s))
-        except queue.Empty:
-            return False
-        return True
-
-    def available(self) -> int:
-        self._drain()
-        return len(self._buf)
-
-    def wait_readable(self, timeout_s: float) -> bool:
-        if self._buf:
-            return True
-        return self._fill(timeout_s)
-
-    def read_byte(self) -> int:
-        while not self._buf:
-            self._fill(0.02)
-        b = self._buf[0]
-        del self._buf[0]
-        return b
-
-    def read_exactly(self, n: int) -> bytes:
-        out = bytearray()
-        while len(out) < n:
-            if not self._buf:
-                self._fill(0.02)
-                continue
-            take = min(n - len(out), len(self._buf))
-            out += self._buf[:take]
-            del self._buf[:take]
-        return bytes(out)
-
-    def read_available(self) -> bytes:
-        self._drain()
-        data = bytes(self._buf)
-        self._buf.clear()
-        return data
 
 
 # --- hardware -----------------------------------------------------------------------
@@ -624,7 +562,7 @@ class Board:
         for pin in held_low:
             self.hw.set_input(int(pin), 0)
         self.ticks = Ticks(ticks_wrap_s)
-        self.stdin = StdinQueue()
+        self.stdin = CdcRx()
         self.plant = plant
         self.plant_hz = float(plant_hz)
         self.io = BoardIO(self.hw)
@@ -632,11 +570,13 @@ class Board:
         self.cpu_freq_hz = 125_000_000
         self.rtc_offset_s = 0.0
         self.reset_cause = rp2.PWRON_RESET
+        self.wdt_scratch = [0] * rp2.WDT_SCRATCH_COUNT
         self.repl_mode = "friendly"
         self.boots = 0
 
-        self._port = PtyPort(self._on_rx)
+        self._port = PtyPort(self._on_rx, self.stdin.room, self.stdin.wait_room)
         self.port_path = self._port.path
+        self._tx = CdcTx(self._port.try_write, self._port.wait_writable)
         self._sniff_rx = FrameSniffer(self.trace, "rx")
         self._sniff_tx = FrameSniffer(self.trace, "tx")
         self._sniff_lock = threading.Lock()
@@ -703,6 +643,7 @@ class Board:
             if t is not threading.current_thread():
                 t.join(timeout=1.0)
         self.trace.close()
+        self._tx.close()
         self._port.close()
 
     def outputs(self) -> dict[int, float]:
@@ -748,7 +689,10 @@ class Board:
         if self._running_code:
             with self._sniff_lock:
                 self._sniff_tx.feed(data)
-        self._port.write(data)
+        self._tx.write(data)
+
+    def console_writable(self) -> bool:
+        return self._tx.writable()
 
     def stdout_text(self, text: str) -> None:
         self.console_write(text.encode("utf-8", "surrogateescape").replace(b"\n", b"\r\n"))
@@ -880,6 +824,8 @@ class Board:
         self.repl_mode = "friendly"
         wdt_like = cause in ("wdt", "machine.reset")
         self.reset_cause = rp2.WDT_RESET if wdt_like else rp2.PWRON_RESET
+        if not wdt_like:
+            self.wdt_scratch[:] = [0] * rp2.WDT_SCRATCH_COUNT
         self.trace.event("reset", detail=cause)
 
     def _soft_cycle(self) -> None:

@@ -2,12 +2,15 @@
 
 The emulator keeps the master side; clients (pyserial, ``mpremote``) open the
 slave path exactly as they would open ``/dev/ttyACM0``. Bytes the client
-writes arrive at ``on_data``; bytes the board writes go out with ``write``.
+writes arrive at ``on_data``, never more than ``room()`` allows: with no room
+the port stops reading and the client's writes block in the kernel (the
+board's USB FIFOs, :mod:`host.emulator.usb_cdc`). Bytes the board writes go
+out with ``try_write`` (non-blocking: how many bytes the client's side took).
 
-    port = PtyPort(on_data=print)
+    port = PtyPort(on_data=print, room=lambda: 4096)
     port.start()
     print(port.path)            # e.g. /dev/pts/7
-    port.write(b">>> ")
+    port.try_write(b">>> ")
     port.close()
 """
 
@@ -21,16 +24,19 @@ import time
 import tty
 from collections.abc import Callable
 
-# A full pty buffer means nobody is reading; a real rp2 drops USB CDC output
-# after a similar wait when no host drains it.
-_WRITE_TIMEOUT_S = 0.5
-
 
 class PtyPort:
     """Master side of a pty, with a reader thread feeding ``on_data``."""
 
-    def __init__(self, on_data: Callable[[bytes], None]) -> None:
+    def __init__(
+        self,
+        on_data: Callable[[bytes], None],
+        room: Callable[[], int] = lambda: 4096,
+        wait_room: Callable[[float], object] = time.sleep,
+    ) -> None:
         self._on_data = on_data
+        self._room = room
+        self._wait_room = wait_room
         self._master, self._slave = os.openpty()
         # Raw mode on the slave before any client opens it: with the default
         # cooked mode the line discipline would echo the board's output back
@@ -39,21 +45,22 @@ class PtyPort:
         os.set_blocking(self._master, False)
         self.path = os.ttyname(self._slave)
         self._closed = threading.Event()
-        self._write_lock = threading.Lock()
         self._thread = threading.Thread(target=self._read_loop, name="pty-reader", daemon=True)
-        self.dropped_bytes = 0
-        self._stalled = False
 
     def start(self) -> None:
         self._thread.start()
 
     def _read_loop(self) -> None:
         while not self._closed.is_set():
+            room = min(self._room(), 4096)
+            if room <= 0:
+                self._wait_room(0.02)  # the board's FIFOs are full: leave it in the kernel
+                continue
             try:
                 ready, _, _ = select.select([self._master], [], [], 0.1)
                 if not ready:
                     continue
-                data = os.read(self._master, 4096)
+                data = os.read(self._master, room)
             except BlockingIOError:
                 continue
             except OSError:
@@ -65,33 +72,16 @@ class PtyPort:
             if data:
                 self._on_data(data)
 
-    def write(self, data: bytes) -> None:
-        """Send ``data`` to the client; drop what a silent client leaves unread.
+    def try_write(self, data: bytes) -> int:
+        """Write what the client's side takes now; 0 when its buffer is full."""
+        try:
+            return os.write(self._master, data)
+        except (BlockingIOError, OSError):
+            return 0
 
-        The first write into a full buffer waits up to 0.5 s; after that,
-        writes are dropped at once until the client reads again, so a board
-        nobody listens to keeps running at full speed.
-        """
-        view = memoryview(data)
-        deadline = time.monotonic() + (0.0 if self._stalled else _WRITE_TIMEOUT_S)
-        with self._write_lock:
-            while view and not self._closed.is_set():
-                try:
-                    n = os.write(self._master, view)
-                    view = view[n:]
-                    self._stalled = False
-                    continue
-                except BlockingIOError:
-                    pass
-                except OSError:
-                    break
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    self._stalled = True
-                    break
-                with contextlib.suppress(OSError, ValueError):
-                    select.select([], [self._master], [], min(remaining, 0.02))
-            self.dropped_bytes += len(view)
+    def wait_writable(self, timeout_s: float) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            select.select([], [self._master], [], timeout_s)
 
     def close(self) -> None:
         self._closed.set()

@@ -25,6 +25,21 @@ WDT_RESET = 3
 # The watchdog limit (the counter is 24 bits of microseconds / 2).
 WDT_MAX_TIMEOUT_MS = 8388
 
+# The watchdog's 8 scratch registers (WATCHDOG_BASE 0x40058000 + 0x0c): they survive a
+# watchdog reset and machine.reset() (the SDK's reboot writes 4..7), not power-on.
+WDT_SCRATCH0_ADDR = 0x4005800C
+WDT_SCRATCH_COUNT = 8
+
+# USB CDC of the rp2 port (TinyUSB, full speed): MicroPython's shared/tinyusb/tusb_config.h
+# gives 256-byte RX and TX FIFOs and 64-byte endpoint packets; the port adds a 512-byte
+# stdin ringbuffer (MICROPY_HW_STDIN_BUFFER_LEN). A write waits up to
+# MICROPY_HW_USB_CDC_TX_TIMEOUT for room per 64-byte chunk, then writes what fits.
+CDC_RX_FIFO = 256
+CDC_TX_FIFO = 256
+CDC_EP_SIZE = 64
+STDIN_RINGBUF = 512
+CDC_TX_TIMEOUT_MS = 500
+
 # machine.Pin modes and pulls.
 PIN_IN = 0
 PIN_OUT = 1

@@ -72,6 +72,7 @@ class BoardServices(Protocol):
     rtc_offset_s: float  # RTC.datetime() sets it
     reset_cause: int
     unique_id: bytes
+    wdt_scratch: list[int]  # the watchdog's scratch registers (machine.mem32)
 
     # read-only, so the board's concrete classes satisfy them
     @property
@@ -88,6 +89,8 @@ class BoardServices(Protocol):
 
     # console
     def console_write(self, data: bytes) -> None: ...
+
+    def console_writable(self) -> bool: ...
 
     def stdout_text(self, text: str) -> None: ...
 

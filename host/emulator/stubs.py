@@ -34,6 +34,7 @@ from host.emulator.rp2 import (
     TICKS_MAX,
     TICKS_PERIOD,
     WDT_MAX_TIMEOUT_MS,
+    WDT_SCRATCH0_ADDR,
     WDT_RESET,
 )
 from host.emulator.services import BoardServices as Board
@@ -204,7 +205,8 @@ class Poll:
                 if mask & POLLIN and self._board.stdin.available():
                     ev |= POLLIN
             elif isinstance(obj, StdoutText | StdoutBuffer):
-                ev |= mask & POLLOUT
+                if self._board.console_writable():  # a byte of room in the USB TX FIFO
+                    ev |= mask & POLLOUT
             elif hasattr(obj, "any") and callable(obj.any):
                 if mask & POLLIN and obj.any():
                     ev |= POLLIN
@@ -557,6 +559,25 @@ class RTC:
         return (t.tm_year, t.tm_mon, t.tm_mday, t.tm_wday, t.tm_hour, t.tm_min, t.tm_sec, 0)
 
 
+class Mem32:
+    """``machine.mem32``, for the registers the emulated board models: the watchdog's scratch."""
+
+    def __init__(self, board: Board) -> None:
+        self._board = board
+
+    def _index(self, addr: Any) -> int:
+        i = (_int_arg(addr, "mem32") - WDT_SCRATCH0_ADDR) // 4
+        if addr % 4 or not 0 <= i < len(self._board.wdt_scratch):
+            raise ValueError("emulated board: address 0x%08x is not modelled" % addr)
+        return i
+
+    def __getitem__(self, addr: Any) -> int:
+        return self._board.wdt_scratch[self._index(addr)]
+
+    def __setitem__(self, addr: Any, value: Any) -> None:
+        self._board.wdt_scratch[self._index(addr)] = _int_arg(value, "mem32") & 0xFFFFFFFF
+
+
 def _bind(cls: type, board: Board) -> type:
     # A subclass per board so class attributes (the board) are not shared.
     return type(cls.__name__, (cls,), {"_board": board, "__module__": "machine"})
@@ -608,6 +629,7 @@ def _machine(board: Board) -> types.ModuleType:
         reset=reset,
         soft_reset=soft_reset,
         reset_cause=lambda: board.reset_cause,
+        mem32=Mem32(board),
         PWRON_RESET=PWRON_RESET,
         WDT_RESET=WDT_RESET,
         unique_id=lambda: board.unique_id,
