@@ -5,6 +5,10 @@ iteration, one STREAM frame fed byte by byte plus one control tick with
 TELEMETRY, against an empty loop of the same shape. Prints the medians of
 several runs, in microseconds on this machine and as a ratio to the empty
 loop (the ratio carries over to a board better than the absolute figure).
+Then whether this port's ``gc.collect()`` can time a GC pause at all: it
+frees garbage only once the script returns to JavaScript, so its figure is
+no Pico's, and the watchdog window (device/board_config.py) is derived from
+the slowest loop period instead, with the bound printed here.
 
     python bench/bench_tick.py [--iterations 3000] [--runs 5]
 """
@@ -85,6 +89,23 @@ print(t_empty, t_rx, t_both - t_rx, out.n)
 
 CONFIG = SAMPLES["CONFIG"]  # the golden vector's CONFIG, in wire units
 
+GC_SCRIPT = r"""
+import gc, time
+gc.collect()
+a = gc.mem_alloc()
+junk = [bytearray(64) for i in range(1500)]
+b = gc.mem_alloc()
+junk = None
+gc.collect()
+c = gc.mem_alloc()
+live = [[i] for i in range(12000)]  # about a Pico heap (192 KB) of small live objects
+t0 = time.ticks_us()
+for k in range(100):
+    gc.collect()
+t = time.ticks_diff(time.ticks_us(), t0)
+print(b - a, b - c, t // 100)
+"""
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -109,6 +130,23 @@ def main() -> None:
         f"  control tick incl. TELEMETRY           : {tick:8.1f} us  ({tick / empty:5.1f} x empty)"
     )
     print(f"  receive + tick per 10 ms period        : {rx + tick:8.1f} us")
+    made, freed, gc_us = (int(x) for x in run_micropython(GC_SCRIPT, dirs=()).split())
+    print(f"  gc.collect() over 12000 live objects   : {gc_us:8d} us per call")
+    print(
+        f"    it freed {freed} of {made} bytes of garbage: "
+        + ("a real pause" if freed > made // 2 else "this port defers collection, no pause timed")
+    )
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("board_config", ROOT / "device/board_config.py")
+    assert spec is not None and spec.loader is not None
+    cfg = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cfg)
+    slowest_period_ms = 1000 // 10  # CONFIG's lowest loop_hz: the watchdog is fed every tick
+    print(
+        f"  watchdog window {cfg.WDT_TIMEOUT_MS} ms = slowest period {slowest_period_ms} ms"
+        f" + {cfg.WDT_TIMEOUT_MS - slowest_period_ms} ms for one tick, its GC pause and the link"
+    )
 
 
 if __name__ == "__main__":

@@ -251,3 +251,77 @@ def test_100000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
     assert host_bad > 50_000
     assert tel["rx_bad"] == host_bad % 65536
     assert info.state in ("CONFIGURED", "FAULT", "IDLE")
+
+
+_HANG_AFTER_A_FAULT = """\
+import device.firmware as F
+_tick = F.Firmware.tick
+def tick(self, now):
+    if self.boot_id == 0:  # main's capacity probe: leave it alone
+        return _tick(self, now)
+    if self.faults & F.F_OVERPRESSURE:
+        while True:  # a hung interpreter, after a fault that must survive it
+            pass
+    if self.state == F.STREAMING:
+        self.fault(F.F_OVERPRESSURE, now)
+        return
+    _tick(self, now)
+F.Firmware.tick = tick
+exec(open('main.py').read())
+"""
+
+
+def test_an_unfed_watchdog_boots_into_fault_with_the_faults_it_had_and_arm_waits(tmp_path):
+    from tests.emulator_fixtures import RawRepl
+
+    trace = tmp_path / "trace.csv"
+    with start_emulator(tmp_path, trace=trace) as emu:
+        with Link(emu.port) as link:
+            link.request("REPL", {"magic": 0x4C504552}, "ACK")  # idle: straight to the REPL
+        time.sleep(0.3)
+        repl = RawRepl(emu.port)
+        try:
+            repl.enter()
+            repl.send(_HANG_AFTER_A_FAULT)  # the firmware, with a tick that hangs
+        finally:
+            repl.close()
+        link, s = ready_session(emu.port)
+        with link:
+            s.arm()
+            s.stream((1.0, 0.1), (True, True), (1.0, 0.1))
+            time.sleep(1.0)  # the watchdog fires 150 ms into the hang; the board reboots
+            info = s.hello()
+            assert info.state == "FAULT"
+            assert set(info.faults) == {"WATCHDOG_RESET", "OVERPRESSURE"}
+            s.configure()
+            with pytest.raises(Exception, match="BAD_STATE"):
+                s.arm()  # refused until a person clears the faults
+            s.clear_faults()
+            s.configure()
+            s.arm()
+            s.disarm()
+    events = [(r["event"], r["detail"]) for r in read_trace(trace)]
+    assert ("reset", "wdt") in events
+
+
+def test_a_requested_reset_is_not_reported_as_a_watchdog_reset(tmp_path):
+    from tests.emulator_fixtures import RawRepl
+
+    with start_emulator(tmp_path) as emu:
+        link, s = ready_session(emu.port)
+        with link:
+            s.arm()  # the watchdog runs
+            s.stream((1.0, 0.1), (True, True), (1.0, 0.1))
+            time.sleep(0.1)
+            link.request("REPL", {"magic": 0x4C504552}, "ACK")  # resets into the REPL
+        time.sleep(1.0)
+        repl = RawRepl(emu.port)
+        try:
+            repl.enter()
+            repl.send("import machine\nmachine.reset()")  # as `mpremote reset` after a flash
+        finally:
+            repl.close()
+        time.sleep(1.0)
+        with Link(emu.port) as link:
+            info = Session(link, load_rig()).hello()
+    assert (info.state, info.faults) == ("IDLE", [])

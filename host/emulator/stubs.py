@@ -34,8 +34,8 @@ from host.emulator.rp2 import (
     TICKS_MAX,
     TICKS_PERIOD,
     WDT_MAX_TIMEOUT_MS,
-    WDT_SCRATCH0_ADDR,
     WDT_RESET,
+    WDT_SCRATCH0_ADDR,
 )
 from host.emulator.services import BoardServices as Board
 from host.emulator.vfs import mp_oserror
