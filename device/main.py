@@ -158,6 +158,7 @@ def loop(fw, link, board):
                     spent = ticks_diff(board.ticks_us(), now_us)
                     if spent > fw.tick_us:
                         fw.tick_us = spent
+                    fw.tx_dropped = link.tx_dropped  # frames the link could not take
                     next_t = ticks_add(next_t, period)
                     if wdt is not None:
                         wdt.feed()

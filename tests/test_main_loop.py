@@ -51,6 +51,7 @@ def test_a_host_that_holds_the_port_but_does_not_read_never_stalls_the_outputs(m
     assert _gaps_ms(env, 500, 2500) <= 2 * PERIOD_MS
     assert env.fw.state == fwm.STREAMING and env.fw.faults == 0  # no spurious STALE
     assert env.link.tx_dropped > 100  # TELEMETRY that did not fit, dropped whole and counted
+    assert env.fw.tx_dropped == env.link.tx_dropped  # where the firmware can report it
     env.cdc.host_reading = True
     env.host_frame(2600, "STATUS")
     env.run(until_ms=2700)
