@@ -31,12 +31,13 @@ UART_TX_PIN = 0
 UART_RX_PIN = 1
 
 # Hardware watchdog: a hung interpreter resets the board, which boots safe. It is fed
-# once per tick, so the window is the slowest loop period (CONFIG's 10 Hz: 100 ms)
-# plus one iteration's worst: the tick and its link budgets (about 0.5 ms under
-# MicroPython, bench/bench_tick.py) and a full GC pass over a Pico's 192 KB heap
-# (a few ms to about 15 ms on a 125 MHz Cortex-M0+). Shorter than the 200 ms data
-# bound, so a hung interpreter never holds the outputs longer than stale data would.
-WDT_TIMEOUT_MS = 150
+# once per tick, so the window must hold the slowest loop period (CONFIG's 10 Hz:
+# 100 ms) plus one iteration's worst: the tick and its link budgets (about 0.5 ms
+# under MicroPython, bench/bench_tick.py) and a full GC pass over a Pico's 192 KB
+# heap (estimated at up to about 15 ms on a 125 MHz Cortex-M0+). 200 ms keeps that
+# with margin and is the data bound: a hung interpreter holds the outputs no longer
+# than stale data would.
+WDT_TIMEOUT_MS = 200
 # Registers that survive a watchdog reset but not power-on (the RP2040's watchdog
 # SCRATCH0, then SCRATCH1): the reset marker and the carried faults. None = no such
 # registers, then every watchdog reset counts as unexpected.

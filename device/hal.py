@@ -113,7 +113,7 @@ class _Link:
 
     def read_byte(self, timeout_ms):
         """One byte, waiting at most ``timeout_ms``; -1 if none came."""
-        if not self.poller.poll(timeout_ms):
+        if not _ready(self.poller, timeout_ms):
             return -1
         if self.rx.readinto(self.one) != 1:
             return -1
@@ -140,7 +140,7 @@ class _Link:
     def pump(self, budget):
         """Write up to ``budget`` queued bytes, each only while the port reports room."""
         one = self.one_tx
-        while self.q_n and budget > 0 and self.tx_poller.poll(0):
+        while self.q_n and budget > 0 and _ready(self.tx_poller, 0):
             one[0] = self.q[self.q_head]
             self.tx.write(one)
             self.q_head += 1
@@ -149,6 +149,13 @@ class _Link:
             self.q_n -= 1
             budget -= 1
         return self.q_n
+
+
+def _ready(poller, timeout_ms):
+    # ipoll, not poll: it reuses its result instead of allocating a list every call
+    for _ in poller.ipoll(timeout_ms):
+        return True
+    return False
 
 
 def open_link(cfg):

@@ -49,8 +49,8 @@ _CARRY_MASK = 0xFFFF
 RX_BUDGET = 64
 # Queued bytes written per iteration (one byte per POLLOUT).
 TX_BUDGET = 128
-# This many consecutive late ticks while active is a fault: the board does not
-# hold the configured rate.
+# This many consecutive ticks longer than the period while active is a fault: the
+# board does not hold the configured rate.
 OVERRUN_LIMIT = 5
 F_OVERRUN = codec.FAULT_BITS.get("OVERRUN", F_INTERNAL)
 _ACTIVE = (
@@ -146,10 +146,6 @@ def loop(fw, link, board):
                 if -wait > period:
                     fw.overruns += 1  # late by more than a period: skip, do not catch up
                     next_t = now_us
-                # late by a quarter period, tick after tick: the rate is not being held
-                late = late + 1 if -wait > period >> 2 else 0
-                if late >= OVERRUN_LIMIT and fw.state in _ACTIVE:
-                    fw.fault(F_OVERRUN, board.ticks_ms())
                 fw.tick(board.ticks_ms())
             except Exception:  # never leave the loop on an error: fault safe, keep serving
                 _internal(fw, board)
@@ -158,6 +154,11 @@ def loop(fw, link, board):
                     spent = ticks_diff(board.ticks_us(), now_us)
                     if spent > fw.tick_us:
                         fw.tick_us = spent
+                    # a tick whose own work outlasts the period, tick after tick: the
+                    # board cannot hold this rate (its wake-up jitter does not count)
+                    late = late + 1 if spent > period else 0
+                    if late >= OVERRUN_LIMIT and fw.state in _ACTIVE:
+                        fw.fault(F_OVERRUN, board.ticks_ms())
                     fw.tx_dropped = link.tx_dropped  # frames the link could not take
                     next_t = ticks_add(next_t, period)
                     if wdt is not None:

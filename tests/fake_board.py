@@ -126,6 +126,8 @@ class RxPoller:
         clock.advance(max(1, deadline - clock.us))
         return []
 
+    ipoll = poll
+
 
 class TxPoller:
     def __init__(self, cdc: FakeCdc) -> None:
@@ -134,6 +136,8 @@ class TxPoller:
     def poll(self, timeout_ms: int) -> list[tuple[object, int]]:
         self.cdc.drain()
         return [(self.cdc, 4)] if self.cdc.fifo < self.cdc.TX_FIFO else []
+
+    ipoll = poll
 
 
 class TimedHardware(FakeHardware):

@@ -289,7 +289,7 @@ def test_an_unfed_watchdog_boots_into_fault_with_the_faults_it_had_and_arm_waits
         with link:
             s.arm()
             s.stream((1.0, 0.1), (True, True), (1.0, 0.1))
-            time.sleep(1.0)  # the watchdog fires 150 ms into the hang; the board reboots
+            time.sleep(1.0)  # the watchdog fires 200 ms into the hang; the board reboots
             info = s.hello()
             assert info.state == "FAULT"
             assert set(info.faults) == {"WATCHDOG_RESET", "OVERPRESSURE"}

@@ -105,3 +105,10 @@ def test_an_allocation_under_heap_lock_is_detected():
         dirs=(),
     )
     assert out.strip() == "refused"
+
+
+def test_the_main_loop_streams_with_a_full_line_without_allocating():
+    # every iteration under heap_lock: receive budget, tick, TELEMETRY queued or dropped,
+    # byte pump; a MemoryError would have become the INTERNAL fault (state FAULT)
+    out = run_micropython((ROOT / "tests" / "loop_under_micropython.py").read_text())
+    assert out.split() == ["locked", "6000", "dropped", "True", "state", "3"]  # STREAMING
