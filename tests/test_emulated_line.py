@@ -139,7 +139,9 @@ def test_a_host_that_holds_the_port_without_reading_does_not_stall_the_board(tmp
     assert codec.STATE_NAMES[tel[-1].fields["state"]] == "STREAMING"
     gap = _pwm_gap_s(trace, (2, 3))
     print("longest time between shoulder pump changes: %.3f s" % gap)
-    assert gap < 0.1  # about 0.04 s here: two STREAM frames in one tick leave a duty as it was
+    # about 0.04 s here (two STREAM frames in one tick leave a duty as it was); a write
+    # waiting for room would hold it up to 0.5 s, or trip the 0.2 s timeouts
+    assert gap < 0.2
 
 
 def test_hello_is_answered_within_100_ms_of_a_junk_flood_ending(tmp_path):

@@ -45,6 +45,8 @@ from host.emulator.trace import FrameSniffer, Trace
 from host.emulator.usb_cdc import CdcRx, CdcTx
 from host.emulator.vfs import Vfs
 
+# A housekeeping wake-up later than this is the host machine's stall, not the board's.
+_HOST_STALL_S = 0.03
 DEFAULT_PWM_FREQ_HZ = 1907  # rp2 slice after reset: 125 MHz / 65536
 CORE_TEMP_U16 = 14022  # ADC channel 4 at about 27 degC (0.706 V of 3.3 V)
 
@@ -947,8 +949,22 @@ class Board:
                     heapq.heappush(self._timers, (nxt, tid, handle))
 
     def _housekeeping_thread(self) -> None:
-        while not self._stopping.wait(0.002 if self._timers or self._wdt_deadline else 0.01):
+        last = time.monotonic()
+        while True:
+            step = 0.002 if self._timers or self._wdt_deadline else 0.01
+            if self._stopping.wait(step):
+                return
             now = time.monotonic()
+            # This thread waking far too late means the host machine did not run the
+            # emulator at all (a loaded CI box): a real chip never loses that time, so
+            # the watchdog does not count it. A hung firmware cannot cause it -- a
+            # thread spinning in Python yields the GIL every few ms -- so the watchdog
+            # still fires on a hang.
+            lost = now - last - step - _HOST_STALL_S
+            last = now
+            if lost > 0 and self._wdt_deadline is not None:
+                self._wdt_deadline += lost
+                self.trace.event("host_stall", value=round(lost * 1000))
             deadline = self._wdt_deadline
             if deadline is not None and now > deadline and self._pending_reset is None:
                 self.trace.event("wdt_timeout", value=round((self._wdt_timeout_s or 0) * 1000))

@@ -47,10 +47,10 @@ class CdcRx:
         return self.capacity - self._n
 
     def wait_room(self, timeout_s: float) -> bool:
+        """Wait until a USB packet (64 bytes) fits, as the host may only then send one."""
         with self._cond:
-            if self._n < self.capacity:
-                return True
-            self._cond.wait(timeout_s)
+            if self.capacity - self._n < rp2.CDC_EP_SIZE:
+                self._cond.wait(timeout_s)
             return self._n < self.capacity
 
     def put(self, data: bytes) -> None:
@@ -64,13 +64,19 @@ class CdcRx:
             self._n += take
             self._cond.notify_all()
 
+    def _took(self, n: int) -> None:
+        # with the lock held: wake the pty reader only when a packet's room has opened
+        before = self.capacity - self._n
+        self._n -= n
+        if before < rp2.CDC_EP_SIZE <= self.capacity - self._n:
+            self._cond.notify_all()
+
     def _take(self, n: int) -> bytes:
         # with the lock held, n <= self._n
         first = min(n, self.capacity - self._head)
         out = bytes(self._buf[self._head : self._head + first]) + bytes(self._buf[: n - first])
         self._head = (self._head + n) % self.capacity
-        self._n -= n
-        self._cond.notify_all()
+        self._took(n)
         return out
 
     def available(self) -> int:
@@ -88,8 +94,7 @@ class CdcRx:
                 if self._n:
                     b = self._buf[self._head]
                     self._head = (self._head + 1) % self.capacity
-                    self._n -= 1
-                    self._cond.notify_all()
+                    self._took(1)
                     return b
                 self._cond.wait(0.02)
 
@@ -149,25 +154,29 @@ class CdcTx:
                 n = min(n, self.capacity - len(self._fifo))
                 if n == 0:
                     break
+                if not self._fifo:
+                    self._cond.notify_all()  # the drain thread sleeps only on an empty FIFO
                 self._fifo += data[i : i + n]
-                self._cond.notify_all()
             i += n
         self.dropped_bytes += len(data) - i
         return i
 
     def _drain(self) -> None:
+        # USB full speed moves bulk packets in 1 ms frames: gather for a frame, then send
         while not self._closed:
             with self._cond:
                 while not self._fifo and not self._closed:
                     self._cond.wait(0.1)
-                chunk = bytes(self._fifo[: rp2.CDC_EP_SIZE])
+            time.sleep(0.001)
+            with self._cond:
+                chunk = bytes(self._fifo)
             if not chunk:
                 continue
             n = self._try_write(chunk)
             if n:
                 with self._cond:
                     del self._fifo[:n]  # at most 256 bytes: cheap
-                    self._cond.notify_all()
+                    self._cond.notify_all()  # a writer waiting for room
             else:
                 self._wait_writable(0.02)
 
