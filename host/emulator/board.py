@@ -42,8 +42,11 @@ from host.emulator import rp2, stubs
 from host.emulator.pty_port import PtyPort
 from host.emulator.repl import FORCED_EXIT, Repl, format_exception
 from host.emulator.trace import FrameSniffer, Trace
+from host.emulator.usb_cdc import CdcRx, CdcTx
 from host.emulator.vfs import Vfs
 
+# A housekeeping wake-up later than this is the host machine's stall, not the board's.
+_HOST_STALL_S = 0.03
 DEFAULT_PWM_FREQ_HZ = 1907  # rp2 slice after reset: 125 MHz / 65536
 CORE_TEMP_U16 = 14022  # ADC channel 4 at about 27 degC (0.706 V of 3.3 V)
 
@@ -69,69 +72,6 @@ def _async_raise(thread_id: int, exc: type[BaseException] | None) -> None:
 
 
 # --- console input ------------------------------------------------------------------
-
-
-class StdinQueue:
-    """Bytes from the host, waiting for the firmware; one consumer (the firmware thread).
-
-    Every wait is sliced into 20 ms steps in Python code, so an interrupt
-    raised into the firmware thread is seen within one slice.
-    """
-
-    def __init__(self) -> None:
-        self._q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-        self._buf = bytearray()
-
-    def put(self, data: bytes) -> None:
-        if data:
-            self._q.put(data)
-
-    def _drain(self) -> None:
-        while True:
-            try:
-                self._buf += self._q.get_nowait()
-            except queue.Empty:
-                return
-
-    def _fill(self, timeout_s: float) -> bool:
-        try:
-            self._buf += self._q.get(timeout=max(0.0, timeout_s))
-        except queue.Empty:
-            return False
-        return True
-
-    def available(self) -> int:
-        self._drain()
-        return len(self._buf)
-
-    def wait_readable(self, timeout_s: float) -> bool:
-        if self._buf:
-            return True
-        return self._fill(timeout_s)
-
-    def read_byte(self) -> int:
-        while not self._buf:
-            self._fill(0.02)
-        b = self._buf[0]
-        del self._buf[0]
-        return b
-
-    def read_exactly(self, n: int) -> bytes:
-        out = bytearray()
-        while len(out) < n:
-            if not self._buf:
-                self._fill(0.02)
-                continue
-            take = min(n - len(out), len(self._buf))
-            out += self._buf[:take]
-            del self._buf[:take]
-        return bytes(out)
-
-    def read_available(self) -> bytes:
-        self._drain()
-        data = bytes(self._buf)
-        self._buf.clear()
-        return data
 
 
 # --- hardware -----------------------------------------------------------------------
@@ -624,7 +564,7 @@ class Board:
         for pin in held_low:
             self.hw.set_input(int(pin), 0)
         self.ticks = Ticks(ticks_wrap_s)
-        self.stdin = StdinQueue()
+        self.stdin = CdcRx()
         self.plant = plant
         self.plant_hz = float(plant_hz)
         self.io = BoardIO(self.hw)
@@ -632,11 +572,13 @@ class Board:
         self.cpu_freq_hz = 125_000_000
         self.rtc_offset_s = 0.0
         self.reset_cause = rp2.PWRON_RESET
+        self.wdt_scratch = [0] * rp2.WDT_SCRATCH_COUNT
         self.repl_mode = "friendly"
         self.boots = 0
 
-        self._port = PtyPort(self._on_rx)
+        self._port = PtyPort(self._on_rx, self.stdin.room, self.stdin.wait_room)
         self.port_path = self._port.path
+        self._tx = CdcTx(self._port.try_write, self._port.wait_writable)
         self._sniff_rx = FrameSniffer(self.trace, "rx")
         self._sniff_tx = FrameSniffer(self.trace, "tx")
         self._sniff_lock = threading.Lock()
@@ -703,6 +645,7 @@ class Board:
             if t is not threading.current_thread():
                 t.join(timeout=1.0)
         self.trace.close()
+        self._tx.close()
         self._port.close()
 
     def outputs(self) -> dict[int, float]:
@@ -748,7 +691,10 @@ class Board:
         if self._running_code:
             with self._sniff_lock:
                 self._sniff_tx.feed(data)
-        self._port.write(data)
+        self._tx.write(data)
+
+    def console_writable(self) -> bool:
+        return self._tx.writable()
 
     def stdout_text(self, text: str) -> None:
         self.console_write(text.encode("utf-8", "surrogateescape").replace(b"\n", b"\r\n"))
@@ -880,6 +826,8 @@ class Board:
         self.repl_mode = "friendly"
         wdt_like = cause in ("wdt", "machine.reset")
         self.reset_cause = rp2.WDT_RESET if wdt_like else rp2.PWRON_RESET
+        if not wdt_like:
+            self.wdt_scratch[:] = [0] * rp2.WDT_SCRATCH_COUNT
         self.trace.event("reset", detail=cause)
 
     def _soft_cycle(self) -> None:
@@ -1001,8 +949,22 @@ class Board:
                     heapq.heappush(self._timers, (nxt, tid, handle))
 
     def _housekeeping_thread(self) -> None:
-        while not self._stopping.wait(0.002 if self._timers or self._wdt_deadline else 0.01):
+        last = time.monotonic()
+        while True:
+            step = 0.002 if self._timers or self._wdt_deadline else 0.01
+            if self._stopping.wait(step):
+                return
             now = time.monotonic()
+            # This thread waking far too late means the host machine did not run the
+            # emulator at all (a loaded CI box): a real chip never loses that time, so
+            # the watchdog does not count it. A hung firmware cannot cause it -- a
+            # thread spinning in Python yields the GIL every few ms -- so the watchdog
+            # still fires on a hang.
+            lost = now - last - step - _HOST_STALL_S
+            last = now
+            if lost > 0 and self._wdt_deadline is not None:
+                self._wdt_deadline += lost
+                self.trace.event("host_stall", value=round(lost * 1000))
             deadline = self._wdt_deadline
             if deadline is not None and now > deadline and self._pending_reset is None:
                 self.trace.event("wdt_timeout", value=round((self._wdt_timeout_s or 0) * 1000))
