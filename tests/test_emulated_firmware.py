@@ -296,7 +296,7 @@ def test_an_unfed_watchdog_boots_into_fault_with_the_faults_it_had_and_arm_waits
             s.configure()
             with pytest.raises(Exception, match="BAD_STATE"):
                 s.arm()  # refused until a person clears the faults
-            s.clear_faults()
+            s.clear_faults(codec.FAULT_BITS["WATCHDOG_RESET"] | codec.FAULT_BITS["OVERPRESSURE"])
             s.configure()
             s.arm()
             s.disarm()
