@@ -46,6 +46,7 @@ F_STALE_MEAS = codec.FAULT_BITS["STALE_MEASUREMENT"]
 F_STALE_SP = codec.FAULT_BITS["STALE_SETPOINT"]
 F_OVERPRESSURE = codec.FAULT_BITS["OVERPRESSURE"]
 F_INTERNAL = codec.FAULT_BITS["INTERNAL"]
+F_MEAS_RANGE = codec.FAULT_BITS["MEAS_OUT_OF_RANGE"]
 F_WDT = codec.FAULT_BITS["WATCHDOG_RESET"]
 E = codec.ERROR_CODES
 
@@ -155,11 +156,11 @@ class Firmware:
         # run-time state
         self.armed = 0
         self.fresh = 0  # joints with a valid measurement since ARM
-        self.have_sp = False
+        self.sp_fresh = 0  # joints with a valid setpoint since ARM
         self.sp = [0] * NJ
         self.meas = [0] * NJ
         self.meas_ms = [0] * NJ
-        self.sp_ms = 0
+        self.sp_ms = [0] * NJ
         self.last_seq = 0
         self.u = [0] * NJ
         self.err = [0] * NJ
@@ -287,6 +288,12 @@ class Firmware:
     # --- the STREAM path (allocation-free) ------------------------------------
 
     def _on_stream(self, buf, now):
+        """Take each field on its own merits: one bad value never discards the others.
+
+        A setpoint out of range keeps that joint's last good setpoint (and its age);
+        a measurement of an armed joint beyond [angle_min - margin, angle_max + margin]
+        is evidence that something is wrong, so the board faults at once.
+        """
         seq = codec.get_u16(buf, 2)
         st = self.state
         if st != ARMED and st != STREAMING:
@@ -298,15 +305,22 @@ class Firmware:
             return
         lo, hi = _MEAS_LIMITS
         sp_lo, sp_hi = _SP_LIMITS
+        bad_field = NO_FIELD
+        bad_j = 0
+        bad_v = 0
+        beyond = False
         for j in range(NJ):
+            armed = (self.armed >> j) & 1
             sp = codec.get_i16(buf, _SS + 2 * j)
-            if (
-                sp < sp_lo
-                or sp > sp_hi
-                or ((self.armed >> j) & 1 and (sp < self.amin[j] or sp > self.amax[j]))
-            ):
-                self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_SP, j, sp * _ANGLE_SCALE)
-                return
+            if sp < sp_lo or sp > sp_hi or (armed and (sp < self.amin[j] or sp > self.amax[j])):
+                if bad_field == NO_FIELD:
+                    bad_field = _FI_SP
+                    bad_j = j
+                    bad_v = sp
+            else:
+                self.sp[j] = sp
+                self.sp_ms[j] = now
+                self.sp_fresh |= 1 << j
             if (valid >> j) & 1:
                 m = codec.get_i16(buf, _SM + 2 * j)
                 if (
@@ -315,19 +329,23 @@ class Firmware:
                     or m < self.amin[j] - self.margin[j]
                     or m > self.amax[j] + self.margin[j]
                 ):
-                    self._refuse(
-                        E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_MEAS, j, m * _ANGLE_SCALE
-                    )
-                    return
-        for j in range(NJ):
-            self.sp[j] = codec.get_i16(buf, _SS + 2 * j)
-            if (valid >> j) & 1:
-                self.meas[j] = codec.get_i16(buf, _SM + 2 * j)
-                self.meas_ms[j] = now
-                self.fresh |= 1 << j
-        self.sp_ms = now
-        self.have_sp = True
+                    if bad_field == NO_FIELD or (armed and not beyond):
+                        bad_field = _FI_MEAS
+                        bad_j = j
+                        bad_v = m
+                    if armed:
+                        beyond = True
+                else:
+                    self.meas[j] = m
+                    self.meas_ms[j] = now
+                    self.fresh |= 1 << j
         self.last_seq = seq
+        if bad_field != NO_FIELD:
+            self._refuse(
+                E["OUT_OF_RANGE"], T_STREAM, seq, now, bad_field, bad_j, bad_v * _ANGLE_SCALE
+            )
+        if beyond:
+            self.fault(F_MEAS_RANGE, now)
 
     # --- commands ------------------------------------------------------------
 
@@ -478,10 +496,10 @@ class Firmware:
                 return
         self.armed = mask
         self.fresh = 0
-        self.have_sp = False
-        self.sp_ms = now
+        self.sp_fresh = 0
         for j in range(NJ):
             self.meas_ms[j] = now
+            self.sp_ms[j] = now
         self.state = ARMED
         self.lingering = False
         self.wants_watchdog = True
@@ -569,12 +587,12 @@ class Firmware:
                 if (self.armed >> j) & 1:
                     if ticks_diff(now, self.meas_ms[j]) > self.timeout[j]:
                         bits |= F_STALE_MEAS
-                    if ticks_diff(now, self.sp_ms) > self.timeout[j]:
+                    if ticks_diff(now, self.sp_ms[j]) > self.timeout[j]:
                         bits |= F_STALE_SP
             if bits:
                 self.fault(bits, now)
             elif st == ARMED:
-                if self.have_sp and (self.fresh & self.armed) == self.armed:
+                if (self.fresh & self.sp_fresh & self.armed) == self.armed:
                     for j in range(NJ):
                         self.pd[j].reset(self.sp[j], self.meas[j])
                     self.state = STREAMING
@@ -637,7 +655,12 @@ class Firmware:
             codec.put_u16(
                 b, _T_MEAS_AGE + 2 * j, _sat16(ticks_diff(now, self.meas_ms[j]) & 0x3FFFFFFF)
             )
-        codec.put_u16(b, _T_SP_AGE, _sat16(ticks_diff(now, self.sp_ms) & 0x3FFFFFFF))
+        sp_age = 0  # the oldest of the joints' freshest setpoints
+        for j in range(NJ):
+            a = ticks_diff(now, self.sp_ms[j]) & 0x3FFFFFFF
+            if a > sp_age:
+                sp_age = a
+        codec.put_u16(b, _T_SP_AGE, _sat16(sp_age))
         codec.put_u16(b, _T_RX_FRAMES, self.rx_frames)
         codec.put_u16(b, _T_RX_BAD, self.rx_bad)
         codec.put_u16(b, _T_RX_REFUSED, self.rx_refused)

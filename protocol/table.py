@@ -58,6 +58,12 @@ FAULTS = (
         "the board booted from a watchdog reset (informational: it boots safe, ARM is "
         "allowed; on rp2 machine.reset() also reports it)",
     ),
+    (
+        0x0020,
+        "MEAS_OUT_OF_RANGE",
+        "a valid measurement of an armed joint lay beyond [angle_min - margin, "
+        "angle_max + margin]: the sensor or the arm is not where it should be",
+    ),
 )
 
 # ERROR codes.
@@ -132,7 +138,8 @@ _CONFIG_FIELDS = (
         0.0001,
         0.0,
         _PI,
-        "measurements beyond [angle_min - margin, angle_max + margin] are refused",
+        "a valid measurement beyond [angle_min - margin, angle_max + margin] is refused; "
+        "for an armed joint it is the MEAS_OUT_OF_RANGE fault",
     ),
     (
         "timeout_ms",
@@ -256,7 +263,8 @@ MESSAGES = (
                 0.0001,
                 -_PI,
                 _PI,
-                "desired joint angle; must lie in [angle_min, angle_max]",
+                "desired joint angle; must lie in [angle_min, angle_max] (else that joint "
+                "keeps its last good setpoint; the other fields still count)",
             ),
         ),
         "One control tick's data from the host (default 100 Hz).",
@@ -344,7 +352,16 @@ MESSAGES = (
             ("u", "h", _J, "%", 0.01, -100.0, 100.0, "controller output per joint"),
             ("error", "h", _J, "rad", 0.0001, None, None, "setpoint - measured, per joint"),
             ("meas_age_ms", "H", _J, "ms", 1, None, None, "age of the freshest valid measurement"),
-            ("sp_age_ms", "H", 1, "ms", 1, None, None, "age of the freshest setpoint"),
+            (
+                "sp_age_ms",
+                "H",
+                1,
+                "ms",
+                1,
+                None,
+                None,
+                "age of the freshest setpoint (the oldest over the joints)",
+            ),
             (
                 "pressure",
                 "H",

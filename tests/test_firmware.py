@@ -158,12 +158,48 @@ def test_out_of_range_setpoint_is_refused_and_last_good_stays():
     assert b.fw.rx_refused == 1
 
 
-def test_measurement_beyond_margin_is_refused():
+def test_a_bad_setpoint_keeps_the_fresh_measurements_beside_it():
     b = Bench()
     b.ready()
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    b.stream(meas=(1.1, 0.3), setpoint=(1.2 + 1e-4, 1.5708 + 1e-4))  # elbow one count over
+    assert b.fw.sp == [12001, 4000]  # the shoulder's setpoint counts, the elbow's old one stays
+    assert b.fw.meas == [11000, 3000]  # both fresh measurements are taken
+    t0 = b.now
+    for _ in range(40):  # the elbow's setpoint stays bad: it goes stale, measurements do not
+        b.stream(meas=(1.1, 0.3), setpoint=(1.2, 1.6))
+        b.tick()
+        if b.fw.state == fwm.FAULT:
+            break
+    assert b.fw.faults == codec.FAULT_BITS["STALE_SETPOINT"] and b.hw.last == SAFE
+    assert ((b.now - t0) & ((1 << 30) - 1)) <= 200
+
+
+def test_measurement_beyond_range_and_margin_faults_safe_at_once():
+    b = Bench()
+    b.ready()
+    b.stream(meas=(1.0, 1.0), setpoint=(1.0, 1.5))
+    b.tick()
+    assert b.hw.last[0][2] == 10000 and b.hw.last[1][2] == 0  # elbow pumping, vent closed
+    n = len(b.hw.writes)
+    err = _one(b.stream(meas=(1.0, 2.0), setpoint=(1.0, 1.5)), "ERROR")  # past max + margin
+    assert codec.BY_NAME["STREAM"].fields[err.fields["field"]].name == "meas"
+    assert err.fields["element"] == 1
+    # safe before the next tick, with a fault of its own
+    assert len(b.hw.writes) > n and b.hw.last == SAFE
+    assert b.fw.state == fwm.FAULT and b.fw.faults == codec.FAULT_BITS["MEAS_OUT_OF_RANGE"]
+
+
+def test_measurement_beyond_margin_of_an_unarmed_joint_is_refused_only():
+    b = Bench()
+    b.hello()
+    b.configure()
+    b.send("ARM", {"joint_mask": 1})
     err = _one(b.stream(meas=(1.0, -0.5), setpoint=(1.2, 0.4)), "ERROR")
     assert codec.BY_NAME["STREAM"].fields[err.fields["field"]].name == "meas"
     assert err.fields["element"] == 1
+    assert b.fw.state == fwm.ARMED and b.fw.meas[0] == 10000
 
 
 @pytest.mark.parametrize(
