@@ -112,6 +112,12 @@ _LINGER_MS = const(1000)  # keep sending TELEMETRY this long after leaving an ac
 _ERRORS_PER_S = const(20)  # ERROR replies are rate-limited so noise cannot flood the link
 ESCAPE = const(1)  # rx_byte result: the host line asked for the REPL
 _SAT16 = const(65535)
+# The host clock's offset is the least (arrival - host t_ms) over _CLK_BUCKETS buckets of
+# _CLK_BUCKET_MS each (about 65 s): a backlog shorter than that cannot hide its delay,
+# and a host clock drifting by r ppm skews an age by at most r * 65 s (6.5 ms at 100 ppm).
+_CLK_BUCKETS = const(16)  # a power of two
+_CLK_BUCKET_MS = const(4096)
+_M30 = const(0x3FFFFFFF)
 
 
 def _sat16(v):
@@ -182,6 +188,13 @@ class Firmware:
         self.tick_us = 0
         self.err_budget = _ERRORS_PER_S
         self.err_window = 0
+        # the host clock's offset (see _host_delay)
+        self.clk_min = [0] * _CLK_BUCKETS
+        self.clk_i = 0
+        self.clk_t = 0
+        self.clk_off = 0
+        self.clk_ok = False
+        self.rx_delay = 0  # excess delay of the frame being handled, ms
         channels.safe(self.pump, self.vent)
         hw.write(self.pump, self.vent)
 
@@ -247,6 +260,10 @@ class Firmware:
         self.rx_frames = (self.rx_frames + 1) & 0xFFFF
         self.host_ms = now  # the host is alive (OPEN_LOOP needs it)
         t = buf[1]
+        if t == T_HELLO:
+            self.clk_ok = False  # a new session, maybe a restarted host: a new clock
+        if t < 0x80:  # host->board ids: the board's own frames echoed back carry its clock
+            self.rx_delay = self._host_delay(buf, now)
         if t == T_STREAM:
             self._on_stream(buf, now)
         else:
@@ -287,6 +304,49 @@ class Firmware:
 
     # --- the STREAM path (allocation-free) ------------------------------------
 
+    def _host_delay(self, buf, now):
+        """This frame's delay beyond the least seen recently, in ms; updates the estimate.
+
+        d = arrival - host t_ms (mod 2**30; the host's 2**32 wrap is a multiple) is the
+        host clock's offset plus the frame's delay. Its windowed minimum is the offset
+        plus the least delay, so d - min is how much longer this frame took than the
+        fastest recent one: the time it waited in a backlog, however it got there.
+        """
+        ht = buf[4] | (buf[5] << 8) | (buf[6] << 16) | ((buf[7] & 0x3F) << 24)  # small ints
+        d = (now - ht) & _M30
+        mins = self.clk_min
+        if not self.clk_ok:
+            for i in range(_CLK_BUCKETS):
+                mins[i] = d
+            self.clk_i = 0
+            self.clk_t = now
+            self.clk_off = d
+            self.clk_ok = True
+            return 0
+        el = ticks_diff(now, self.clk_t)
+        if el >= _CLK_BUCKET_MS or el < 0:
+            steps = el // _CLK_BUCKET_MS if el >= 0 else _CLK_BUCKETS
+            if steps >= _CLK_BUCKETS:
+                steps = _CLK_BUCKETS
+                self.clk_t = now
+            else:
+                self.clk_t = ticks_add(self.clk_t, steps * _CLK_BUCKET_MS)
+            i = self.clk_i
+            for _ in range(steps):
+                i = (i + 1) & (_CLK_BUCKETS - 1)
+                mins[i] = d
+            self.clk_i = i
+            m = d
+            for k in range(_CLK_BUCKETS):
+                if ticks_diff(mins[k], m) < 0:
+                    m = mins[k]
+            self.clk_off = m
+        elif ticks_diff(d, mins[self.clk_i]) < 0:
+            mins[self.clk_i] = d
+        if ticks_diff(d, self.clk_off) < 0:
+            self.clk_off = d
+        return ticks_diff(d, self.clk_off)
+
     def _on_stream(self, buf, now):
         """Take each field on its own merits: one bad value never discards the others.
 
@@ -305,11 +365,18 @@ class Firmware:
             return
         lo, hi = _MEAS_LIMITS
         sp_lo, sp_hi = _SP_LIMITS
+        # the data is as old as its delay: stamp it with when it was sent, on the board's clock
+        delay = self.rx_delay
+        stamp = ticks_add(now, -delay)
+        old = False
         bad_field = NO_FIELD
         bad_j = 0
         bad_v = 0
         beyond = False
         for j in range(NJ):
+            if delay >= self.timeout[j]:
+                old = True  # stale on arrival: this joint takes nothing from it
+                continue
             armed = (self.armed >> j) & 1
             sp = codec.get_i16(buf, _SS + 2 * j)
             if sp < sp_lo or sp > sp_hi or (armed and (sp < self.amin[j] or sp > self.amax[j])):
@@ -319,7 +386,7 @@ class Firmware:
                     bad_v = sp
             else:
                 self.sp[j] = sp
-                self.sp_ms[j] = now
+                self.sp_ms[j] = stamp
                 self.sp_fresh |= 1 << j
             if (valid >> j) & 1:
                 m = codec.get_i16(buf, _SM + 2 * j)
@@ -337,10 +404,12 @@ class Firmware:
                         beyond = True
                 else:
                     self.meas[j] = m
-                    self.meas_ms[j] = now
+                    self.meas_ms[j] = stamp
                     self.fresh |= 1 << j
         self.last_seq = seq
-        if bad_field != NO_FIELD:
+        if old:
+            self._refuse(E["TOO_OLD"], T_STREAM, seq, now, NO_FIELD, 0, delay)
+        elif bad_field != NO_FIELD:
             self._refuse(
                 E["OUT_OF_RANGE"], T_STREAM, seq, now, bad_field, bad_j, bad_v * _ANGLE_SCALE
             )

@@ -27,7 +27,12 @@ HEADER = (
     ("version", "B", "protocol version of the sender"),
     ("type", "B", "message type id"),
     ("seq", "H", "sender's sequence number, +1 per frame sent, wraps at 65536"),
-    ("t_ms", "I", "sender's clock in ms (the board's ticks_ms, which wraps at 2**30)"),
+    (
+        "t_ms",
+        "I",
+        "sender's clock in ms, wrapping at 2**32 or 2**30 (the board's ticks_ms); the board "
+        "ages a STREAM by it",
+    ),
 )
 CHECKSUM = "CRC-16/CCITT-FALSE"  # poly 0x1021, init 0xFFFF, no reflection, no xorout
 
@@ -82,6 +87,12 @@ ERRORS = (
     (13, "BAD_CONFIG", "the CONFIG is inconsistent (detail names the field)"),
     (14, "WRONG_DIRECTION", "a board->host message was sent to the board"),
     (15, "INCOMPLETE", "a partial frame's last byte is over 100 ms old with no 0x00: dropped"),
+    (
+        16,
+        "TOO_OLD",
+        "a STREAM arrived a joint's timeout or more later than the fastest recent frames "
+        "(by its t_ms): that joint takes nothing from it (value = the excess delay, ms)",
+    ),
 )
 
 # Capability bits in HELLO_REPLY.

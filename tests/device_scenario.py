@@ -8,6 +8,7 @@ tick in ``micropython.heap_lock()`` to prove they allocate nothing.
 import sys
 
 from device.firmware import Firmware
+from device.ticks import ticks_add
 from protocol import codec
 
 try:
@@ -65,6 +66,30 @@ CONFIG = {
 }  # fmt: skip
 
 
+def _host_t(k):
+    # the host's clock: 10 ms per frame, just before its 2**32 wrap, and 2 ms of jitter
+    return (0xFFFFFF00 + 10 * k + (k % 3) * 2) & 0xFFFFFFFF
+
+
+def clock_estimate(fw, now):
+    """The host clock estimate across its buckets and a jump, under the heap lock."""
+    buf = bytearray(codec.encode_frame("PING", 1, 0, {"token": 0}))  # only bytes 4..7 matter
+    got = [0] * 40
+    heap_lock()
+    try:
+        for k in range(40):
+            t = ticks_add(now, 2000 * k)
+            h = 0x3FF00000 + 2000 * k + (k % 5) * 7 - (300 if k == 20 else 0)  # a small int
+            buf[4] = h & 0xFF
+            buf[5] = (h >> 8) & 0xFF
+            buf[6] = (h >> 16) & 0xFF
+            buf[7] = (h >> 24) & 0xFF
+            got[k] = fw._host_delay(buf, t)
+    finally:
+        heap_unlock()
+    print("clock", *got)
+
+
 def feed(fw, data, now):
     for i in range(len(data)):
         fw.rx_byte(data[i], now)
@@ -79,12 +104,12 @@ def main():
     feed(
         fw,
         codec.encode_frame(
-            "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": 1}
+            "HELLO", 1, _host_t(-3), {"proto_hash": codec.protocol_hash(), "proto_version": 1}
         ),
         now,
     )
-    feed(fw, codec.encode_frame("CONFIG", 2, 0, CONFIG, raw=True), now)
-    feed(fw, codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}), now)
+    feed(fw, codec.encode_frame("CONFIG", 2, _host_t(-2), CONFIG, raw=True), now)
+    feed(fw, codec.encode_frame("ARM", 3, _host_t(-1), {"joint_mask": 3}), now)
     print("state", fw.state, "sent", out.n)
     # preencode the STREAM frames so the locked section only feeds bytes
     frames = []
@@ -93,7 +118,7 @@ def main():
         sp = (15708 - 60 * k, 80 * k + (k % 7) * 13)
         frames.append(
             codec.encode_frame(
-                "STREAM", 10 + k, 0, {"meas": meas, "valid": 3, "setpoint": sp}, raw=True
+                "STREAM", 10 + k, _host_t(k), {"meas": meas, "valid": 3, "setpoint": sp}, raw=True
             )
         )
     # a fast move against a large error: P and D both far beyond full scale, opposed
@@ -101,8 +126,8 @@ def main():
         meas = (12708 + 500 * (k % 2), 4000 + 1000 * (k % 2))
         frames.append(
             codec.encode_frame(
-                "STREAM", 70 + k, 0, {"meas": meas, "valid": 3, "setpoint": (15708, 8000)},
-                raw=True,
+                "STREAM", 70 + k, _host_t(60 + k), {"meas": meas, "valid": 3,
+                "setpoint": (15708, 8000)}, raw=True,
             )
         )  # fmt: skip
     locked_ok = 0
@@ -137,6 +162,7 @@ def main():
         hw.vent[0],
         hw.vent[2],
     )
+    clock_estimate(Firmware(Hw(), out.send), now)
     print("locked ticks", locked_ok, "micropython", MICROPYTHON)
 
 

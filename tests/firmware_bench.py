@@ -38,6 +38,7 @@ class Bench:
         self.fw = Firmware(self.hw, self._send, b"\x01\x02\x03\x04\x05\x06\x07\x08", 42, wdt_reset)
         self.seq = 0
         self.rx: list = []
+        self.host_offset = 0  # the host's clock minus the board's (mod 2**32)
 
     def _send(self, buf):
         self.sent += bytes(buf)
@@ -53,9 +54,11 @@ class Bench:
         for b in data:
             self.fw.rx_byte(b, self.now)
 
-    def send(self, name, fields=None, raw=False, check=True):
+    def send(self, name, fields=None, raw=False, check=True, t_ms=None):
+        """Send a frame stamped ``t_ms`` (default: the host clock, ``now + host_offset``)."""
         self.seq = (self.seq + 1) & 0xFFFF
-        self.feed(codec.encode_frame(name, self.seq, self.now, fields or {}, raw=raw, check=check))
+        t = (self.now + self.host_offset) if t_ms is None else t_ms
+        self.feed(codec.encode_frame(name, self.seq, t, fields or {}, raw=raw, check=check))
         return self.frames()
 
     def advance(self, ms: int):
@@ -76,8 +79,8 @@ class Bench:
         fields.update(over)
         return self.send("CONFIG", fields)
 
-    def stream(self, meas, setpoint, valid=3):
-        return self.send("STREAM", {"meas": meas, "valid": valid, "setpoint": setpoint})
+    def stream(self, meas, setpoint, valid=3, t_ms=None):
+        return self.send("STREAM", {"meas": meas, "valid": valid, "setpoint": setpoint}, t_ms=t_ms)
 
     def ready(self):
         self.hello()

@@ -134,6 +134,66 @@ def test_stale_stream_faults_safe_within_timeout_plus_one_tick():
     assert b.fw.state == fwm.CONFIGURED and b.fw.faults == 0
 
 
+def _host_t(b, delay_ms=0):
+    """The host's t_ms of data sent ``delay_ms`` before now, on its own 2**32 clock."""
+    return (b.now + b.host_offset - delay_ms) & 0xFFFFFFFF
+
+
+@pytest.mark.parametrize("host_offset", [0, 0xFFFFFFFF - 300, 123456789])
+def test_delayed_stream_data_is_aged_by_when_it_was_sent(host_offset):
+    # A backlog (line noise, a slow reader) delivers frames late and ever later: the
+    # board must never drive from data older than the timeout, whatever the bytes did.
+    b = Bench()
+    b.host_offset = host_offset  # any host clock, across its 2**32 wrap
+    b.ready()
+    for _ in range(50):
+        b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+        b.tick()
+    assert b.fw.state == fwm.STREAMING
+    t_fresh = b.now  # the last data sent on time
+    for k in range(1, 60):  # from now on each frame waits 6 ms more than the one before
+        frames = b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4), t_ms=_host_t(b, 6 * k))
+        b.tick()
+        sent = (t_fresh + 10 * k - 6 * k) & ((1 << 30) - 1)  # when this frame's data was sent
+        if b.fw.state == fwm.STREAMING:
+            assert ((b.now - sent) & ((1 << 30) - 1)) < 200
+            assert max(_one(frames + b.frames(), "TELEMETRY").fields["meas_age_ms"]) < 200
+        else:
+            break
+    assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
+    assert b.fw.faults & codec.FAULT_BITS["STALE_MEASUREMENT"]
+
+
+def test_a_frame_older_than_the_timeout_on_arrival_is_refused():
+    b = Bench()
+    b.ready()
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    err = _one(b.stream(meas=(1.1, 0.3), setpoint=(1.3, 0.5), t_ms=_host_t(b, 250)), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "TOO_OLD" and err.fields["value"] == 250
+    assert b.fw.meas == [10000, 2000] and b.fw.sp == [12000, 4000]
+
+
+@pytest.mark.parametrize("ppm", [-500, 500])
+def test_a_drifting_host_clock_streams_for_minutes_and_a_new_hello_resets_the_estimate(ppm):
+    b = Bench()
+    b.ready()
+    host = 1000.0
+    for _ in range(30000):  # 5 minutes at 100 Hz, the host's clock off by ppm
+        host += 10 * (1 + ppm * 1e-6)
+        b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4), t_ms=int(host))
+        b.tick()
+        assert b.fw.state == fwm.STREAMING
+    # a host's restart: another clock, a new HELLO, the same board
+    _one(b.send("DISARM"), "ACK")
+    b.host_offset = 777
+    b.hello()
+    b.send("ARM", {"joint_mask": 3})
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    assert b.fw.state == fwm.STREAMING and b.fw.rx_refused == 0
+
+
 def test_invalid_measurements_do_not_refresh_the_timeout():
     b = Bench()
     b.ready()
