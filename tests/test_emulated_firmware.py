@@ -170,8 +170,11 @@ def test_outputs_go_safe_within_timeout_plus_one_tick_after_the_stream_stops(tmp
         (lambda: b"\x11" * 300 + b"\x00", "TOO_LONG"),
         (lambda: _unknown_type(), "UNKNOWN_TYPE"),
         (
-            lambda: codec.encode_frame(
-                "STREAM", 9, 0, {"meas": (1.0, 0.1), "valid": 3, "setpoint": (1.0, 2.0)}
+            lambda: codec.encode_frame(  # stamped now on the host's clock, as the link does
+                "STREAM",
+                9,
+                int(time.monotonic() * 1000) & 0xFFFFFFFF,
+                {"meas": (1.0, 0.1), "valid": 3, "setpoint": (1.0, 2.0)},
             ),
             "OUT_OF_RANGE",
         ),
