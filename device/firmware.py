@@ -108,6 +108,7 @@ _T_OVERRUNS = _TO["overruns"]
 _T_TICK_US = _TO["tick_us"]
 
 _RX_IDLE_MS = const(100)  # a partial frame older than this is dropped
+_ESC_QUIET_MS = const(50)  # the REPL escape needs this much silence before and after it
 _LINGER_MS = const(1000)  # keep sending TELEMETRY this long after leaving an active state
 _ERRORS_PER_S = const(20)  # ERROR replies are rate-limited so noise cannot flood the link
 ESCAPE = const(1)  # rx_byte result: the host line asked for the REPL
@@ -143,6 +144,11 @@ class Firmware:
         self.rx_n = 0
         self.rx_overflow = False
         self.rx_ms = 0
+        self.rx_last = 0  # any byte, 0x00 included
+        self.rx_heard = False
+        self.esc_quiet = False  # the frame being received began after a silence
+        self.esc_pending = False  # its first two bytes are the escape; what follows decides
+        self.esc_ms = 0
         self.dec = bytearray(codec.MAX_FRAME)
         self.tel = bytearray(TEL.size)
         self.tel_wire = bytearray(TEL.size + 2)  # exactly size + 1 after COBS, then 0x00
@@ -201,7 +207,23 @@ class Firmware:
     # --- receiving ---------------------------------------------------------
 
     def rx_byte(self, b, now):
-        """Feed one byte from the host; returns ESCAPE when the REPL was asked for."""
+        """Feed one byte from the host; returns ESCAPE when the REPL was asked for.
+
+        The escape (0x03 0x03, or mpremote's 0x0D 0x03, as a frame's first two bytes) is
+        taken only when no joint is armed and no OPEN_LOOP runs, only after a silence
+        (_ESC_QUIET_MS without a byte), and only when a silence follows it too (seen by
+        ``rx_idle``) or, for 0x0D 0x03, the 0x0D of mpremote's 0x0D 0x01 (the 0x01 is
+        left on the line for the REPL). Noise on a busy line cannot make that pattern.
+        """
+        quiet = not self.rx_heard or ticks_diff(now, self.rx_last) >= _ESC_QUIET_MS
+        self.rx_heard = True
+        self.rx_last = now
+        if self.esc_pending:
+            self.esc_pending = False
+            if b == 0x0D and self.rx[0] == 0x0D and not self._active():
+                self.rx_n = 0
+                self.request_repl()
+                return ESCAPE
         if b == 0:
             n = self.rx_n
             self.rx_n = 0
@@ -212,18 +234,20 @@ class Firmware:
                 self._frame(n, now)
             return 1 if self.exit_requested else 0
         n = self.rx_n
-        if (
+        if n == 0:
+            self.esc_quiet = quiet
+        elif (
             n == 1
             and b == 0x03
+            and self.esc_quiet
             and not self.rx_overflow
             and (self.rx[0] == 0x03 or self.rx[0] == 0x0D)
+            and not self._active()
         ):
-            # Ctrl-C Ctrl-C or mpremote's "\r\x03" at a frame start: never a valid
-            # frame (the version byte is not 3), so it is a person or mpremote
-            # asking for the REPL.
-            self.rx_n = 0
-            self.request_repl()
-            return ESCAPE
+            # never a valid frame (the version byte is not 3): maybe a person or
+            # mpremote asking for the REPL; decided by what follows
+            self.esc_pending = True
+            self.esc_ms = now
         self.rx_ms = now
         if self.rx_overflow:
             return 0  # dropping until the next 0x00
@@ -235,8 +259,20 @@ class Firmware:
         self.rx_n = n + 1
         return 0
 
+    def _active(self):
+        st = self.state
+        return st == ARMED or st == STREAMING or st == OPEN_LOOP
+
     def rx_idle(self, now):
-        """Drop a partial frame that has waited too long for its delimiter."""
+        """Take an escape followed by silence; drop a partial frame that waited too long."""
+        if self.esc_pending:
+            if ticks_diff(now, self.esc_ms) < _ESC_QUIET_MS:
+                return
+            self.esc_pending = False
+            self.rx_n = 0
+            if not self._active():
+                self.request_repl()
+            return
         if (self.rx_n or self.rx_overflow) and ticks_diff(now, self.rx_ms) > _RX_IDLE_MS:
             self.rx_n = 0
             self.rx_overflow = False

@@ -100,7 +100,11 @@ CAPABILITIES = (
     (0x0001, "WATCHDOG", "a hardware watchdog resets a hung board"),
     (0x0002, "PRESSURE_SENSORS", "at least one channel has a pressure sensor"),
     (0x0004, "OPEN_LOOP", "OPEN_LOOP is supported"),
-    (0x0008, "REPL_ESCAPE", "REPL command and the 0x0D 0x03 / 0x03 0x03 escape"),
+    (
+        0x0008,
+        "REPL_ESCAPE",
+        "REPL command, and when not armed the 0x0D 0x03 / 0x03 0x03 escape between silences",
+    ),
 )
 
 REPL_MAGIC = 0x4C504552  # "REPL" little-endian: the REPL command needs it

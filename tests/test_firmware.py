@@ -306,15 +306,66 @@ def test_partial_frame_times_out():
     assert codec.ERROR_NAMES[_one(b.frames(), "ERROR").fields["code"]] == "INCOMPLETE"
 
 
+def _quiet(b, ms=60):
+    """Let ``ms`` pass with no byte on the line (and the loop's rx_idle running)."""
+    for _ in range(ms // 10):
+        b.now = (b.now + 10) & ((1 << 30) - 1)
+        b.fw.rx_idle(b.now)
+
+
 @pytest.mark.parametrize("escape", [b"\x03\x03", b"\r\x03"])
-def test_repl_escape_at_frame_start_goes_safe(escape):
+def test_repl_escape_alone_on_a_quiet_line_goes_to_the_repl_when_idle(escape):
     b = Bench()
-    b.ready()
-    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
-    b.tick()
-    assert b.hw.last != SAFE
+    b.hello()
+    b.configure()
+    _quiet(b)
     b.feed(escape)
+    assert not b.fw.exit_requested  # what follows decides
+    _quiet(b)
     assert b.fw.exit_requested and b.hw.last == SAFE
+
+
+def test_mpremote_escape_is_taken_at_once_and_leaves_its_ctrl_a_for_the_repl():
+    b = Bench()
+    _quiet(b)
+    results = [b.fw.rx_byte(x, b.now) for x in b"\r\x03\r"]
+    assert results == [0, 0, fwm.ESCAPE] and b.fw.exit_requested  # the \x01 stays unread
+
+
+@pytest.mark.parametrize("state", ["ARMED", "STREAMING", "OPEN_LOOP"])
+@pytest.mark.parametrize("escape", [b"\x03\x03", b"\r\x03", b"\r\x03\r\x01"])
+def test_no_escape_from_the_byte_stream_while_active(state, escape):
+    b = Bench()
+    b.hello()
+    b.configure()
+    if state == "OPEN_LOOP":
+        b.send("OPEN_LOOP", {"pump": (0, 0, 10, 0), "vent": (0, 0, 0, 0), "duration_ms": 1000})
+    else:
+        b.send("ARM", {"joint_mask": 3})
+        if state == "STREAMING":
+            b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+            b.tick()
+    assert b.fw.state == codec.STATE_CODES[state]
+    _quiet(b, 40)
+    b.feed(escape)
+    _quiet(b, 60)
+    assert not b.fw.exit_requested
+
+
+@pytest.mark.parametrize("junk", [b"\x00\x03\x03", b"\x00\r\x03", b"\x11\x00\r\x03\r\x01"])
+def test_escape_bytes_inside_line_noise_are_no_escape(junk):
+    b = Bench()
+    _quiet(b)
+    b.feed(b"\x22\x07" + junk)  # no silence before the escape bytes
+    _quiet(b)
+    assert not b.fw.exit_requested
+    b.feed(b"\x00")
+    _quiet(b)
+    b.feed(b"\x03\x03x")  # after a silence, but followed at once by something else
+    _quiet(b)
+    assert not b.fw.exit_requested
+    b.feed(b"\x00")
+    assert _one(b.send("PING", {"token": 9}), "PONG").fields["token"] == 9
 
 
 def test_repl_bytes_inside_a_frame_are_data():
