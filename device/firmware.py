@@ -5,6 +5,13 @@ interpreter unchanged. ``hw`` offers ``write(pump, vent)`` (duties in 0.01 %
 per channel) and ``pressure(ch)`` (0.1 kPa, or -1 without a sensor);
 ``send(buf)`` writes bytes to the host. Times are ``ticks_ms`` values.
 
+``pressure_range`` (per channel: None, or ``(lo, hi)`` in 0.1 kPa) declares a
+sensor's plausible readings: ``hi`` is its full-scale reading (what a railed
+sensor reads), ``lo`` the least a working one can read (a reading below its zero
+output, unplugged or broken, is below it). For such a channel ``pressure(ch)``
+returns the calibrated reading unclamped (it may be negative). A cap needs a
+declared range, below ``hi``; without one every cap is refused.
+
     fw = Firmware(hw, send, board_id=b"12345678", boot_id=7)
     fw.rx_byte(b, now_ms)     # for every byte from the host
     fw.tick(now_ms)           # once per control period
@@ -47,6 +54,7 @@ F_STALE_SP = codec.FAULT_BITS["STALE_SETPOINT"]
 F_OVERPRESSURE = codec.FAULT_BITS["OVERPRESSURE"]
 F_INTERNAL = codec.FAULT_BITS["INTERNAL"]
 F_MEAS_RANGE = codec.FAULT_BITS["MEAS_OUT_OF_RANGE"]
+F_SENSOR = codec.FAULT_BITS["PRESSURE_SENSOR"]
 F_WDT = codec.FAULT_BITS["WATCHDOG_RESET"]
 E = codec.ERROR_CODES
 
@@ -108,6 +116,7 @@ _T_OVERRUNS = _TO["overruns"]
 _T_TICK_US = _TO["tick_us"]
 
 _RX_IDLE_MS = const(100)  # a partial frame older than this is dropped
+_SENSOR_DEBOUNCE = const(3)  # implausible pressure readings in a row that fault
 _ESC_QUIET_MS = const(50)  # the REPL escape needs this much silence before and after it
 _LINGER_MS = const(1000)  # keep sending TELEMETRY this long after leaving an active state
 _ERRORS_PER_S = const(20)  # ERROR replies are rate-limited so noise cannot flood the link
@@ -126,7 +135,16 @@ def _sat16(v):
 
 
 class Firmware:
-    def __init__(self, hw, send, board_id=b"", boot_id=0, wdt_reset=False, capabilities=0):
+    def __init__(
+        self,
+        hw,
+        send,
+        board_id=b"",
+        boot_id=0,
+        wdt_reset=False,
+        capabilities=0,
+        pressure_range=None,
+    ):
         self.hw = hw
         self.send = send
         self.board_id = (bytes(board_id) + bytes(8))[:8]
@@ -162,6 +180,17 @@ class Firmware:
         self.margin = [0] * NJ
         self.timeout = [200] * NJ
         self.cap = [0] * NC
+        # pressure sensors' plausible windows (see the module doc)
+        self.p_known = [False] * NC
+        self.p_lo = [0] * NC
+        self.p_hi = [0] * NC
+        self.p_bad = [0] * NC  # consecutive implausible readings
+        for ch in range(NC):
+            r = pressure_range[ch] if pressure_range is not None else None
+            if r is not None:
+                self.p_known[ch] = True
+                self.p_lo[ch] = r[0]
+                self.p_hi[ch] = r[1]
         self.ol_max_ms = 0
         self.pd = [PD() for _ in range(NJ)]
         self.map = ChannelMap(NJ, NC)
@@ -519,6 +548,9 @@ class Firmware:
                 "n_channels": NC,
                 "state": self.state,
                 "faults": self.faults,
+                "pressure_full_scale": tuple(
+                    self.p_hi[ch] if self.p_known[ch] else 0 for ch in range(NC)
+                ),
             },
             now,
         )
@@ -545,8 +577,9 @@ class Firmware:
                 self._refuse(E["BAD_CONFIG"], t, seq, now, index["act_b"], j, f["act_b"][j])
                 return
         for ch in range(NC):
-            if f["pressure_cap"][ch] and self.hw.pressure(ch) < 0:
-                # a cap the board cannot measure would never trip
+            cap = f["pressure_cap"][ch]
+            if cap and (not self.p_known[ch] or cap >= self.p_hi[ch]):
+                # a cap on no sensor, or at or above the sensor's full scale, never trips
                 self._refuse(
                     E["BAD_CONFIG"],
                     t,
@@ -721,14 +754,22 @@ class Firmware:
                     self.vent[ch] = self.ol_vent[ch]
         else:
             channels.safe(self.pump, self.vent)
-        if self.state == STREAMING or self.state == OPEN_LOOP:
+        st = self.state
+        if st == ARMED or st == STREAMING or st == OPEN_LOOP:
             for ch in range(NC):
                 cap = self.cap[ch]
                 if cap:
                     p = self.hw.pressure(ch)
-                    if p > cap:
+                    if p > cap and st != ARMED:
                         self.fault(F_OVERPRESSURE, now)
                         break
+                    if p < self.p_lo[ch] or p >= self.p_hi[ch]:
+                        self.p_bad[ch] += 1
+                        if self.p_bad[ch] >= _SENSOR_DEBOUNCE:
+                            self.fault(F_SENSOR, now)
+                            break
+                    else:
+                        self.p_bad[ch] = 0
         self.hw.write(self.pump, self.vent)
         self.tick_n = (self.tick_n + 1) & 0x3FFFFFFF
         st = self.state
@@ -750,7 +791,9 @@ class Firmware:
             codec.put_u16(b, _T_PUMP + 2 * ch, self.pump[ch])
             codec.put_u16(b, _T_VENT + 2 * ch, self.vent[ch])
             p = self.hw.pressure(ch)
-            codec.put_u16(b, _T_PRESSURE + 2 * ch, _PRESSURE_NONE if p < 0 else _sat16(p))
+            if p < 0:
+                p = 0 if self.p_known[ch] else _PRESSURE_NONE
+            codec.put_u16(b, _T_PRESSURE + 2 * ch, _sat16(p))
         for j in range(NJ):
             codec.put_i16(b, _T_U + 2 * j, self.u[j])
             e = self.err[j]

@@ -69,6 +69,12 @@ FAULTS = (
         "a valid measurement of an armed joint lay beyond [angle_min - margin, "
         "angle_max + margin]: the sensor or the arm is not where it should be",
     ),
+    (
+        0x0040,
+        "PRESSURE_SENSOR",
+        "a capped channel's pressure sensor read outside its plausible window (below its "
+        "zero output: unplugged; or at full scale: railed) 3 ticks running while active",
+    ),
 )
 
 # ERROR codes.
@@ -190,7 +196,8 @@ _CONFIG_FIELDS = (
         0.1,
         0.0,
         500.0,
-        "vent and fault above this pressure; 0 = no sensor/cap",
+        "vent and fault above this pressure; 0 = no cap; must be below the channel's "
+        "HELLO_REPLY.pressure_full_scale",
     ),
     ("open_loop_max_ms", "H", 1, "ms", 1, 0, 60000, "longest OPEN_LOOP run accepted"),
 )
@@ -223,6 +230,17 @@ MESSAGES = (
             ("n_channels", "B", 1, "", 1, None, None, "N_CHANNELS"),
             ("state", "B", 1, "", 1, 0, _LAST_STATE, "board state"),
             ("faults", "H", 1, "", 1, None, None, "sticky FAULTS bits"),
+            (
+                "pressure_full_scale",
+                "H",
+                _C,
+                "kPa",
+                0.1,
+                None,
+                None,
+                "each channel's sensor full-scale reading; a pressure_cap must be below it; "
+                "0 = no sensor (or its range unknown): no cap accepted",
+            ),
         ),
         "The board's identity and protocol.",
     ),

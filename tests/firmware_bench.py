@@ -30,12 +30,14 @@ SAFE = ((0, 0, 0, 0), (10000, 10000, 10000, 10000))
 
 
 class Bench:
-    def __init__(self, wdt_reset: bool = False, t0: int = (1 << 30) - 500):
+    def __init__(self, wdt_reset: bool = False, t0: int = (1 << 30) - 500, **firmware_args):
         self.hw = FakeHardware()
         self.sent = bytearray()
         self.decoder = codec.FrameDecoder()
         self.now = t0  # start just before the 2**30 tick wrap
-        self.fw = Firmware(self.hw, self._send, b"\x01\x02\x03\x04\x05\x06\x07\x08", 42, wdt_reset)
+        self.fw = Firmware(
+            self.hw, self._send, b"\x01\x02\x03\x04\x05\x06\x07\x08", 42, wdt_reset, **firmware_args
+        )
         self.seq = 0
         self.rx: list = []
         self.host_offset = 0  # the host's clock minus the board's (mod 2**32)

@@ -459,8 +459,12 @@ def test_open_loop_longer_than_allowed_is_refused():
     assert codec.BY_NAME["OPEN_LOOP"].fields[err.fields["field"]].name == "duration_ms"
 
 
+# a 0..65.4 kPa sensor (the default calibration's full scale), -2 kPa below its zero output
+SENSOR = (-20, 654)
+
+
 def test_overpressure_faults_and_vents():
-    b = Bench()
+    b = Bench(pressure_range=(SENSOR, SENSOR, SENSOR, None))
     b.hw.pressures = [0, 0, 0, -1]  # sensors on the three used channels
     b.hello()
     b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0))
@@ -471,6 +475,50 @@ def test_overpressure_faults_and_vents():
     b.tick()
     assert b.fw.state == fwm.FAULT and b.fw.faults & codec.FAULT_BITS["OVERPRESSURE"]
     assert b.hw.last == SAFE
+
+
+@pytest.mark.parametrize("cap_kpa, ok", [(65.3, True), (65.4, False), (500.0, False)])
+def test_a_cap_at_or_above_the_sensors_full_scale_is_refused(cap_kpa, ok):
+    b = Bench(pressure_range=(SENSOR, SENSOR, SENSOR, None))
+    b.hw.pressures = [0, 0, 0, -1]
+    r = _one(b.hello(), "HELLO_REPLY")
+    assert r.fields["pressure_full_scale"] == pytest.approx((65.4, 65.4, 65.4, 0.0))
+    frames = b.configure(pressure_cap=(cap_kpa, cap_kpa, cap_kpa, 0.0))
+    if ok:
+        _one(frames, "CONFIG_REPLY")
+        return
+    err = _one(frames, "ERROR")
+    names = [f[0] for f in codec.BY_NAME["CONFIG"].fields]
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_CONFIG"
+    assert (names[err.fields["field"]], err.fields["element"]) == ("pressure_cap", 0)
+
+
+def test_a_cap_is_refused_when_the_sensor_range_is_unknown():
+    b = Bench()  # no range declared: a sensor is there, its full scale is not known
+    b.hw.pressures = [0, 0, 0, -1]
+    b.hello()
+    assert codec.ERROR_NAMES[_one(b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0)), "ERROR")
+                             .fields["code"]] == "BAD_CONFIG"  # fmt: skip
+
+
+@pytest.mark.parametrize("reading", [-400, 654, 700])
+def test_an_unplugged_or_railed_sensor_faults_after_three_ticks(reading):
+    b = Bench(pressure_range=(SENSOR, SENSOR, SENSOR, None))
+    b.hw.pressures = [0, 0, 0, -1]
+    b.hello()
+    b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0))
+    b.send("ARM", {"joint_mask": 3})
+    b.stream(meas=(1.0, 0.2), setpoint=(1.0, 0.2))
+    b.tick()
+    b.hw.pressures[1] = reading
+    if reading < 0:  # below the cap: only the plausibility window can see it, debounced
+        b.tick()
+        b.tick()
+        assert b.fw.state == fwm.STREAMING
+    b.tick()
+    assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
+    want = "PRESSURE_SENSOR" if reading < 0 else "OVERPRESSURE"
+    assert b.fw.faults & codec.FAULT_BITS[want]
 
 
 def test_watchdog_reset_is_reported_until_cleared_but_does_not_block():

@@ -13,7 +13,7 @@ GOLDEN = json.loads((Path(__file__).parent / "golden" / "frames.json").read_text
 
 
 def test_hash_is_stable_across_processes_and_pinned():
-    code = "from protocol import codec; print(hex(codec.protocol_hash()))"
+    code = "from protocol import codec; print('0x%08x' % codec.protocol_hash())"
     runs = {
         subprocess.check_output([sys.executable, "-c", code], text=True).strip() for _ in range(2)
     }

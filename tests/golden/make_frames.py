@@ -26,6 +26,7 @@ SAMPLES = {
         "n_channels": 4,
         "state": 0,
         "faults": 0x0010,
+        "pressure_full_scale": (654, 654, 0, 0),
     },
     "CONFIG": {
         "loop_hz": 100,
