@@ -12,6 +12,10 @@ output, unplugged or broken, is below it). For such a channel ``pressure(ch)``
 returns the calibrated reading unclamped (it may be negative). A cap needs a
 declared range, below ``hi``; without one every cap is refused.
 
+``vent_energised`` is board_config's VALVE_ENERGISED_VENTS: True refuses ARM and
+OPEN_LOOP (NOT_FAIL_SAFE) unless ``vent_path`` declares a hardware vent that opens
+by itself when the board stops driving its pins.
+
     fw = Firmware(hw, send, board_id=b"12345678", boot_id=7)
     fw.rx_byte(b, now_ms)     # for every byte from the host
     fw.tick(now_ms)           # once per control period
@@ -144,6 +148,8 @@ class Firmware:
         wdt_reset=False,
         capabilities=0,
         pressure_range=None,
+        vent_energised=False,
+        vent_path=False,
     ):
         self.hw = hw
         self.send = send
@@ -151,6 +157,9 @@ class Firmware:
         self.boot_id = boot_id & 0xFFFFFFFF
         self.capabilities = capabilities | _CAPABILITIES
         self.proto_hash = codec.protocol_hash()
+        # Vents that open only when energised seal every chamber on reset, in boot, at the
+        # REPL or with a dead interpreter: no ARM unless a hardware vent path is declared.
+        self.fail_safe = not vent_energised or vent_path
         self.state = IDLE
         # informational: the board is safe after any boot, so this does not block ARM
         self.faults = F_WDT if wdt_reset else 0
@@ -627,6 +636,9 @@ class Firmware:
         if self.state != CONFIGURED:
             self._refuse(E["BAD_STATE"], t, seq, now)
             return
+        if not self.fail_safe:
+            self._refuse(E["NOT_FAIL_SAFE"], t, seq, now)
+            return
         mask = f["joint_mask"]
         for j in range(NJ):
             if (mask >> j) & 1 and self.map.kind[j] == channels.NONE:
@@ -647,6 +659,9 @@ class Firmware:
         t = T_OPEN_LOOP
         if self.state != CONFIGURED:
             self._refuse(E["BAD_STATE"], t, seq, now)
+            return
+        if not self.fail_safe:
+            self._refuse(E["NOT_FAIL_SAFE"], t, seq, now)
             return
         if f["duration_ms"] > self.ol_max_ms:
             self._refuse(E["OUT_OF_RANGE"], t, seq, now, _FI_OL_DURATION, 0, f["duration_ms"])

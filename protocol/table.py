@@ -99,6 +99,12 @@ ERRORS = (
         "a STREAM arrived a joint's timeout or more later than the fastest recent frames "
         "(by its t_ms): that joint takes nothing from it (value = the excess delay, ms)",
     ),
+    (
+        17,
+        "NOT_FAIL_SAFE",
+        "ARM or OPEN_LOOP refused: the vents open only when energised "
+        "(VALVE_ENERGISED_VENTS), so a reset or a dead board would seal every chamber",
+    ),
 )
 
 # Capability bits in HELLO_REPLY.

@@ -521,6 +521,25 @@ def test_an_unplugged_or_railed_sensor_faults_after_three_ticks(reading):
     assert b.fw.faults & codec.FAULT_BITS[want]
 
 
+@pytest.mark.parametrize("command", ["ARM", "OPEN_LOOP"])
+def test_energised_to_vent_valves_refuse_to_drive_anything(command):
+    fields = (
+        {"joint_mask": 3}
+        if command == "ARM"
+        else {"pump": (0, 0, 10, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}
+    )
+    b = Bench(vent_energised=True)
+    b.hello()
+    b.configure()
+    err = _one(b.send(command, fields), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "NOT_FAIL_SAFE"
+    assert b.fw.state == fwm.CONFIGURED and b.hw.last == SAFE
+    b = Bench(vent_energised=True, vent_path=True)  # a declared hardware vent path
+    b.hello()
+    b.configure()
+    _one(b.send(command, fields), "ACK")
+
+
 def test_watchdog_reset_is_reported_until_cleared_but_does_not_block():
     b = Bench(wdt_reset=True)
     assert b.fw.state == fwm.IDLE and b.fw.faults == codec.FAULT_BITS["WATCHDOG_RESET"]
