@@ -91,6 +91,7 @@ _FI_MAGIC = codec.field_index("REPL", "magic")
 _FI_JOINT_MASK = codec.field_index("ARM", "joint_mask")
 _FI_OL_PUMP = codec.field_index("OPEN_LOOP", "pump")
 _FI_OL_DURATION = codec.field_index("OPEN_LOOP", "duration_ms")
+_FI_OL_VENT = codec.field_index("OPEN_LOOP", "vent")
 _PUMP_SCALE = codec.field("OPEN_LOOP", "pump").scale
 _CONFIG_INDEX = codec.BY_NAME["CONFIG"].index
 _CAP_SCALE = codec.field("CONFIG", "pressure_cap").scale
@@ -674,17 +675,26 @@ class Firmware:
                 return
         for j in range(NJ):
             if self.map.kind[j] == channels.BIDIRECTIONAL:
-                if f["pump"][self.map.a[j]] and f["pump"][self.map.b[j]]:
+                # as in STREAMING: a pumped chamber's antagonist is pump off, vent fully open
+                a = self.map.a[j]
+                b = self.map.b[j]
+                if f["pump"][a] and f["pump"][b]:
                     self._refuse(
-                        E["OUT_OF_RANGE"],
-                        t,
-                        seq,
-                        now,
-                        _FI_OL_PUMP,
-                        self.map.b[j],
-                        f["pump"][self.map.b[j]] * _PUMP_SCALE,
+                        E["OUT_OF_RANGE"], t, seq, now, _FI_OL_PUMP, b, f["pump"][b] * _PUMP_SCALE
                     )
                     return
+                for ch, other in ((a, b), (b, a)):
+                    if f["pump"][ch] and f["vent"][other] != channels.FULL:
+                        self._refuse(
+                            E["OUT_OF_RANGE"],
+                            t,
+                            seq,
+                            now,
+                            _FI_OL_VENT,
+                            other,
+                            f["vent"][other] * _PUMP_SCALE,
+                        )
+                        return
         for ch in range(NC):
             self.ol_pump[ch] = f["pump"][ch]
             self.ol_vent[ch] = f["vent"][ch]

@@ -448,6 +448,23 @@ def test_open_loop_refuses_both_channels_of_a_bidirectional_actuator():
     assert codec.ERROR_NAMES[err.fields["code"]] == "OUT_OF_RANGE" and b.fw.state == fwm.CONFIGURED
 
 
+@pytest.mark.parametrize("pumped, other", [(0, 1), (1, 0)])
+def test_open_loop_refuses_pumping_a_chamber_against_its_sealed_antagonist(pumped, other):
+    b = Bench()
+    b.hello()
+    b.configure()
+    pump = [0.0] * 4
+    pump[pumped] = 50.0
+    vent = [0.0, 0.0, 0.0, 100.0]
+    vent[other] = 40.0  # partly open is not open
+    err = _one(b.send("OPEN_LOOP", {"pump": pump, "vent": vent, "duration_ms": 100}), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "OUT_OF_RANGE" and b.fw.state == fwm.CONFIGURED
+    assert codec.BY_NAME["OPEN_LOOP"].fields[err.fields["field"]].name == "vent"
+    assert err.fields["element"] == other
+    vent[other] = 100.0  # what STREAMING does: the antagonist vents fully
+    _one(b.send("OPEN_LOOP", {"pump": pump, "vent": vent, "duration_ms": 100}), "ACK")
+
+
 def test_open_loop_longer_than_allowed_is_refused():
     b = Bench()
     b.hello()
