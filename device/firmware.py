@@ -240,8 +240,13 @@ class Firmware:
         self.clk_off = 0
         self.clk_ok = False
         self.rx_delay = 0  # excess delay of the frame being handled, ms
+        # what was last handed to hw.write, and a scratch pair for the safe-ward half-step
+        self.out_pump = [0] * NC
+        self.out_vent = [0] * NC
+        self.mid_pump = [0] * NC
+        self.mid_vent = [0] * NC
         channels.safe(self.pump, self.vent)
-        hw.write(self.pump, self.vent)
+        self._write()
 
     # --- receiving ---------------------------------------------------------
 
@@ -724,7 +729,38 @@ class Firmware:
         channels.safe(self.pump, self.vent)
         for j in range(NJ):
             self.u[j] = 0
-        self.hw.write(self.pump, self.vent)
+        self._write()
+
+    def _write(self):
+        """Hand the outputs to the hardware, every decrease before any increase.
+
+        hw.write sets the channels one after the other; when a bidirectional joint
+        reverses, the pump going on may come before the one going off. So when some
+        output moves towards safe (pump down, vent open) while another moves away, the
+        safe-ward half is written first, on its own.
+        """
+        p = self.pump
+        v = self.vent
+        lp = self.out_pump
+        lv = self.out_vent
+        up = False
+        down = False
+        for ch in range(NC):
+            if p[ch] > lp[ch] or v[ch] < lv[ch]:
+                up = True
+            if p[ch] < lp[ch] or v[ch] > lv[ch]:
+                down = True
+        if up and down:
+            mp = self.mid_pump
+            mv = self.mid_vent
+            for ch in range(NC):
+                mp[ch] = p[ch] if p[ch] < lp[ch] else lp[ch]
+                mv[ch] = v[ch] if v[ch] > lv[ch] else lv[ch]
+            self.hw.write(mp, mv)
+        self.hw.write(p, v)
+        for ch in range(NC):
+            lp[ch] = p[ch]
+            lv[ch] = v[ch]
 
     def _leave_active(self, now):
         st = self.state
@@ -795,7 +831,7 @@ class Firmware:
                             break
                     else:
                         self.p_bad[ch] = 0
-        self.hw.write(self.pump, self.vent)
+        self._write()
         self.tick_n = (self.tick_n + 1) & 0x3FFFFFFF
         st = self.state
         active = st == ARMED or st == STREAMING or st == OPEN_LOOP

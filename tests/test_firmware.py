@@ -616,6 +616,31 @@ def test_random_frames_never_break_the_firmware(chunks):
     assert r.fields["boot_id"] == 42
 
 
+def _pins_between(writes):
+    """Every state the pins pass through when each write sets pump 0, vent 0, pump 1, ..."""
+    pump, vent = list(writes[0][0]), list(writes[0][1])
+    for p, v in writes[1:]:
+        for ch in range(len(p)):
+            pump[ch] = p[ch]
+            yield tuple(pump)
+            vent[ch] = v[ch]
+            yield tuple(pump)
+
+
+@pytest.mark.parametrize("act_a, act_b", [((0, 2), (1, 255)), ((1, 2), (0, 255))])
+def test_a_reversing_bidirectional_joint_never_has_both_pumps_on_between_writes(act_a, act_b):
+    b = Bench()
+    b.hello()
+    _one(b.configure(act_a=act_a, act_b=act_b), "CONFIG_REPLY")
+    b.send("ARM", {"joint_mask": 3})
+    for k in range(20):  # the shoulder's error flips sign every tick
+        b.stream(meas=(1.0 + (0.1 if k % 2 else -0.1), 0.2), setpoint=(1.0, 0.2))
+        b.tick()
+    assert b.fw.state == fwm.STREAMING
+    assert any(p[0] for p, _v in b.hw.writes) and any(p[1] for p, _v in b.hw.writes)
+    assert not any(p[0] and p[1] for p in _pins_between(b.hw.writes))
+
+
 @given(st.lists(st.tuples(st.floats(-0.5, 2.0), st.floats(0.0, 1.5707)), min_size=1, max_size=40))
 @settings(max_examples=200, deadline=None)
 def test_bidirectional_channels_never_both_inflate(seq):
