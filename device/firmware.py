@@ -189,6 +189,8 @@ class Firmware:
         self.amax = [0] * NJ
         self.margin = [0] * NJ
         self.timeout = [200] * NJ
+        self.period_ms = 10
+        self.stale_after = [190] * NJ  # timeout - one period: see tick
         self.cap = [0] * NC
         # pressure sensors' plausible windows (see the module doc)
         self.p_known = [False] * NC
@@ -588,6 +590,12 @@ class Firmware:
                     f["angle_min"][j] * _CONFIG_ANGLE_SCALE,
                 )
                 return
+            if f["timeout_ms"][j] < 2 * ((1000000 // f["loop_hz"] + 999) // 1000):
+                # the board goes safe one tick early: a timeout needs room for ticks
+                self._refuse(
+                    E["BAD_CONFIG"], t, seq, now, index["timeout_ms"], j, f["timeout_ms"][j]
+                )
+                return
             if f["act_kind"][j] == channels.BIDIRECTIONAL and f["act_b"][j] >= NC:
                 self._refuse(E["BAD_CONFIG"], t, seq, now, index["act_b"], j, f["act_b"][j])
                 return
@@ -615,12 +623,14 @@ class Firmware:
         self.config = f
         hz = f["loop_hz"]
         self.period_us = 1000000 // hz
+        self.period_ms = (self.period_us + 999) // 1000
         self.tel_div = f["telemetry_div"]
         for j in range(NJ):
             self.amin[j] = f["angle_min"][j]
             self.amax[j] = f["angle_max"][j]
             self.margin[j] = f["meas_margin"][j]
             self.timeout[j] = f["timeout_ms"][j]
+            self.stale_after[j] = f["timeout_ms"][j] - self.period_ms
             self.pd[j].configure(
                 f["kp"][j],
                 f["kd"][j],
@@ -784,9 +794,10 @@ class Firmware:
             bits = 0
             for j in range(NJ):
                 if (self.armed >> j) & 1:
-                    if ticks_diff(now, self.meas_ms[j]) > self.timeout[j]:
+                    # safe on the last tick before the age would pass the timeout
+                    if ticks_diff(now, self.meas_ms[j]) > self.stale_after[j]:
                         bits |= F_STALE_MEAS
-                    if ticks_diff(now, self.sp_ms[j]) > self.timeout[j]:
+                    if ticks_diff(now, self.sp_ms[j]) > self.stale_after[j]:
                         bits |= F_STALE_SP
             if bits:
                 self.fault(bits, now)
@@ -804,7 +815,7 @@ class Firmware:
                         self.u[j] = 0
                 self.map.apply(self.u, self.armed, self.pump, self.vent)
         elif st == OPEN_LOOP:
-            if ticks_diff(now, self.host_ms) > self.ol_timeout:
+            if ticks_diff(now, self.host_ms) > self.ol_timeout - self.period_ms:
                 self.fault(F_STALE_SP, now)  # the host went away mid-run
             elif ticks_diff(now, self.ol_end) >= 0:
                 self._leave_active(now)

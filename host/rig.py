@@ -421,6 +421,12 @@ def parse_rig(data: dict[str, Any], path: str = "<memory>") -> Rig:
                 f"[joints.{joint.name}] timeout_s = {joint.timeout_s:g}, which needs at least "
                 f"{need_hz} Hz (two frames per timeout)"
             )
+        # the board goes safe a tick before the timeout, so it needs two ticks at least
+        if math.ceil(1000.0 / control.loop_hz) * 2 > round(joint.timeout_s * 1000):
+            raise RigError(
+                f"[joints.{joint.name}] timeout_s = {joint.timeout_s:g}: shorter than two "
+                f"board ticks at [control] loop_hz = {control.loop_hz}"
+            )
     tel_period = control.telemetry_divider / control.loop_hz
     if 2.0 * tel_period > control.board_silence_s:
         raise RigError(

@@ -176,7 +176,8 @@ _CONFIG_FIELDS = (
         1,
         20,
         5000,
-        "stale measurement/setpoint timeout per joint; past it the board faults safe",
+        "stale measurement/setpoint timeout per joint; the board faults safe by it (a tick "
+        "early); at least two ticks (1000 / loop_hz ms, rounded up)",
     ),
     ("d_filter_ms", "H", _J, "ms", 1, 0, 10000, "derivative low-pass time constant; 0 = off"),
     ("rate_limit", "f", _J, "%/s", 1, 0.0, 1000000.0, "output slew-rate limit; 0 = off"),

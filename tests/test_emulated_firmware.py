@@ -115,15 +115,17 @@ def test_after_arming_the_repl_command_resets_into_a_repl_without_watchdog(tmp_p
     assert hard == ["power_on", "machine.reset"]  # then no watchdog reset, even after a soft reset
 
 
-def test_plain_mpremote_reaches_the_repl_of_an_armed_board_first_time(tmp_path):
-    # mpremote's own \r\x03 is the escape; the armed firmware resets into the REPL, and the
-    # emulated line, open across the reset, carries mpremote's Ctrl-A to the new boot.
+def test_plain_mpremote_reaches_the_repl_of_a_board_that_was_armed_first_time(tmp_path):
+    # The escape is never taken while armed: the stream stops, the board faults safe on stale
+    # data, then mpremote's own \r\x03 is the escape; the firmware (its watchdog running)
+    # resets into the REPL, and the emulated line, open across the reset, carries
+    # mpremote's Ctrl-A to the new boot.
     with start_emulator(tmp_path) as emu:
         link, s = ready_session(emu.port)
         with link:
             s.arm()
             s.stream((1.0, 0.1), (True, True), (1.0, 0.1))
-            time.sleep(0.1)
+            time.sleep(0.3)
         res = subprocess.run(
             [sys.executable, "-m", "mpremote", "connect", emu.port, "exec", "print(6 * 7)"],
             capture_output=True,
@@ -152,7 +154,9 @@ def test_outputs_go_safe_within_timeout_plus_one_tick_after_the_stream_stops(tmp
     t_safe = min(t for t, d in timeline if t > last and is_safe(d))
     delay_ms = (t_safe - last) * 1000
     print("safe %.1f ms after the last STREAM (timeout 200 ms, tick 10 ms)" % delay_ms)
-    assert 200.0 < delay_ms <= 210.0 + 5.0  # + the emulator's scheduling of one tick
+    # the board goes safe on the tick before the age would pass the timeout, so even a
+    # tick started late by most of a period keeps within timeout + one tick
+    assert 190.0 - 5.0 < delay_ms <= 210.0
 
 
 @pytest.mark.parametrize(

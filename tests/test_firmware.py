@@ -124,7 +124,8 @@ def test_stale_stream_faults_safe_within_timeout_plus_one_tick():
             break
     waited = (b.now - t_last) & ((1 << 30) - 1)
     assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
-    assert 200 < waited <= 200 + b.fw.period_us // 1000
+    # safe on the tick before the age would pass the timeout: never later than it
+    assert 200 - b.fw.period_us // 1000 < waited <= 200
     assert b.fw.faults & codec.FAULT_BITS["STALE_MEASUREMENT"]
     # sticky: more data does not clear it; only CLEAR_FAULTS does
     b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
@@ -192,6 +193,34 @@ def test_a_drifting_host_clock_streams_for_minutes_and_a_new_hello_resets_the_es
     b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
     b.tick()
     assert b.fw.state == fwm.STREAMING and b.fw.rx_refused == 0
+
+
+@pytest.mark.parametrize("loop_hz, timeout_ms", [(100, 200), (1000, 20), (10, 200), (333, 37)])
+@pytest.mark.parametrize("phase_ms", [0, 1, 3, 7])
+def test_safe_by_the_timeout_whatever_the_phase_of_the_last_data(loop_hz, timeout_ms, phase_ms):
+    b = Bench()
+    b.hello()
+    _one(b.configure(loop_hz=loop_hz, timeout_ms=(timeout_ms, timeout_ms)), "CONFIG_REPLY")
+    b.send("ARM", {"joint_mask": 3})
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    b.now = (b.now + phase_ms) & ((1 << 30) - 1)  # the last data lands between two ticks
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    t_last = b.now
+    period = b.fw.period_us / 1000
+    while b.fw.state == fwm.STREAMING:
+        b.tick()
+    waited = (b.now - t_last) & ((1 << 30) - 1)
+    assert b.fw.state == fwm.FAULT and timeout_ms - period < waited <= timeout_ms
+
+
+def test_a_timeout_shorter_than_two_ticks_is_refused():
+    b = Bench()
+    b.hello()
+    err = _one(b.configure(loop_hz=10, timeout_ms=(200, 150)), "ERROR")
+    names = [f[0] for f in codec.BY_NAME["CONFIG"].fields]
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_CONFIG"
+    assert (names[err.fields["field"]], err.fields["element"]) == ("timeout_ms", 1)
 
 
 def test_invalid_measurements_do_not_refresh_the_timeout():
@@ -412,7 +441,7 @@ def test_open_loop_faults_safe_when_the_host_goes_quiet():
     )
     b.advance(190)
     assert b.fw.state == fwm.OPEN_LOOP and b.hw.last[0][2] == 6000
-    b.advance(20)
+    b.advance(10)  # safe by the timeout, not a tick after it
     assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
     assert b.fw.faults == codec.FAULT_BITS["STALE_SETPOINT"]
 

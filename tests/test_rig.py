@@ -88,6 +88,14 @@ def test_one_clear_line_per_mistake(tmp_path, capsys, old, new, message):
     assert code == 2 and err.count("\n") == 1 and message in err and "Traceback" not in err
 
 
+def test_a_timeout_shorter_than_two_board_ticks_is_refused():
+    data = copy.deepcopy(PAPER)
+    data["control"]["loop_hz"] = 10
+    data["joints"]["elbow"]["timeout_s"] = 0.15
+    with pytest.raises(RigError, match=r"\[joints.elbow\] timeout_s = 0.15: shorter than two"):
+        parse_rig(data)
+
+
 def test_missing_section_and_key_are_named():
     data = copy.deepcopy(PAPER)
     del data["pressure"]
