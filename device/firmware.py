@@ -31,6 +31,7 @@ the INTERNAL fault.
 from device import channels
 from device.channels import ChannelMap
 from device.pd import PD
+from device.pd import check as pd_check
 from device.ticks import ticks_add, ticks_diff
 from protocol import cobs, codec, table
 
@@ -595,6 +596,12 @@ class Firmware:
                 self._refuse(
                     E["BAD_CONFIG"], t, seq, now, index["timeout_ms"], j, f["timeout_ms"][j]
                 )
+                return
+            bad = pd_check(
+                f["kp"][j], f["kd"][j], f["loop_hz"], f["d_filter_ms"][j], f["rate_limit"][j]
+            )
+            if bad is not None:
+                self._refuse(E["BAD_CONFIG"], t, seq, now, index[bad[0]], j, bad[1])
                 return
             if f["act_kind"][j] == channels.BIDIRECTIONAL and f["act_b"][j] >= NC:
                 self._refuse(E["BAD_CONFIG"], t, seq, now, index["act_b"], j, f["act_b"][j])

@@ -9,8 +9,10 @@ range. When a limited term meets an opposing one, the sum is formed again
 exactly (``_opposed``), and the derivative filter works on exact terms
 (``_filtered``), so the output is eq. 7's, clipped. Options: derivative on
 measurement instead of on error, a first-order filter on the derivative
-term (fed D limited to 2**28, 26,800x full scale), and an output slew-rate
-limit.
+term (fed D limited to 2**28, 26,800x full scale; its state kept in Q10 so
+it settles on its input), and an output slew-rate limit (in Q10 per tick, its
+fraction carried over, so the average rate is the configured one). ``check``
+names a setting that the fixed point cannot hold as given.
 
     pd = PD()
     pd.configure(kp=12089.0, kd=859.4, loop_hz=100, d_filter_ms=0, rate_limit=0.0, d_on_meas=0)
@@ -34,11 +36,52 @@ _LIMIT = const(262144)  # 2**18: a term beyond ~26x full scale is saturated anyw
 _BIG = const(0x3FFFFFFF)
 _BOUND = const(0x10000000)  # 2**28: two exact terms up to this add within small ints
 _MASK = const(0x3FF)  # the Q10 fraction bits
+_HALF = const(0x200)  # 0.5 in Q10
+_RATE_MIN_Q = const(64)  # 1/16 unit per tick: the least slew limit held to 1 %
 
 
 def _q(gain):
     # Gain in (0.01 % per 1e-4 rad) -> Q10 integer; done at configure time (floats allowed).
     return int(gain * (1 << _SHIFT) + 0.5)
+
+
+def _alpha_q(loop_hz, d_filter_ms):
+    # The derivative filter's coefficient T / (tau + T) in Q10; 1 << _SHIFT = no filter.
+    if d_filter_ms <= 0:
+        return 1 << _SHIFT
+    dt = 1000.0 / loop_hz
+    return int(dt / (d_filter_ms + dt) * (1 << _SHIFT) + 0.5)
+
+
+def _rate_q(loop_hz, rate_limit):
+    # The slew limit per tick in Q10 of 0.01 % units (0 = off). A limit of a full swing
+    # (2 * U_MAX) per tick or more never binds: off, which also keeps it a small int.
+    if rate_limit <= 0:
+        return 0
+    per_tick = rate_limit * 100.0 / loop_hz
+    if per_tick >= 2 * U_MAX:
+        return 0
+    return int(per_tick * (1 << _SHIFT) + 0.5)
+
+
+def check(kp, kd, loop_hz, d_filter_ms, rate_limit):
+    """The first setting this controller cannot hold as given, as (field, value), or None.
+
+    A gain that rounds to 0 in Q10 (below 1/2048 of 0.01 % per count), a filter
+    coefficient that rounds to 0 (tau above ~2047 ticks), or a slew limit held to worse
+    than 1 % (below 1/16 of 0.01 % per tick) would be silently another controller than
+    the CONFIG_REPLY echoes: refused instead.
+    """
+    if kp > 0 and _q(kp / 100.0) == 0:
+        return "kp", kp
+    if kd > 0 and _q(kd / 100.0 * loop_hz) == 0:
+        return "kd", kd
+    if _alpha_q(loop_hz, d_filter_ms) < 1:
+        return "d_filter_ms", d_filter_ms
+    if rate_limit > 0 and rate_limit * 100.0 / loop_hz < 2 * U_MAX:
+        if _rate_q(loop_hz, rate_limit) < _RATE_MIN_Q:
+            return "rate_limit", rate_limit
+    return None
 
 
 def _lim(k_q):
@@ -64,11 +107,14 @@ class PD:
         self.kp_hi = self.kp_lo = self.kd_hi = self.kd_lo = 0
         self.kp_big = self.kd_big = _BIG
         self.alpha_q = 1 << _SHIFT  # derivative filter coefficient, Q10 (1.0 = no filter)
-        self.rate = 0  # max output change per tick (0.01 % units); 0 = off
+        self.rate_q = 0  # max output change per tick, Q10 of 0.01 % units; 0 = off
+        self.rate_cap = 0
+        self.r_acc = 0  # slew allowance so far, Q10 (the fraction carries from tick to tick)
         self.d_on_meas = 0
         self.prev_e = 0
         self.prev_m = 0
         self.d_f = 0
+        self.d_r = 0  # the filter state's Q10 fraction
         self.u = 0
 
     def configure(self, kp, kd, loop_hz, d_filter_ms, rate_limit, d_on_meas):
@@ -83,16 +129,12 @@ class PD:
         self.kd_hi, self.kd_lo = self.kd_q >> _SHIFT, self.kd_q & _MASK
         self.kp_big = (_BOUND // self.kp_hi) if self.kp_hi else _BIG
         self.kd_big = (_BOUND // self.kd_hi) if self.kd_hi else _BIG
-        if d_filter_ms > 0:
-            dt = 1000.0 / loop_hz
-            self.alpha_q = int(dt / (d_filter_ms + dt) * (1 << _SHIFT) + 0.5)
-            if self.alpha_q < 1:
-                self.alpha_q = 1
-        else:
-            self.alpha_q = 1 << _SHIFT
-        self.rate = int(rate_limit * 100.0 / loop_hz + 0.5) if rate_limit > 0 else 0
-        if rate_limit > 0 and self.rate < 1:
-            self.rate = 1
+        self.alpha_q = _alpha_q(loop_hz, d_filter_ms)
+        if self.alpha_q < 1:
+            self.alpha_q = 1  # check() refuses it; never divide the filter's input to nothing
+        self.rate_q = _rate_q(loop_hz, rate_limit)
+        self.rate_cap = self.rate_q + _MASK  # unused slew carries over by less than 1 unit
+        self.r_acc = 0
         self.d_on_meas = d_on_meas
 
     def reset(self, setpoint, measured):
@@ -100,6 +142,8 @@ class PD:
         self.prev_e = setpoint - measured
         self.prev_m = measured
         self.d_f = 0
+        self.d_r = 0
+        self.r_acc = 0
         self.u = 0
 
     def _opposed(self, e, de, limited):
@@ -126,14 +170,20 @@ class PD:
             d = -_BOUND
         else:
             d = _exact(self.kd_hi, self.kd_lo, de)
+        # The state is d_f + d_r / 1024 (d_r in [0, 1024)): kept in Q10 so that it settles
+        # on its input from either side (an integer state would stall up to 1023 / alpha
+        # short of it from below). a * (d - state) = a * diff - a * d_r / 1024, with
+        # diff = d - d_f; its Q10 low part stays small, the high part is formed as before.
         diff = d - self.d_f
         a = self.alpha_q
-        self.d_f += (diff >> _SHIFT) * a + (((diff & _MASK) * a) >> _SHIFT)
+        low = self.d_r + (diff & _MASK) * a - ((a * self.d_r + _HALF) >> _SHIFT)
+        self.d_f += (diff >> _SHIFT) * a + (low >> _SHIFT)
+        self.d_r = low & _MASK
         if e > self.kp_big:
             return _BOUND  # a gain beyond the wire's range
         if e < -self.kp_big:
             return -_BOUND
-        return _exact(self.kp_hi, self.kp_lo, e) + self.d_f
+        return _exact(self.kp_hi, self.kp_lo, e) + self.d_f + (self.d_r >> (_SHIFT - 1))
 
     def step(self, setpoint, measured):
         """One tick; returns the output in 0.01 % units, clipped to +/-U_MAX."""
@@ -168,10 +218,16 @@ class PD:
             u = U_MAX
         elif u < -U_MAX:
             u = -U_MAX
-        if self.rate:
-            if u > self.u + self.rate:
-                u = self.u + self.rate
-            elif u < self.u - self.rate:
-                u = self.u - self.rate
+        if self.rate_q:
+            acc = self.r_acc + self.rate_q
+            if acc > self.rate_cap:
+                acc = self.rate_cap
+            step = acc >> _SHIFT
+            if u > self.u + step:
+                u = self.u + step
+            elif u < self.u - step:
+                u = self.u - step
+            c = u - self.u
+            self.r_acc = acc - ((c if c > 0 else -c) << _SHIFT)
         self.u = u
         return u

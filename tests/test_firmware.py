@@ -88,6 +88,23 @@ def test_bad_config_is_refused_naming_the_field_and_the_last_good_stays(over, co
     assert b.fw.config == before and b.fw.state == fwm.CONFIGURED
 
 
+@pytest.mark.parametrize(
+    "over, field",
+    [
+        ({"kp": (12000.0, 0.04)}, "kp"),
+        ({"loop_hz": 1000, "d_filter_ms": (0, 10000)}, "d_filter_ms"),
+        ({"loop_hz": 1000, "rate_limit": (0.5, 0.0)}, "rate_limit"),
+    ],
+)
+def test_config_the_controller_cannot_hold_as_given_is_refused(over, field):
+    b = Bench()
+    b.hello()
+    err = _one(b.configure(**over), "ERROR")
+    names = [f[0] for f in codec.BY_NAME["CONFIG"].fields]
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_CONFIG" and b.fw.state == fwm.IDLE
+    assert names[err.fields["field"]] == field
+
+
 def _bad_config(b, over):
     from host.board.configure import config_fields
     from host.rig import load_rig

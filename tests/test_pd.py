@@ -2,10 +2,11 @@
 
 import math
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from device.pd import PD, U_MAX
+from device.pd import PD, U_MAX, check
 
 DEG = 180.0 / math.pi
 # device.pd feeds its derivative filter D limited to 2**28 * 0.01 % (26,800x full scale)
@@ -155,3 +156,80 @@ def test_rate_limit_bounds_the_slew():
     got = run_fixed(1000 * DEG, 0.0, 100, [0.0] + [1.0] * 5, [0.0] * 6, rate_pct_s=1000.0)
     assert got == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]
     assert got == reference(1000 * DEG, 0.0, 100, [0.0] + [1.0] * 5, [0.0] * 6, rate_pct_s=1000.0)
+
+
+def _float_filter(alpha, xs):
+    y, out = 0.0, []
+    for x in xs:
+        y += alpha * (x - y)
+        out.append(y)
+    return out
+
+
+@given(
+    st.sampled_from([10, 100, 1000]),
+    st.sampled_from([5, 30, 200, 1000, 2000]),
+    st.lists(st.integers(-3000, 3000), min_size=1, max_size=8),
+)
+@settings(max_examples=100, deadline=None)
+def test_filtered_derivative_follows_a_float_filter_and_settles_on_its_input(hz, tf_ms, steps):
+    # kp = 0, kd such that D = de exactly (kd_q = 1024): the output is the filtered D alone.
+    pd = PD()
+    pd.configure(0.0, 100.0 / hz, hz, tf_ms, 0.0, 1)
+    if pd.alpha_q < 1 or check(0.0, 100.0 / hz, hz, tf_ms, 0.0) is not None:
+        return
+    pd.reset(0, 0)
+    m, d_in, got = 0, [], []
+    for s in steps:  # each level of de/dt held long enough to settle, then zero
+        for _ in range(4000):
+            m -= s
+            d_in.append(s)
+            got.append(pd.step(0, m))
+    for _ in range(12 * 1024 // pd.alpha_q + 10):  # 12 time constants of de/dt = 0
+        d_in.append(0)
+        got.append(pd.step(0, m))
+    ref = _float_filter(pd.alpha_q / 1024, d_in)
+    # the float filter with the board's Q10 coefficient, to within 1 unit (0.01 %)
+    assert all(abs(g - max(-U_MAX, min(U_MAX, r))) <= 1.0 for g, r in zip(got, ref, strict=True))
+    assert abs(ref[-1]) < 0.1 and got[-1] == 0  # settled on zero: nothing held with no error
+
+
+def test_filtered_derivative_does_not_stall_below_its_input():
+    # alpha = 10/1024 (1 s filter at 100 Hz): integer floor rounding stalled up to 102
+    # units (1.02 % PWM) short from below, forever, with zero error.
+    pd = PD()
+    pd.configure(0.0, 1.0, 100, 1000, 0.0, 1)
+    pd.reset(0, 0)
+    pd.step(0, 300)  # a measurement jump: a large negative D kick
+    for _ in range(3000):
+        u = pd.step(0, 300)
+    assert u == 0
+
+
+@pytest.mark.parametrize(
+    "args, field",
+    [
+        ((0.04, 0.0, 100, 0, 0.0), "kp"),  # below 1/2048 of 0.01 % per 1e-4 rad
+        ((100.0, 0.0004, 100, 0, 0.0), "kd"),
+        ((100.0, 1.0, 1000, 10000, 0.0), "d_filter_ms"),  # alpha rounds to 0
+        ((100.0, 1.0, 1000, 0, 0.5), "rate_limit"),  # 0.0005 units per tick
+        ((100.0, 1.0, 1000, 0, 0.0), None),
+        ((100.0, 1.0, 1000, 2000, 1.0), None),  # 1 %/s at 1 kHz is held
+        ((100.0, 1.0, 10, 0, 1e6), None),  # a limit that never binds: off
+    ],
+)
+def test_settings_the_fixed_point_cannot_hold_are_named(args, field):
+    bad = check(*args)
+    assert (bad[0] if bad else None) == field
+
+
+@pytest.mark.parametrize("hz, rate", [(1000, 1.0), (1000, 3.3), (100, 7.77), (10, 250.0)])
+def test_a_slow_slew_limit_holds_its_configured_rate(hz, rate):
+    # at 1 kHz a 1 %/s limit is 0.1 units per tick: rounding it up to one unit made it 10 %/s
+    pd = PD()
+    pd.configure(1e5, 0.0, hz, 0, rate, 0)
+    pd.reset(0, 0)
+    out = [pd.step(10000, 0) for _ in range(hz * 3)]  # 3 s of full demand
+    for k, u in enumerate(out, start=1):
+        want = min(rate * 100 * k / hz, U_MAX)
+        assert abs(u - want) <= 1 + 0.01 * want
