@@ -626,19 +626,17 @@ class Firmware:
         if bad is not None:
             self._refuse(E["BAD_CONFIG"], t, seq, now, index[bad[1]], bad[0], bad[2])
             return
-        # accepted: apply everything at once
-        self.config = f
+        # Accepted. Build the whole new state aside (everything that allocates, and may
+        # run out of heap, happens here), then swap it in by rebinding attributes that
+        # exist already, which allocates nothing: a CONFIG is in force entirely or not.
         hz = f["loop_hz"]
-        self.period_us = 1000000 // hz
-        self.period_ms = (self.period_us + 999) // 1000
-        self.tel_div = f["telemetry_div"]
+        period_us = 1000000 // hz
+        period_ms = (period_us + 999) // 1000
+        pds = []
+        stale_after = []
         for j in range(NJ):
-            self.amin[j] = f["angle_min"][j]
-            self.amax[j] = f["angle_max"][j]
-            self.margin[j] = f["meas_margin"][j]
-            self.timeout[j] = f["timeout_ms"][j]
-            self.stale_after[j] = f["timeout_ms"][j] - self.period_ms
-            self.pd[j].configure(
+            pd = PD()
+            pd.configure(
                 f["kp"][j],
                 f["kd"][j],
                 hz,
@@ -646,8 +644,25 @@ class Firmware:
                 f["rate_limit"][j],
                 f["d_on_meas"][j],
             )
-        for ch in range(NC):
-            self.cap[ch] = f["pressure_cap"][ch]
+            pds.append(pd)
+            stale_after.append(f["timeout_ms"][j] - period_ms)
+        amin = list(f["angle_min"])
+        amax = list(f["angle_max"])
+        margin = list(f["meas_margin"])
+        timeout = list(f["timeout_ms"])
+        cap = list(f["pressure_cap"])
+        # the swap
+        self.config = f
+        self.period_us = period_us
+        self.period_ms = period_ms
+        self.tel_div = f["telemetry_div"]
+        self.amin = amin
+        self.amax = amax
+        self.margin = margin
+        self.timeout = timeout
+        self.stale_after = stale_after
+        self.pd = pds
+        self.cap = cap
         self.map = trial
         self.ol_max_ms = f["open_loop_max_ms"]
         if self.state == IDLE:
@@ -788,10 +803,16 @@ class Firmware:
         self.safe_outputs()
 
     def fault(self, bits, now):
-        """Set sticky fault bits and go safe."""
+        """Set sticky fault bits and go safe.
+
+        After INTERNAL nothing the board holds is trusted: a fresh CONFIG is needed (so
+        CLEAR_FAULTS leads to IDLE).
+        """
         self._leave_active(now)
         self.faults |= bits
         self.state = FAULT
+        if bits & F_INTERNAL:
+            self.config = None
 
     # --- the control tick (allocation-free) ---------------------------------------
 

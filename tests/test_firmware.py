@@ -105,6 +105,38 @@ def test_config_the_controller_cannot_hold_as_given_is_refused(over, field):
     assert names[err.fields["field"]] == field
 
 
+def test_a_config_that_fails_midway_leaves_the_old_one_whole_and_internal_needs_a_new_one(
+    monkeypatch,
+):
+    b = Bench()
+    b.hello()
+    b.configure()
+    before = (list(b.fw.amin), list(b.fw.timeout), [p.kp_q for p in b.fw.pd], b.fw.config)
+    calls = []
+    real = fwm.PD.configure
+
+    def configure(pd, *args):
+        calls.append(1)
+        if len(calls) == 2:  # the heap runs out while configuring the second joint
+            raise MemoryError
+        return real(pd, *args)
+
+    monkeypatch.setattr(fwm.PD, "configure", configure)
+    with pytest.raises(MemoryError):
+        b.configure(kp=(1000.0, 2000.0), angle_min=(0.1, 0.1), timeout_ms=(300, 300))
+    b.fw.fault(fwm.F_INTERNAL, b.now)  # what the main loop does with a stray exception
+    assert (list(b.fw.amin), list(b.fw.timeout), [p.kp_q for p in b.fw.pd], b.fw.config) == (
+        before[:3] + (None,)
+    )
+    _one(b.send("CLEAR_FAULTS", {"mask": 0xFFFF}), "ACK")
+    assert b.fw.state == fwm.IDLE  # not CONFIGURED: no ARM on what the board holds
+    err = _one(b.send("ARM", {"joint_mask": 3}), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_STATE"
+    monkeypatch.setattr(fwm.PD, "configure", real)
+    _one(b.configure(), "CONFIG_REPLY")
+    _one(b.send("ARM", {"joint_mask": 3}), "ACK")
+
+
 def _bad_config(b, over):
     from host.board.configure import config_fields
     from host.rig import load_rig
