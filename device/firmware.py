@@ -341,7 +341,6 @@ class Firmware:
             self._bad(code, now, ref_type, ref_seq)
             return
         self.rx_frames = (self.rx_frames + 1) & 0xFFFF
-        self.host_ms = now  # the host is alive (OPEN_LOOP needs it)
         t = buf[1]
         if t == T_HELLO:
             self.clk_ok = False  # a new session, maybe a restarted host: a new clock
@@ -350,7 +349,12 @@ class Firmware:
         if t == T_STREAM:
             self._on_stream(buf, now)
         else:
+            refused = self.rx_refused
             self._command(t, buf, m, now)
+            if self.rx_refused == refused:
+                # an accepted host command: the host is alive (OPEN_LOOP needs it); refused
+                # frames, and the board's own frames echoed back, prove nothing
+                self.host_ms = now
 
     def _bad(self, code, now, ref_type=0, ref_seq=0):
         self.rx_bad = (self.rx_bad + 1) & 0xFFFF

@@ -495,6 +495,25 @@ def test_open_loop_faults_safe_when_the_host_goes_quiet():
     assert b.fw.faults == codec.FAULT_BITS["STALE_SETPOINT"]
 
 
+def test_open_loop_is_not_kept_alive_by_refused_frames_or_its_own_echo():
+    b = Bench()
+    b.hello()
+    b.configure()
+    _one(
+        b.send("OPEN_LOOP", {"pump": (0, 0, 60.0, 0), "vent": (0, 0, 0, 0), "duration_ms": 5000}),
+        "ACK",
+    )
+    for _ in range(10):  # a TX-RX loop echoes the board's TELEMETRY; a confused host is refused
+        b.advance(30)
+        b.feed(bytes(b.fw.tel_wire))  # the board's own last TELEMETRY, back at it
+        b.send("ARM", {"joint_mask": 3})
+        b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+        if b.fw.state != fwm.OPEN_LOOP:
+            break
+    assert b.fw.state == fwm.FAULT and b.fw.faults == codec.FAULT_BITS["STALE_SETPOINT"]
+    assert b.hw.last == SAFE
+
+
 def test_a_pressure_cap_on_a_channel_without_sensor_is_refused():
     b = Bench()
     b.hello()
