@@ -234,8 +234,10 @@ class Firmware:
         self.rx_refused = 0
         self.overruns = 0
         self.tick_us = 0
-        self.err_budget = _ERRORS_PER_S
-        self.err_window = 0
+        # ERROR budgets, [0] for dropped bytes (line noise), [1] for refused commands: noise
+        # must not use up the budget that tells the host its ARM was refused
+        self.err_budget = [_ERRORS_PER_S, _ERRORS_PER_S]
+        self.err_window = [0, 0]
         # the host clock's offset (see _host_delay)
         self.clk_min = [0] * _CLK_BUCKETS
         self.clk_i = 0
@@ -358,20 +360,20 @@ class Firmware:
 
     def _bad(self, code, now, ref_type=0, ref_seq=0):
         self.rx_bad = (self.rx_bad + 1) & 0xFFFF
-        self._error(code, ref_type, ref_seq, NO_FIELD, 0, 0.0, now)
+        self._error(0, code, ref_type, ref_seq, NO_FIELD, 0, 0.0, now)
 
     def _refuse(self, code, t, seq, now, field=NO_FIELD, element=0, value=0.0):
         self.rx_refused = (self.rx_refused + 1) & 0xFFFF
-        self._error(code, t, seq, field, element, value, now)
+        self._error(1, code, t, seq, field, element, value, now)
 
-    def _error(self, code, ref_type, ref_seq, field, element, value, now):
-        d = ticks_diff(now, self.err_window)
+    def _error(self, k, code, ref_type, ref_seq, field, element, value, now):
+        d = ticks_diff(now, self.err_window[k])
         if d >= 1000 or d < 0:  # d < 0: the window start is more than 2**29 ms old
-            self.err_window = now
-            self.err_budget = _ERRORS_PER_S
-        if self.err_budget <= 0:
+            self.err_window[k] = now
+            self.err_budget[k] = _ERRORS_PER_S
+        if self.err_budget[k] <= 0:
             return
-        self.err_budget -= 1
+        self.err_budget[k] -= 1
         self._send(
             "ERROR",
             {

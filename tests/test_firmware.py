@@ -676,6 +676,15 @@ def test_error_replies_are_rate_limited_per_second_across_the_tick_wrap():
     assert sum(f.msg == "ERROR" for f in b.frames()) == 20
 
 
+def test_line_noise_does_not_hide_a_refused_command():
+    b = Bench()
+    b.hello()
+    b.feed(b"\x05\x01\x02\x00" * 50)  # noise: uses up the budget for dropped frames
+    assert sum(f.msg == "ERROR" for f in b.frames()) == 20
+    err = _one(b.send("ARM", {"joint_mask": 3}), "ERROR")  # not configured: refused
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_STATE"
+
+
 def test_channel_used_twice_names_the_field_and_channel():
     b = Bench()
     b.hello()
