@@ -2,7 +2,10 @@
 
 Hardware is injected, so this runs under CPython tests and a MicroPython
 interpreter unchanged. ``hw`` offers ``write(pump, vent)`` (duties in 0.01 %
-per channel) and ``pressure(ch)`` (0.1 kPa, or -1 without a sensor);
+per channel; called at least once every tick, and it must set every pin each
+time, so that a pin disturbed since is put right within a tick; the firmware
+orders what it hands over, see ``_write``) and ``pressure(ch)`` (0.1 kPa, or -1
+without a sensor);
 ``send(buf)`` writes bytes to the host. Times are ``ticks_ms`` values.
 
 ``pressure_range`` (per channel: None, or ``(lo, hi)`` in 0.1 kPa) declares a
