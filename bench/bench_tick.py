@@ -48,10 +48,13 @@ now = 1000
 def feed(data, now):
     for i in range(len(data)):
         fw.rx_byte(data[i], now)
-feed(codec.encode_frame("HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": 1}), now)
-feed(codec.encode_frame("CONFIG", 2, 0, CONFIG, raw=True), now)
-feed(codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}), now)
-frame = codec.encode_frame("STREAM", 4, 0, {"meas": (15000, 3000), "valid": 3, "setpoint": (15500, 3500)}, raw=True)
+def stream(t):
+    # stamped with the host's clock (here the board's: the data is fresh when it arrives)
+    return codec.encode_frame("STREAM", 4, t, {"meas": (15000, 3000), "valid": 3, "setpoint": (15500, 3500)}, raw=True)
+feed(codec.encode_frame("HELLO", 1, now, {"proto_hash": codec.protocol_hash(), "proto_version": 1}), now)
+feed(codec.encode_frame("CONFIG", 2, now, CONFIG, raw=True), now)
+feed(codec.encode_frame("ARM", 3, now, {"joint_mask": 3}), now)
+frame = stream(now)
 feed(frame, now)
 fw.tick(now)
 assert fw.state == 3, fw.state
@@ -66,17 +69,19 @@ for k in range(N):
     empty(frame, now)
 t_empty = time.ticks_diff(time.ticks_us(), t0)
 
+frames = [stream(now + 10 * (k + 1)) for k in range(N)]
 t0 = time.ticks_us()
 for k in range(N):
     now += 10
-    feed(frame, now)
+    feed(frames[k], now)
 t_rx = time.ticks_diff(time.ticks_us(), t0)
 
+frames = [stream(now + 10 * (k + 1)) for k in range(N)]
 out.n = 0
 t0 = time.ticks_us()
 for k in range(N):
     now += 10
-    feed(frame, now)
+    feed(frames[k], now)
     fw.tick(now)
 t_both = time.ticks_diff(time.ticks_us(), t0)
 assert fw.state == 3, fw.state

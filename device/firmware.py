@@ -422,7 +422,7 @@ class Firmware:
                 steps = _CLK_BUCKETS
                 self.clk_t = now
             else:
-                self.clk_t = ticks_add(self.clk_t, steps * _CLK_BUCKET_MS)
+                self.clk_t = ticks_add(now, steps * _CLK_BUCKET_MS - el)  # old start + steps
             i = self.clk_i
             for _ in range(steps):
                 i = (i + 1) & (_CLK_BUCKETS - 1)

@@ -162,7 +162,7 @@ def main():
         hw.vent[0],
         hw.vent[2],
     )
-    clock_estimate(Firmware(Hw(), out.send), now)
+    clock_estimate(Firmware(Hw(), out.send), (1 << 30) - 30000)  # across the tick wrap
     print("locked ticks", locked_ok, "micropython", MICROPYTHON)
 
 
