@@ -90,6 +90,47 @@ def clock_estimate(fw, now):
     print("clock", *got)
 
 
+class SensorHw(Hw):
+    def __init__(self):
+        Hw.__init__(self)
+        self.p = [0, 0, 0, -1]
+
+    def pressure(self, ch):
+        return self.p[ch]
+
+
+def pressure_window(now):
+    """A capped sensor unplugged mid-run: the tick faults it, under the heap lock."""
+    hw = SensorHw()
+    out = Out()
+    rng = (-20, 654)
+    fw = Firmware(hw, out.send, b"ABCDEFGH", 1, pressure_range=(rng, rng, rng, None))
+    cfg = dict(CONFIG)
+    cfg["pressure_cap"] = (500, 500, 500, 0)
+    feed(fw, codec.encode_frame("HELLO", 1, now, {"proto_hash": codec.protocol_hash(),
+                                                 "proto_version": 1}), now)  # fmt: skip
+    feed(fw, codec.encode_frame("CONFIG", 2, now, cfg, raw=True), now)
+    feed(fw, codec.encode_frame("ARM", 3, now, {"joint_mask": 3}), now)
+    frames = []
+    for k in range(6):
+        t = ticks_add(now, 10 * (k + 1))
+        frames.append(codec.encode_frame("STREAM", 4 + k, t, {"meas": (15000, 3000), "valid": 3,
+                                         "setpoint": (15500, 3500)}, raw=True))  # fmt: skip
+    states = [0] * 6
+    heap_lock()
+    try:
+        for k in range(6):
+            now = ticks_add(now, 10)
+            if k == 2:
+                hw.p[1] = -400  # unplugged: below the sensor's zero output
+            feed(fw, frames[k], now)
+            fw.tick(now)
+            states[k] = fw.state
+    finally:
+        heap_unlock()
+    print("pressure window", *states, fw.faults)
+
+
 def feed(fw, data, now):
     for i in range(len(data)):
         fw.rx_byte(data[i], now)
@@ -163,6 +204,7 @@ def main():
         hw.vent[2],
     )
     clock_estimate(Firmware(Hw(), out.send), (1 << 30) - 30000)  # across the tick wrap
+    pressure_window((1 << 30) - 30)
     print("locked ticks", locked_ok, "micropython", MICROPYTHON)
 
 

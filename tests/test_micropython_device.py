@@ -85,14 +85,16 @@ def test_firmware_scenario_same_under_micropython_and_cpython_without_allocation
     assert mp_lines[:-1] == cp_lines[:-1]
     states = [int(line.split()[2]) for line in mp_lines if line.startswith("t ")]
     assert states[-1] == 3  # STREAMING
-    assert mp_lines[-3].startswith(
+    assert mp_lines[-4].startswith(
         "after silence 5 3 0 0 0 10000 10000"
     )  # FAULT, both STALE bits, safe
     # the host clock's estimate: the excess over the least delay seen within its window
     # (frame k arrives 7 * (k % 5) ms faster than the slowest, frame 20 300 ms late)
     jitter = [(k % 5) * 7 for k in range(40)]
     want = [0] * 5 + [28 - jitter[k] + (300 if k == 20 else 0) for k in range(5, 40)]
-    assert [int(x) for x in mp_lines[-2].split()[1:]] == want
+    assert [int(x) for x in mp_lines[-3].split()[1:]] == want
+    # a capped sensor unplugged at the third tick: faulted at the fifth (3 readings running)
+    assert mp_lines[-2] == "pressure window 3 3 3 3 5 5 %d" % codec.FAULT_BITS["PRESSURE_SENSOR"]
 
 
 def test_an_allocation_under_heap_lock_is_detected():
