@@ -123,7 +123,8 @@ def pressure_window(now):
             now = ticks_add(now, 10)
             if k == 2:
                 hw.p[1] = -400  # unplugged: below the sensor's zero output
-            feed(fw, frames[k], now)
+            if fw.state != 5:  # a STREAM in FAULT is refused: an ERROR, which allocates
+                feed(fw, frames[k], now)
             fw.tick(now)
             states[k] = fw.state
     finally:
