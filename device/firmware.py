@@ -267,8 +267,7 @@ class Firmware:
         ``rx_idle``) or, for 0x0D 0x03, the 0x0D of mpremote's 0x0D 0x01 (the 0x01 is
         left on the line for the REPL). Noise on a busy line cannot make that pattern.
         """
-        quiet = not self.rx_heard or ticks_diff(now, self.rx_last) >= _ESC_QUIET_MS
-        self.rx_heard = True
+        last = self.rx_last
         self.rx_last = now
         if self.esc_pending:
             self.esc_pending = False
@@ -277,6 +276,7 @@ class Firmware:
                 self.request_repl()
                 return ESCAPE
         if b == 0:
+            self.rx_heard = True
             n = self.rx_n
             self.rx_n = 0
             if self.rx_overflow:
@@ -286,8 +286,9 @@ class Firmware:
                 self._frame(n, now)
             return 1 if self.exit_requested else 0
         n = self.rx_n
-        if n == 0:
-            self.esc_quiet = quiet
+        if n == 0:  # a frame starts: after a silence?
+            self.esc_quiet = not self.rx_heard or ticks_diff(now, last) >= _ESC_QUIET_MS
+            self.rx_heard = True
         elif (
             n == 1
             and b == 0x03
