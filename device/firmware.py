@@ -2,8 +2,22 @@
 
 Hardware is injected, so this runs under CPython tests and a MicroPython
 interpreter unchanged. ``hw`` offers ``write(pump, vent)`` (duties in 0.01 %
-per channel) and ``pressure(ch)`` (0.1 kPa, or -1 without a sensor);
+per channel; called at least once every tick, and it must set every pin each
+time, so that a pin disturbed since is put right within a tick; the firmware
+orders what it hands over, see ``_write``) and ``pressure(ch)`` (0.1 kPa, or -1
+without a sensor);
 ``send(buf)`` writes bytes to the host. Times are ``ticks_ms`` values.
+
+``pressure_range`` (per channel: None, or ``(lo, hi)`` in 0.1 kPa) declares a
+sensor's plausible readings: ``hi`` is its full-scale reading (what a railed
+sensor reads), ``lo`` the least a working one can read (a reading below its zero
+output, unplugged or broken, is below it). For such a channel ``pressure(ch)``
+returns the calibrated reading unclamped (it may be negative). A cap needs a
+declared range, below ``hi``; without one every cap is refused.
+
+``vent_energised`` is board_config's VALVE_ENERGISED_VENTS: True refuses ARM and
+OPEN_LOOP (NOT_FAIL_SAFE) unless ``vent_path`` declares a hardware vent that opens
+by itself when the board stops driving its pins.
 
     fw = Firmware(hw, send, board_id=b"12345678", boot_id=7)
     fw.rx_byte(b, now_ms)     # for every byte from the host
@@ -20,6 +34,7 @@ the INTERNAL fault.
 from device import channels
 from device.channels import ChannelMap
 from device.pd import PD
+from device.pd import check as pd_check
 from device.ticks import ticks_add, ticks_diff
 from protocol import cobs, codec, table
 
@@ -46,6 +61,8 @@ F_STALE_MEAS = codec.FAULT_BITS["STALE_MEASUREMENT"]
 F_STALE_SP = codec.FAULT_BITS["STALE_SETPOINT"]
 F_OVERPRESSURE = codec.FAULT_BITS["OVERPRESSURE"]
 F_INTERNAL = codec.FAULT_BITS["INTERNAL"]
+F_MEAS_RANGE = codec.FAULT_BITS["MEAS_OUT_OF_RANGE"]
+F_SENSOR = codec.FAULT_BITS["PRESSURE_SENSOR"]
 F_WDT = codec.FAULT_BITS["WATCHDOG_RESET"]
 E = codec.ERROR_CODES
 
@@ -78,6 +95,7 @@ _FI_MAGIC = codec.field_index("REPL", "magic")
 _FI_JOINT_MASK = codec.field_index("ARM", "joint_mask")
 _FI_OL_PUMP = codec.field_index("OPEN_LOOP", "pump")
 _FI_OL_DURATION = codec.field_index("OPEN_LOOP", "duration_ms")
+_FI_OL_VENT = codec.field_index("OPEN_LOOP", "vent")
 _PUMP_SCALE = codec.field("OPEN_LOOP", "pump").scale
 _CONFIG_INDEX = codec.BY_NAME["CONFIG"].index
 _CAP_SCALE = codec.field("CONFIG", "pressure_cap").scale
@@ -107,10 +125,18 @@ _T_OVERRUNS = _TO["overruns"]
 _T_TICK_US = _TO["tick_us"]
 
 _RX_IDLE_MS = const(100)  # a partial frame older than this is dropped
+_SENSOR_DEBOUNCE = const(3)  # implausible pressure readings in a row that fault
+_ESC_QUIET_MS = const(50)  # the REPL escape needs this much silence before and after it
 _LINGER_MS = const(1000)  # keep sending TELEMETRY this long after leaving an active state
 _ERRORS_PER_S = const(20)  # ERROR replies are rate-limited so noise cannot flood the link
 ESCAPE = const(1)  # rx_byte result: the host line asked for the REPL
 _SAT16 = const(65535)
+# The host clock's offset is the least (arrival - host t_ms) over _CLK_BUCKETS buckets of
+# _CLK_BUCKET_MS each (about 65 s): a backlog shorter than that cannot hide its delay,
+# and a host clock drifting by r ppm skews an age by at most r * 65 s (6.5 ms at 100 ppm).
+_CLK_BUCKETS = const(16)  # a power of two
+_CLK_BUCKET_MS = const(4096)
+_M30 = const(0x3FFFFFFF)
 
 
 def _sat16(v):
@@ -118,13 +144,27 @@ def _sat16(v):
 
 
 class Firmware:
-    def __init__(self, hw, send, board_id=b"", boot_id=0, wdt_reset=False, capabilities=0):
+    def __init__(
+        self,
+        hw,
+        send,
+        board_id=b"",
+        boot_id=0,
+        wdt_reset=False,
+        capabilities=0,
+        pressure_range=None,
+        vent_energised=False,
+        vent_path=False,
+    ):
         self.hw = hw
         self.send = send
         self.board_id = (bytes(board_id) + bytes(8))[:8]
         self.boot_id = boot_id & 0xFFFFFFFF
         self.capabilities = capabilities | _CAPABILITIES
         self.proto_hash = codec.protocol_hash()
+        # Vents that open only when energised seal every chamber on reset, in boot, at the
+        # REPL or with a dead interpreter: no ARM unless a hardware vent path is declared.
+        self.fail_safe = not vent_energised or vent_path
         self.state = IDLE
         # informational: the board is safe after any boot, so this does not block ARM
         self.faults = F_WDT if wdt_reset else 0
@@ -136,6 +176,11 @@ class Firmware:
         self.rx_n = 0
         self.rx_overflow = False
         self.rx_ms = 0
+        self.rx_last = 0  # any byte, 0x00 included
+        self.rx_heard = False
+        self.esc_quiet = False  # the frame being received began after a silence
+        self.esc_pending = False  # its first two bytes are the escape; what follows decides
+        self.esc_ms = 0
         self.dec = bytearray(codec.MAX_FRAME)
         self.tel = bytearray(TEL.size)
         self.tel_wire = bytearray(TEL.size + 2)  # exactly size + 1 after COBS, then 0x00
@@ -148,18 +193,31 @@ class Firmware:
         self.amax = [0] * NJ
         self.margin = [0] * NJ
         self.timeout = [200] * NJ
+        self.period_ms = 10
+        self.stale_after = [190] * NJ  # timeout - one period: see tick
         self.cap = [0] * NC
+        # pressure sensors' plausible windows (see the module doc)
+        self.p_known = [False] * NC
+        self.p_lo = [0] * NC
+        self.p_hi = [0] * NC
+        self.p_bad = [0] * NC  # consecutive implausible readings
+        for ch in range(NC):
+            r = pressure_range[ch] if pressure_range is not None else None
+            if r is not None:
+                self.p_known[ch] = True
+                self.p_lo[ch] = r[0]
+                self.p_hi[ch] = r[1]
         self.ol_max_ms = 0
         self.pd = [PD() for _ in range(NJ)]
         self.map = ChannelMap(NJ, NC)
         # run-time state
         self.armed = 0
         self.fresh = 0  # joints with a valid measurement since ARM
-        self.have_sp = False
+        self.sp_fresh = 0  # joints with a valid setpoint since ARM
         self.sp = [0] * NJ
         self.meas = [0] * NJ
         self.meas_ms = [0] * NJ
-        self.sp_ms = 0
+        self.sp_ms = [0] * NJ
         self.last_seq = 0
         self.u = [0] * NJ
         self.err = [0] * NJ
@@ -179,16 +237,46 @@ class Firmware:
         self.rx_refused = 0
         self.overruns = 0
         self.tick_us = 0
-        self.err_budget = _ERRORS_PER_S
-        self.err_window = 0
+        # ERROR budgets, [0] for dropped bytes (line noise), [1] for refused commands: noise
+        # must not use up the budget that tells the host its ARM was refused
+        self.err_budget = [_ERRORS_PER_S, _ERRORS_PER_S]
+        self.err_window = [0, 0]
+        # the host clock's offset (see _host_delay)
+        self.clk_min = [0] * _CLK_BUCKETS
+        self.clk_i = 0
+        self.clk_t = 0
+        self.clk_off = 0
+        self.clk_ok = False
+        self.rx_delay = 0  # excess delay of the frame being handled, ms
+        # what was last handed to hw.write, and a scratch pair for the safe-ward half-step
+        self.out_pump = [0] * NC
+        self.out_vent = [0] * NC
+        self.mid_pump = [0] * NC
+        self.mid_vent = [0] * NC
         channels.safe(self.pump, self.vent)
-        hw.write(self.pump, self.vent)
+        self._write()
 
     # --- receiving ---------------------------------------------------------
 
     def rx_byte(self, b, now):
-        """Feed one byte from the host; returns ESCAPE when the REPL was asked for."""
+        """Feed one byte from the host; returns ESCAPE when the REPL was asked for.
+
+        The escape (0x03 0x03, or mpremote's 0x0D 0x03, as a frame's first two bytes) is
+        taken only when no joint is armed and no OPEN_LOOP runs, only after a silence
+        (_ESC_QUIET_MS without a byte), and only when a silence follows it too (seen by
+        ``rx_idle``) or, for 0x0D 0x03, the 0x0D of mpremote's 0x0D 0x01 (the 0x01 is
+        left on the line for the REPL). Noise on a busy line cannot make that pattern.
+        """
+        last = self.rx_last
+        self.rx_last = now
+        if self.esc_pending:
+            self.esc_pending = False
+            if b == 0x0D and self.rx[0] == 0x0D and not self._active():
+                self.rx_n = 0
+                self.request_repl()
+                return ESCAPE
         if b == 0:
+            self.rx_heard = True
             n = self.rx_n
             self.rx_n = 0
             if self.rx_overflow:
@@ -198,18 +286,21 @@ class Firmware:
                 self._frame(n, now)
             return 1 if self.exit_requested else 0
         n = self.rx_n
-        if (
+        if n == 0:  # a frame starts: after a silence?
+            self.esc_quiet = not self.rx_heard or ticks_diff(now, last) >= _ESC_QUIET_MS
+            self.rx_heard = True
+        elif (
             n == 1
             and b == 0x03
+            and self.esc_quiet
             and not self.rx_overflow
             and (self.rx[0] == 0x03 or self.rx[0] == 0x0D)
+            and not self._active()
         ):
-            # Ctrl-C Ctrl-C or mpremote's "\r\x03" at a frame start: never a valid
-            # frame (the version byte is not 3), so it is a person or mpremote
-            # asking for the REPL.
-            self.rx_n = 0
-            self.request_repl()
-            return ESCAPE
+            # never a valid frame (the version byte is not 3): maybe a person or
+            # mpremote asking for the REPL; decided by what follows
+            self.esc_pending = True
+            self.esc_ms = now
         self.rx_ms = now
         if self.rx_overflow:
             return 0  # dropping until the next 0x00
@@ -221,8 +312,20 @@ class Firmware:
         self.rx_n = n + 1
         return 0
 
+    def _active(self):
+        st = self.state
+        return st == ARMED or st == STREAMING or st == OPEN_LOOP
+
     def rx_idle(self, now):
-        """Drop a partial frame that has waited too long for its delimiter."""
+        """Take an escape followed by silence; drop a partial frame that waited too long."""
+        if self.esc_pending:
+            if ticks_diff(now, self.esc_ms) < _ESC_QUIET_MS:
+                return
+            self.esc_pending = False
+            self.rx_n = 0
+            if not self._active():
+                self.request_repl()
+            return
         if (self.rx_n or self.rx_overflow) and ticks_diff(now, self.rx_ms) > _RX_IDLE_MS:
             self.rx_n = 0
             self.rx_overflow = False
@@ -244,29 +347,37 @@ class Firmware:
             self._bad(code, now, ref_type, ref_seq)
             return
         self.rx_frames = (self.rx_frames + 1) & 0xFFFF
-        self.host_ms = now  # the host is alive (OPEN_LOOP needs it)
         t = buf[1]
+        if t == T_HELLO:
+            self.clk_ok = False  # a new session, maybe a restarted host: a new clock
+        if t < 0x80:  # host->board ids: the board's own frames echoed back carry its clock
+            self.rx_delay = self._host_delay(buf, now)
         if t == T_STREAM:
             self._on_stream(buf, now)
         else:
+            refused = self.rx_refused
             self._command(t, buf, m, now)
+            if self.rx_refused == refused:
+                # an accepted host command: the host is alive (OPEN_LOOP needs it); refused
+                # frames, and the board's own frames echoed back, prove nothing
+                self.host_ms = now
 
     def _bad(self, code, now, ref_type=0, ref_seq=0):
         self.rx_bad = (self.rx_bad + 1) & 0xFFFF
-        self._error(code, ref_type, ref_seq, NO_FIELD, 0, 0.0, now)
+        self._error(0, code, ref_type, ref_seq, NO_FIELD, 0, 0.0, now)
 
     def _refuse(self, code, t, seq, now, field=NO_FIELD, element=0, value=0.0):
         self.rx_refused = (self.rx_refused + 1) & 0xFFFF
-        self._error(code, t, seq, field, element, value, now)
+        self._error(1, code, t, seq, field, element, value, now)
 
-    def _error(self, code, ref_type, ref_seq, field, element, value, now):
-        d = ticks_diff(now, self.err_window)
+    def _error(self, k, code, ref_type, ref_seq, field, element, value, now):
+        d = ticks_diff(now, self.err_window[k])
         if d >= 1000 or d < 0:  # d < 0: the window start is more than 2**29 ms old
-            self.err_window = now
-            self.err_budget = _ERRORS_PER_S
-        if self.err_budget <= 0:
+            self.err_window[k] = now
+            self.err_budget[k] = _ERRORS_PER_S
+        if self.err_budget[k] <= 0:
             return
-        self.err_budget -= 1
+        self.err_budget[k] -= 1
         self._send(
             "ERROR",
             {
@@ -286,7 +397,56 @@ class Firmware:
 
     # --- the STREAM path (allocation-free) ------------------------------------
 
+    def _host_delay(self, buf, now):
+        """This frame's delay beyond the least seen recently, in ms; updates the estimate.
+
+        d = arrival - host t_ms (mod 2**30; the host's 2**32 wrap is a multiple) is the
+        host clock's offset plus the frame's delay. Its windowed minimum is the offset
+        plus the least delay, so d - min is how much longer this frame took than the
+        fastest recent one: the time it waited in a backlog, however it got there.
+        """
+        ht = buf[4] | (buf[5] << 8) | (buf[6] << 16) | ((buf[7] & 0x3F) << 24)  # small ints
+        d = (now - ht) & _M30
+        mins = self.clk_min
+        if not self.clk_ok:
+            for i in range(_CLK_BUCKETS):
+                mins[i] = d
+            self.clk_i = 0
+            self.clk_t = now
+            self.clk_off = d
+            self.clk_ok = True
+            return 0
+        el = ticks_diff(now, self.clk_t)
+        if el >= _CLK_BUCKET_MS or el < 0:
+            steps = el // _CLK_BUCKET_MS if el >= 0 else _CLK_BUCKETS
+            if steps >= _CLK_BUCKETS:
+                steps = _CLK_BUCKETS
+                self.clk_t = now
+            else:
+                self.clk_t = ticks_add(now, steps * _CLK_BUCKET_MS - el)  # old start + steps
+            i = self.clk_i
+            for _ in range(steps):
+                i = (i + 1) & (_CLK_BUCKETS - 1)
+                mins[i] = d
+            self.clk_i = i
+            m = d
+            for k in range(_CLK_BUCKETS):
+                if ticks_diff(mins[k], m) < 0:
+                    m = mins[k]
+            self.clk_off = m
+        elif ticks_diff(d, mins[self.clk_i]) < 0:
+            mins[self.clk_i] = d
+        if ticks_diff(d, self.clk_off) < 0:
+            self.clk_off = d
+        return ticks_diff(d, self.clk_off)
+
     def _on_stream(self, buf, now):
+        """Take each field on its own merits: one bad value never discards the others.
+
+        A setpoint out of range keeps that joint's last good setpoint (and its age);
+        a measurement of an armed joint beyond [angle_min - margin, angle_max + margin]
+        is evidence that something is wrong, so the board faults at once.
+        """
         seq = codec.get_u16(buf, 2)
         st = self.state
         if st != ARMED and st != STREAMING:
@@ -298,15 +458,29 @@ class Firmware:
             return
         lo, hi = _MEAS_LIMITS
         sp_lo, sp_hi = _SP_LIMITS
+        # the data is as old as its delay: stamp it with when it was sent, on the board's clock
+        delay = self.rx_delay
+        stamp = ticks_add(now, -delay)
+        old = False
+        bad_field = NO_FIELD
+        bad_j = 0
+        bad_v = 0
+        beyond = False
         for j in range(NJ):
+            if delay >= self.timeout[j]:
+                old = True  # stale on arrival: this joint takes nothing from it
+                continue
+            armed = (self.armed >> j) & 1
             sp = codec.get_i16(buf, _SS + 2 * j)
-            if (
-                sp < sp_lo
-                or sp > sp_hi
-                or ((self.armed >> j) & 1 and (sp < self.amin[j] or sp > self.amax[j]))
-            ):
-                self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_SP, j, sp * _ANGLE_SCALE)
-                return
+            if sp < sp_lo or sp > sp_hi or (armed and (sp < self.amin[j] or sp > self.amax[j])):
+                if bad_field == NO_FIELD:
+                    bad_field = _FI_SP
+                    bad_j = j
+                    bad_v = sp
+            else:
+                self.sp[j] = sp
+                self.sp_ms[j] = stamp
+                self.sp_fresh |= 1 << j
             if (valid >> j) & 1:
                 m = codec.get_i16(buf, _SM + 2 * j)
                 if (
@@ -315,19 +489,25 @@ class Firmware:
                     or m < self.amin[j] - self.margin[j]
                     or m > self.amax[j] + self.margin[j]
                 ):
-                    self._refuse(
-                        E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_MEAS, j, m * _ANGLE_SCALE
-                    )
-                    return
-        for j in range(NJ):
-            self.sp[j] = codec.get_i16(buf, _SS + 2 * j)
-            if (valid >> j) & 1:
-                self.meas[j] = codec.get_i16(buf, _SM + 2 * j)
-                self.meas_ms[j] = now
-                self.fresh |= 1 << j
-        self.sp_ms = now
-        self.have_sp = True
+                    if bad_field == NO_FIELD or (armed and not beyond):
+                        bad_field = _FI_MEAS
+                        bad_j = j
+                        bad_v = m
+                    if armed:
+                        beyond = True
+                else:
+                    self.meas[j] = m
+                    self.meas_ms[j] = stamp
+                    self.fresh |= 1 << j
         self.last_seq = seq
+        if old:
+            self._refuse(E["TOO_OLD"], T_STREAM, seq, now, NO_FIELD, 0, delay)
+        elif bad_field != NO_FIELD:
+            self._refuse(
+                E["OUT_OF_RANGE"], T_STREAM, seq, now, bad_field, bad_j, bad_v * _ANGLE_SCALE
+            )
+        if beyond:
+            self.fault(F_MEAS_RANGE, now)
 
     # --- commands ------------------------------------------------------------
 
@@ -396,6 +576,9 @@ class Firmware:
                 "n_channels": NC,
                 "state": self.state,
                 "faults": self.faults,
+                "pressure_full_scale": tuple(
+                    self.p_hi[ch] if self.p_known[ch] else 0 for ch in range(NC)
+                ),
             },
             now,
         )
@@ -418,12 +601,25 @@ class Firmware:
                     f["angle_min"][j] * _CONFIG_ANGLE_SCALE,
                 )
                 return
+            if f["timeout_ms"][j] < 2 * ((1000000 // f["loop_hz"] + 999) // 1000):
+                # the board goes safe one tick early: a timeout needs room for ticks
+                self._refuse(
+                    E["BAD_CONFIG"], t, seq, now, index["timeout_ms"], j, f["timeout_ms"][j]
+                )
+                return
+            bad = pd_check(
+                f["kp"][j], f["kd"][j], f["loop_hz"], f["d_filter_ms"][j], f["rate_limit"][j]
+            )
+            if bad is not None:
+                self._refuse(E["BAD_CONFIG"], t, seq, now, index[bad[0]], j, bad[1])
+                return
             if f["act_kind"][j] == channels.BIDIRECTIONAL and f["act_b"][j] >= NC:
                 self._refuse(E["BAD_CONFIG"], t, seq, now, index["act_b"], j, f["act_b"][j])
                 return
         for ch in range(NC):
-            if f["pressure_cap"][ch] and self.hw.pressure(ch) < 0:
-                # a cap the board cannot measure would never trip
+            cap = f["pressure_cap"][ch]
+            if cap and (not self.p_known[ch] or cap >= self.p_hi[ch]):
+                # a cap on no sensor, or at or above the sensor's full scale, never trips
                 self._refuse(
                     E["BAD_CONFIG"],
                     t,
@@ -440,17 +636,17 @@ class Firmware:
         if bad is not None:
             self._refuse(E["BAD_CONFIG"], t, seq, now, index[bad[1]], bad[0], bad[2])
             return
-        # accepted: apply everything at once
-        self.config = f
+        # Accepted. Build the whole new state aside (everything that allocates, and may
+        # run out of heap, happens here), then swap it in by rebinding attributes that
+        # exist already, which allocates nothing: a CONFIG is in force entirely or not.
         hz = f["loop_hz"]
-        self.period_us = 1000000 // hz
-        self.tel_div = f["telemetry_div"]
+        period_us = 1000000 // hz
+        period_ms = (period_us + 999) // 1000
+        pds = []
+        stale_after = []
         for j in range(NJ):
-            self.amin[j] = f["angle_min"][j]
-            self.amax[j] = f["angle_max"][j]
-            self.margin[j] = f["meas_margin"][j]
-            self.timeout[j] = f["timeout_ms"][j]
-            self.pd[j].configure(
+            pd = PD()
+            pd.configure(
                 f["kp"][j],
                 f["kd"][j],
                 hz,
@@ -458,8 +654,25 @@ class Firmware:
                 f["rate_limit"][j],
                 f["d_on_meas"][j],
             )
-        for ch in range(NC):
-            self.cap[ch] = f["pressure_cap"][ch]
+            pds.append(pd)
+            stale_after.append(f["timeout_ms"][j] - period_ms)
+        amin = list(f["angle_min"])
+        amax = list(f["angle_max"])
+        margin = list(f["meas_margin"])
+        timeout = list(f["timeout_ms"])
+        cap = list(f["pressure_cap"])
+        # the swap
+        self.config = f
+        self.period_us = period_us
+        self.period_ms = period_ms
+        self.tel_div = f["telemetry_div"]
+        self.amin = amin
+        self.amax = amax
+        self.margin = margin
+        self.timeout = timeout
+        self.stale_after = stale_after
+        self.pd = pds
+        self.cap = cap
         self.map = trial
         self.ol_max_ms = f["open_loop_max_ms"]
         if self.state == IDLE:
@@ -471,6 +684,9 @@ class Firmware:
         if self.state != CONFIGURED:
             self._refuse(E["BAD_STATE"], t, seq, now)
             return
+        if not self.fail_safe:
+            self._refuse(E["NOT_FAIL_SAFE"], t, seq, now)
+            return
         mask = f["joint_mask"]
         for j in range(NJ):
             if (mask >> j) & 1 and self.map.kind[j] == channels.NONE:
@@ -478,10 +694,10 @@ class Firmware:
                 return
         self.armed = mask
         self.fresh = 0
-        self.have_sp = False
-        self.sp_ms = now
+        self.sp_fresh = 0
         for j in range(NJ):
             self.meas_ms[j] = now
+            self.sp_ms[j] = now
         self.state = ARMED
         self.lingering = False
         self.wants_watchdog = True
@@ -491,6 +707,9 @@ class Firmware:
         t = T_OPEN_LOOP
         if self.state != CONFIGURED:
             self._refuse(E["BAD_STATE"], t, seq, now)
+            return
+        if not self.fail_safe:
+            self._refuse(E["NOT_FAIL_SAFE"], t, seq, now)
             return
         if f["duration_ms"] > self.ol_max_ms:
             self._refuse(E["OUT_OF_RANGE"], t, seq, now, _FI_OL_DURATION, 0, f["duration_ms"])
@@ -503,17 +722,26 @@ class Firmware:
                 return
         for j in range(NJ):
             if self.map.kind[j] == channels.BIDIRECTIONAL:
-                if f["pump"][self.map.a[j]] and f["pump"][self.map.b[j]]:
+                # as in STREAMING: a pumped chamber's antagonist is pump off, vent fully open
+                a = self.map.a[j]
+                b = self.map.b[j]
+                if f["pump"][a] and f["pump"][b]:
                     self._refuse(
-                        E["OUT_OF_RANGE"],
-                        t,
-                        seq,
-                        now,
-                        _FI_OL_PUMP,
-                        self.map.b[j],
-                        f["pump"][self.map.b[j]] * _PUMP_SCALE,
+                        E["OUT_OF_RANGE"], t, seq, now, _FI_OL_PUMP, b, f["pump"][b] * _PUMP_SCALE
                     )
                     return
+                for ch, other in ((a, b), (b, a)):
+                    if f["pump"][ch] and f["vent"][other] != channels.FULL:
+                        self._refuse(
+                            E["OUT_OF_RANGE"],
+                            t,
+                            seq,
+                            now,
+                            _FI_OL_VENT,
+                            other,
+                            f["vent"][other] * _PUMP_SCALE,
+                        )
+                        return
         for ch in range(NC):
             self.ol_pump[ch] = f["pump"][ch]
             self.ol_vent[ch] = f["vent"][ch]
@@ -543,7 +771,38 @@ class Firmware:
         channels.safe(self.pump, self.vent)
         for j in range(NJ):
             self.u[j] = 0
-        self.hw.write(self.pump, self.vent)
+        self._write()
+
+    def _write(self):
+        """Hand the outputs to the hardware, every decrease before any increase.
+
+        hw.write sets the channels one after the other; when a bidirectional joint
+        reverses, the pump going on may come before the one going off. So when some
+        output moves towards safe (pump down, vent open) while another moves away, the
+        safe-ward half is written first, on its own.
+        """
+        p = self.pump
+        v = self.vent
+        lp = self.out_pump
+        lv = self.out_vent
+        up = False
+        down = False
+        for ch in range(NC):
+            if p[ch] > lp[ch] or v[ch] < lv[ch]:
+                up = True
+            if p[ch] < lp[ch] or v[ch] > lv[ch]:
+                down = True
+        if up and down:
+            mp = self.mid_pump
+            mv = self.mid_vent
+            for ch in range(NC):
+                mp[ch] = p[ch] if p[ch] < lp[ch] else lp[ch]
+                mv[ch] = v[ch] if v[ch] > lv[ch] else lv[ch]
+            self.hw.write(mp, mv)
+        self.hw.write(p, v)
+        for ch in range(NC):
+            lp[ch] = p[ch]
+            lv[ch] = v[ch]
 
     def _leave_active(self, now):
         st = self.state
@@ -554,10 +813,16 @@ class Firmware:
         self.safe_outputs()
 
     def fault(self, bits, now):
-        """Set sticky fault bits and go safe."""
+        """Set sticky fault bits and go safe.
+
+        After INTERNAL nothing the board holds is trusted: a fresh CONFIG is needed (so
+        CLEAR_FAULTS leads to IDLE).
+        """
         self._leave_active(now)
         self.faults |= bits
         self.state = FAULT
+        if bits & F_INTERNAL:
+            self.config = None
 
     # --- the control tick (allocation-free) ---------------------------------------
 
@@ -567,14 +832,15 @@ class Firmware:
             bits = 0
             for j in range(NJ):
                 if (self.armed >> j) & 1:
-                    if ticks_diff(now, self.meas_ms[j]) > self.timeout[j]:
+                    # safe on the last tick before the age would pass the timeout
+                    if ticks_diff(now, self.meas_ms[j]) > self.stale_after[j]:
                         bits |= F_STALE_MEAS
-                    if ticks_diff(now, self.sp_ms) > self.timeout[j]:
+                    if ticks_diff(now, self.sp_ms[j]) > self.stale_after[j]:
                         bits |= F_STALE_SP
             if bits:
                 self.fault(bits, now)
             elif st == ARMED:
-                if self.have_sp and (self.fresh & self.armed) == self.armed:
+                if (self.fresh & self.sp_fresh & self.armed) == self.armed:
                     for j in range(NJ):
                         self.pd[j].reset(self.sp[j], self.meas[j])
                     self.state = STREAMING
@@ -587,7 +853,7 @@ class Firmware:
                         self.u[j] = 0
                 self.map.apply(self.u, self.armed, self.pump, self.vent)
         elif st == OPEN_LOOP:
-            if ticks_diff(now, self.host_ms) > self.ol_timeout:
+            if ticks_diff(now, self.host_ms) > self.ol_timeout - self.period_ms:
                 self.fault(F_STALE_SP, now)  # the host went away mid-run
             elif ticks_diff(now, self.ol_end) >= 0:
                 self._leave_active(now)
@@ -598,15 +864,23 @@ class Firmware:
                     self.vent[ch] = self.ol_vent[ch]
         else:
             channels.safe(self.pump, self.vent)
-        if self.state == STREAMING or self.state == OPEN_LOOP:
+        st = self.state
+        if st == ARMED or st == STREAMING or st == OPEN_LOOP:
             for ch in range(NC):
                 cap = self.cap[ch]
                 if cap:
                     p = self.hw.pressure(ch)
-                    if p > cap:
+                    if p > cap and st != ARMED:
                         self.fault(F_OVERPRESSURE, now)
                         break
-        self.hw.write(self.pump, self.vent)
+                    if p < self.p_lo[ch] or p >= self.p_hi[ch]:
+                        self.p_bad[ch] += 1
+                        if self.p_bad[ch] >= _SENSOR_DEBOUNCE:
+                            self.fault(F_SENSOR, now)
+                            break
+                    else:
+                        self.p_bad[ch] = 0
+        self._write()
         self.tick_n = (self.tick_n + 1) & 0x3FFFFFFF
         st = self.state
         active = st == ARMED or st == STREAMING or st == OPEN_LOOP
@@ -627,7 +901,9 @@ class Firmware:
             codec.put_u16(b, _T_PUMP + 2 * ch, self.pump[ch])
             codec.put_u16(b, _T_VENT + 2 * ch, self.vent[ch])
             p = self.hw.pressure(ch)
-            codec.put_u16(b, _T_PRESSURE + 2 * ch, _PRESSURE_NONE if p < 0 else _sat16(p))
+            if p < 0:
+                p = 0 if self.p_known[ch] else _PRESSURE_NONE
+            codec.put_u16(b, _T_PRESSURE + 2 * ch, _sat16(p))
         for j in range(NJ):
             codec.put_i16(b, _T_U + 2 * j, self.u[j])
             e = self.err[j]
@@ -637,7 +913,12 @@ class Firmware:
             codec.put_u16(
                 b, _T_MEAS_AGE + 2 * j, _sat16(ticks_diff(now, self.meas_ms[j]) & 0x3FFFFFFF)
             )
-        codec.put_u16(b, _T_SP_AGE, _sat16(ticks_diff(now, self.sp_ms) & 0x3FFFFFFF))
+        sp_age = 0  # the oldest of the joints' freshest setpoints
+        for j in range(NJ):
+            a = ticks_diff(now, self.sp_ms[j]) & 0x3FFFFFFF
+            if a > sp_age:
+                sp_age = a
+        codec.put_u16(b, _T_SP_AGE, _sat16(sp_age))
         codec.put_u16(b, _T_RX_FRAMES, self.rx_frames)
         codec.put_u16(b, _T_RX_BAD, self.rx_bad)
         codec.put_u16(b, _T_RX_REFUSED, self.rx_refused)

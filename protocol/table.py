@@ -27,7 +27,12 @@ HEADER = (
     ("version", "B", "protocol version of the sender"),
     ("type", "B", "message type id"),
     ("seq", "H", "sender's sequence number, +1 per frame sent, wraps at 65536"),
-    ("t_ms", "I", "sender's clock in ms (the board's ticks_ms, which wraps at 2**30)"),
+    (
+        "t_ms",
+        "I",
+        "sender's clock in ms, wrapping at 2**32 or 2**30 (the board's ticks_ms); the board "
+        "ages a STREAM by it",
+    ),
 )
 CHECKSUM = "CRC-16/CCITT-FALSE"  # poly 0x1021, init 0xFFFF, no reflection, no xorout
 
@@ -58,6 +63,18 @@ FAULTS = (
         "the board booted from a watchdog reset (informational: it boots safe, ARM is "
         "allowed; on rp2 machine.reset() also reports it)",
     ),
+    (
+        0x0020,
+        "MEAS_OUT_OF_RANGE",
+        "a valid measurement of an armed joint lay beyond [angle_min - margin, "
+        "angle_max + margin]: the sensor or the arm is not where it should be",
+    ),
+    (
+        0x0040,
+        "PRESSURE_SENSOR",
+        "a capped channel's pressure sensor read outside its plausible window (below its "
+        "zero output: unplugged; or at full scale: railed) 3 ticks running while active",
+    ),
 )
 
 # ERROR codes.
@@ -76,6 +93,18 @@ ERRORS = (
     (13, "BAD_CONFIG", "the CONFIG is inconsistent (detail names the field)"),
     (14, "WRONG_DIRECTION", "a board->host message was sent to the board"),
     (15, "INCOMPLETE", "a partial frame's last byte is over 100 ms old with no 0x00: dropped"),
+    (
+        16,
+        "TOO_OLD",
+        "a STREAM arrived a joint's timeout or more later than the fastest recent frames "
+        "(by its t_ms): that joint takes nothing from it (value = the excess delay, ms)",
+    ),
+    (
+        17,
+        "NOT_FAIL_SAFE",
+        "ARM or OPEN_LOOP refused: the vents open only when energised "
+        "(VALVE_ENERGISED_VENTS), so a reset or a dead board would seal every chamber",
+    ),
 )
 
 # Capability bits in HELLO_REPLY.
@@ -83,7 +112,11 @@ CAPABILITIES = (
     (0x0001, "WATCHDOG", "a hardware watchdog resets a hung board"),
     (0x0002, "PRESSURE_SENSORS", "at least one channel has a pressure sensor"),
     (0x0004, "OPEN_LOOP", "OPEN_LOOP is supported"),
-    (0x0008, "REPL_ESCAPE", "REPL command and the 0x0D 0x03 / 0x03 0x03 escape"),
+    (
+        0x0008,
+        "REPL_ESCAPE",
+        "REPL command, and when not armed the 0x0D 0x03 / 0x03 0x03 escape between silences",
+    ),
 )
 
 REPL_MAGIC = 0x4C504552  # "REPL" little-endian: the REPL command needs it
@@ -132,7 +165,8 @@ _CONFIG_FIELDS = (
         0.0001,
         0.0,
         _PI,
-        "measurements beyond [angle_min - margin, angle_max + margin] are refused",
+        "a valid measurement beyond [angle_min - margin, angle_max + margin] is refused; "
+        "for an armed joint it is the MEAS_OUT_OF_RANGE fault",
     ),
     (
         "timeout_ms",
@@ -142,7 +176,8 @@ _CONFIG_FIELDS = (
         1,
         20,
         5000,
-        "stale measurement/setpoint timeout per joint; past it the board faults safe",
+        "stale measurement/setpoint timeout per joint; the board faults safe by it (a tick "
+        "early); at least two ticks (1000 / loop_hz ms, rounded up)",
     ),
     ("d_filter_ms", "H", _J, "ms", 1, 0, 10000, "derivative low-pass time constant; 0 = off"),
     ("rate_limit", "f", _J, "%/s", 1, 0.0, 1000000.0, "output slew-rate limit; 0 = off"),
@@ -168,7 +203,8 @@ _CONFIG_FIELDS = (
         0.1,
         0.0,
         500.0,
-        "vent and fault above this pressure; 0 = no sensor/cap",
+        "vent and fault above this pressure; 0 = no cap; must be below the channel's "
+        "HELLO_REPLY.pressure_full_scale",
     ),
     ("open_loop_max_ms", "H", 1, "ms", 1, 0, 60000, "longest OPEN_LOOP run accepted"),
 )
@@ -201,6 +237,17 @@ MESSAGES = (
             ("n_channels", "B", 1, "", 1, None, None, "N_CHANNELS"),
             ("state", "B", 1, "", 1, 0, _LAST_STATE, "board state"),
             ("faults", "H", 1, "", 1, None, None, "sticky FAULTS bits"),
+            (
+                "pressure_full_scale",
+                "H",
+                _C,
+                "kPa",
+                0.1,
+                None,
+                None,
+                "each channel's sensor full-scale reading; a pressure_cap must be below it; "
+                "0 = no sensor (or its range unknown): no cap accepted",
+            ),
         ),
         "The board's identity and protocol.",
     ),
@@ -256,7 +303,8 @@ MESSAGES = (
                 0.0001,
                 -_PI,
                 _PI,
-                "desired joint angle; must lie in [angle_min, angle_max]",
+                "desired joint angle; must lie in [angle_min, angle_max] (else that joint "
+                "keeps its last good setpoint; the other fields still count)",
             ),
         ),
         "One control tick's data from the host (default 100 Hz).",
@@ -344,7 +392,16 @@ MESSAGES = (
             ("u", "h", _J, "%", 0.01, -100.0, 100.0, "controller output per joint"),
             ("error", "h", _J, "rad", 0.0001, None, None, "setpoint - measured, per joint"),
             ("meas_age_ms", "H", _J, "ms", 1, None, None, "age of the freshest valid measurement"),
-            ("sp_age_ms", "H", 1, "ms", 1, None, None, "age of the freshest setpoint"),
+            (
+                "sp_age_ms",
+                "H",
+                1,
+                "ms",
+                1,
+                None,
+                None,
+                "age of the freshest setpoint (the oldest over the joints)",
+            ),
             (
                 "pressure",
                 "H",

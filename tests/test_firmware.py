@@ -88,6 +88,55 @@ def test_bad_config_is_refused_naming_the_field_and_the_last_good_stays(over, co
     assert b.fw.config == before and b.fw.state == fwm.CONFIGURED
 
 
+@pytest.mark.parametrize(
+    "over, field",
+    [
+        ({"kp": (12000.0, 0.04)}, "kp"),
+        ({"loop_hz": 1000, "d_filter_ms": (0, 10000)}, "d_filter_ms"),
+        ({"loop_hz": 1000, "rate_limit": (0.5, 0.0)}, "rate_limit"),
+    ],
+)
+def test_config_the_controller_cannot_hold_as_given_is_refused(over, field):
+    b = Bench()
+    b.hello()
+    err = _one(b.configure(**over), "ERROR")
+    names = [f[0] for f in codec.BY_NAME["CONFIG"].fields]
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_CONFIG" and b.fw.state == fwm.IDLE
+    assert names[err.fields["field"]] == field
+
+
+def test_a_config_that_fails_midway_leaves_the_old_one_whole_and_internal_needs_a_new_one(
+    monkeypatch,
+):
+    b = Bench()
+    b.hello()
+    b.configure()
+    before = (list(b.fw.amin), list(b.fw.timeout), [p.kp_q for p in b.fw.pd], b.fw.config)
+    calls = []
+    real = fwm.PD.configure
+
+    def configure(pd, *args):
+        calls.append(1)
+        if len(calls) == 2:  # the heap runs out while configuring the second joint
+            raise MemoryError
+        return real(pd, *args)
+
+    monkeypatch.setattr(fwm.PD, "configure", configure)
+    with pytest.raises(MemoryError):
+        b.configure(kp=(1000.0, 2000.0), angle_min=(0.1, 0.1), timeout_ms=(300, 300))
+    b.fw.fault(fwm.F_INTERNAL, b.now)  # what the main loop does with a stray exception
+    assert (list(b.fw.amin), list(b.fw.timeout), [p.kp_q for p in b.fw.pd], b.fw.config) == (
+        before[:3] + (None,)
+    )
+    _one(b.send("CLEAR_FAULTS", {"mask": 0xFFFF}), "ACK")
+    assert b.fw.state == fwm.IDLE  # not CONFIGURED: no ARM on what the board holds
+    err = _one(b.send("ARM", {"joint_mask": 3}), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_STATE"
+    monkeypatch.setattr(fwm.PD, "configure", real)
+    _one(b.configure(), "CONFIG_REPLY")
+    _one(b.send("ARM", {"joint_mask": 3}), "ACK")
+
+
 def _bad_config(b, over):
     from host.board.configure import config_fields
     from host.rig import load_rig
@@ -124,7 +173,8 @@ def test_stale_stream_faults_safe_within_timeout_plus_one_tick():
             break
     waited = (b.now - t_last) & ((1 << 30) - 1)
     assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
-    assert 200 < waited <= 200 + b.fw.period_us // 1000
+    # safe on the tick before the age would pass the timeout: never later than it
+    assert 200 - b.fw.period_us // 1000 < waited <= 200
     assert b.fw.faults & codec.FAULT_BITS["STALE_MEASUREMENT"]
     # sticky: more data does not clear it; only CLEAR_FAULTS does
     b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
@@ -132,6 +182,94 @@ def test_stale_stream_faults_safe_within_timeout_plus_one_tick():
     assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
     _one(b.send("CLEAR_FAULTS", {"mask": 0xFFFF}), "ACK")
     assert b.fw.state == fwm.CONFIGURED and b.fw.faults == 0
+
+
+def _host_t(b, delay_ms=0):
+    """The host's t_ms of data sent ``delay_ms`` before now, on its own 2**32 clock."""
+    return (b.now + b.host_offset - delay_ms) & 0xFFFFFFFF
+
+
+@pytest.mark.parametrize("host_offset", [0, 0xFFFFFFFF - 300, 123456789])
+def test_delayed_stream_data_is_aged_by_when_it_was_sent(host_offset):
+    # A backlog (line noise, a slow reader) delivers frames late and ever later: the
+    # board must never drive from data older than the timeout, whatever the bytes did.
+    b = Bench()
+    b.host_offset = host_offset  # any host clock, across its 2**32 wrap
+    b.ready()
+    for _ in range(50):
+        b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+        b.tick()
+    assert b.fw.state == fwm.STREAMING
+    t_fresh = b.now  # the last data sent on time
+    for k in range(1, 60):  # from now on each frame waits 6 ms more than the one before
+        frames = b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4), t_ms=_host_t(b, 6 * k))
+        b.tick()
+        sent = (t_fresh + 10 * k - 6 * k) & ((1 << 30) - 1)  # when this frame's data was sent
+        if b.fw.state == fwm.STREAMING:
+            assert ((b.now - sent) & ((1 << 30) - 1)) < 200
+            assert max(_one(frames + b.frames(), "TELEMETRY").fields["meas_age_ms"]) < 200
+        else:
+            break
+    assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
+    assert b.fw.faults & codec.FAULT_BITS["STALE_MEASUREMENT"]
+
+
+def test_a_frame_older_than_the_timeout_on_arrival_is_refused():
+    b = Bench()
+    b.ready()
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    err = _one(b.stream(meas=(1.1, 0.3), setpoint=(1.3, 0.5), t_ms=_host_t(b, 250)), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "TOO_OLD" and err.fields["value"] == 250
+    assert b.fw.meas == [10000, 2000] and b.fw.sp == [12000, 4000]
+
+
+@pytest.mark.parametrize("ppm", [-500, 500])
+def test_a_drifting_host_clock_streams_for_minutes_and_a_new_hello_resets_the_estimate(ppm):
+    b = Bench()
+    b.ready()
+    host = 1000.0
+    for _ in range(30000):  # 5 minutes at 100 Hz, the host's clock off by ppm
+        host += 10 * (1 + ppm * 1e-6)
+        b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4), t_ms=int(host))
+        b.tick()
+        assert b.fw.state == fwm.STREAMING
+    # a host's restart: another clock, a new HELLO, the same board
+    _one(b.send("DISARM"), "ACK")
+    b.host_offset = 777
+    b.hello()
+    b.send("ARM", {"joint_mask": 3})
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    assert b.fw.state == fwm.STREAMING and b.fw.rx_refused == 0
+
+
+@pytest.mark.parametrize("loop_hz, timeout_ms", [(100, 200), (1000, 20), (10, 200), (333, 37)])
+@pytest.mark.parametrize("phase_ms", [0, 1, 3, 7])
+def test_safe_by_the_timeout_whatever_the_phase_of_the_last_data(loop_hz, timeout_ms, phase_ms):
+    b = Bench()
+    b.hello()
+    _one(b.configure(loop_hz=loop_hz, timeout_ms=(timeout_ms, timeout_ms)), "CONFIG_REPLY")
+    b.send("ARM", {"joint_mask": 3})
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    b.now = (b.now + phase_ms) & ((1 << 30) - 1)  # the last data lands between two ticks
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    t_last = b.now
+    period = b.fw.period_us / 1000
+    while b.fw.state == fwm.STREAMING:
+        b.tick()
+    waited = (b.now - t_last) & ((1 << 30) - 1)
+    assert b.fw.state == fwm.FAULT and timeout_ms - period < waited <= timeout_ms
+
+
+def test_a_timeout_shorter_than_two_ticks_is_refused():
+    b = Bench()
+    b.hello()
+    err = _one(b.configure(loop_hz=10, timeout_ms=(200, 150)), "ERROR")
+    names = [f[0] for f in codec.BY_NAME["CONFIG"].fields]
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_CONFIG"
+    assert (names[err.fields["field"]], err.fields["element"]) == ("timeout_ms", 1)
 
 
 def test_invalid_measurements_do_not_refresh_the_timeout():
@@ -158,12 +296,48 @@ def test_out_of_range_setpoint_is_refused_and_last_good_stays():
     assert b.fw.rx_refused == 1
 
 
-def test_measurement_beyond_margin_is_refused():
+def test_a_bad_setpoint_keeps_the_fresh_measurements_beside_it():
     b = Bench()
     b.ready()
+    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+    b.tick()
+    b.stream(meas=(1.1, 0.3), setpoint=(1.2 + 1e-4, 1.5708 + 1e-4))  # elbow one count over
+    assert b.fw.sp == [12001, 4000]  # the shoulder's setpoint counts, the elbow's old one stays
+    assert b.fw.meas == [11000, 3000]  # both fresh measurements are taken
+    t0 = b.now
+    for _ in range(40):  # the elbow's setpoint stays bad: it goes stale, measurements do not
+        b.stream(meas=(1.1, 0.3), setpoint=(1.2, 1.6))
+        b.tick()
+        if b.fw.state == fwm.FAULT:
+            break
+    assert b.fw.faults == codec.FAULT_BITS["STALE_SETPOINT"] and b.hw.last == SAFE
+    assert ((b.now - t0) & ((1 << 30) - 1)) <= 200
+
+
+def test_measurement_beyond_range_and_margin_faults_safe_at_once():
+    b = Bench()
+    b.ready()
+    b.stream(meas=(1.0, 1.0), setpoint=(1.0, 1.5))
+    b.tick()
+    assert b.hw.last[0][2] == 10000 and b.hw.last[1][2] == 0  # elbow pumping, vent closed
+    n = len(b.hw.writes)
+    err = _one(b.stream(meas=(1.0, 2.0), setpoint=(1.0, 1.5)), "ERROR")  # past max + margin
+    assert codec.BY_NAME["STREAM"].fields[err.fields["field"]].name == "meas"
+    assert err.fields["element"] == 1
+    # safe before the next tick, with a fault of its own
+    assert len(b.hw.writes) > n and b.hw.last == SAFE
+    assert b.fw.state == fwm.FAULT and b.fw.faults == codec.FAULT_BITS["MEAS_OUT_OF_RANGE"]
+
+
+def test_measurement_beyond_margin_of_an_unarmed_joint_is_refused_only():
+    b = Bench()
+    b.hello()
+    b.configure()
+    b.send("ARM", {"joint_mask": 1})
     err = _one(b.stream(meas=(1.0, -0.5), setpoint=(1.2, 0.4)), "ERROR")
     assert codec.BY_NAME["STREAM"].fields[err.fields["field"]].name == "meas"
     assert err.fields["element"] == 1
+    assert b.fw.state == fwm.ARMED and b.fw.meas[0] == 10000
 
 
 @pytest.mark.parametrize(
@@ -210,15 +384,66 @@ def test_partial_frame_times_out():
     assert codec.ERROR_NAMES[_one(b.frames(), "ERROR").fields["code"]] == "INCOMPLETE"
 
 
+def _quiet(b, ms=60):
+    """Let ``ms`` pass with no byte on the line (and the loop's rx_idle running)."""
+    for _ in range(ms // 10):
+        b.now = (b.now + 10) & ((1 << 30) - 1)
+        b.fw.rx_idle(b.now)
+
+
 @pytest.mark.parametrize("escape", [b"\x03\x03", b"\r\x03"])
-def test_repl_escape_at_frame_start_goes_safe(escape):
+def test_repl_escape_alone_on_a_quiet_line_goes_to_the_repl_when_idle(escape):
     b = Bench()
-    b.ready()
-    b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
-    b.tick()
-    assert b.hw.last != SAFE
+    b.hello()
+    b.configure()
+    _quiet(b)
     b.feed(escape)
+    assert not b.fw.exit_requested  # what follows decides
+    _quiet(b)
     assert b.fw.exit_requested and b.hw.last == SAFE
+
+
+def test_mpremote_escape_is_taken_at_once_and_leaves_its_ctrl_a_for_the_repl():
+    b = Bench()
+    _quiet(b)
+    results = [b.fw.rx_byte(x, b.now) for x in b"\r\x03\r"]
+    assert results == [0, 0, fwm.ESCAPE] and b.fw.exit_requested  # the \x01 stays unread
+
+
+@pytest.mark.parametrize("state", ["ARMED", "STREAMING", "OPEN_LOOP"])
+@pytest.mark.parametrize("escape", [b"\x03\x03", b"\r\x03", b"\r\x03\r\x01"])
+def test_no_escape_from_the_byte_stream_while_active(state, escape):
+    b = Bench()
+    b.hello()
+    b.configure()
+    if state == "OPEN_LOOP":
+        b.send("OPEN_LOOP", {"pump": (0, 0, 10, 0), "vent": (0, 0, 0, 0), "duration_ms": 1000})
+    else:
+        b.send("ARM", {"joint_mask": 3})
+        if state == "STREAMING":
+            b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+            b.tick()
+    assert b.fw.state == codec.STATE_CODES[state]
+    _quiet(b, 40)
+    b.feed(escape)
+    _quiet(b, 60)
+    assert not b.fw.exit_requested
+
+
+@pytest.mark.parametrize("junk", [b"\x00\x03\x03", b"\x00\r\x03", b"\x11\x00\r\x03\r\x01"])
+def test_escape_bytes_inside_line_noise_are_no_escape(junk):
+    b = Bench()
+    _quiet(b)
+    b.feed(b"\x22\x07" + junk)  # no silence before the escape bytes
+    _quiet(b)
+    assert not b.fw.exit_requested
+    b.feed(b"\x00")
+    _quiet(b)
+    b.feed(b"\x03\x03x")  # after a silence, but followed at once by something else
+    _quiet(b)
+    assert not b.fw.exit_requested
+    b.feed(b"\x00")
+    assert _one(b.send("PING", {"token": 9}), "PONG").fields["token"] == 9
 
 
 def test_repl_bytes_inside_a_frame_are_data():
@@ -265,9 +490,28 @@ def test_open_loop_faults_safe_when_the_host_goes_quiet():
     )
     b.advance(190)
     assert b.fw.state == fwm.OPEN_LOOP and b.hw.last[0][2] == 6000
-    b.advance(20)
+    b.advance(10)  # safe by the timeout, not a tick after it
     assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
     assert b.fw.faults == codec.FAULT_BITS["STALE_SETPOINT"]
+
+
+def test_open_loop_is_not_kept_alive_by_refused_frames_or_its_own_echo():
+    b = Bench()
+    b.hello()
+    b.configure()
+    _one(
+        b.send("OPEN_LOOP", {"pump": (0, 0, 60.0, 0), "vent": (0, 0, 0, 0), "duration_ms": 5000}),
+        "ACK",
+    )
+    for _ in range(10):  # a TX-RX loop echoes the board's TELEMETRY; a confused host is refused
+        b.advance(30)
+        b.feed(bytes(b.fw.tel_wire))  # the board's own last TELEMETRY, back at it
+        b.send("ARM", {"joint_mask": 3})
+        b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
+        if b.fw.state != fwm.OPEN_LOOP:
+            break
+    assert b.fw.state == fwm.FAULT and b.fw.faults == codec.FAULT_BITS["STALE_SETPOINT"]
+    assert b.hw.last == SAFE
 
 
 def test_a_pressure_cap_on_a_channel_without_sensor_is_refused():
@@ -301,6 +545,23 @@ def test_open_loop_refuses_both_channels_of_a_bidirectional_actuator():
     assert codec.ERROR_NAMES[err.fields["code"]] == "OUT_OF_RANGE" and b.fw.state == fwm.CONFIGURED
 
 
+@pytest.mark.parametrize("pumped, other", [(0, 1), (1, 0)])
+def test_open_loop_refuses_pumping_a_chamber_against_its_sealed_antagonist(pumped, other):
+    b = Bench()
+    b.hello()
+    b.configure()
+    pump = [0.0] * 4
+    pump[pumped] = 50.0
+    vent = [0.0, 0.0, 0.0, 100.0]
+    vent[other] = 40.0  # partly open is not open
+    err = _one(b.send("OPEN_LOOP", {"pump": pump, "vent": vent, "duration_ms": 100}), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "OUT_OF_RANGE" and b.fw.state == fwm.CONFIGURED
+    assert codec.BY_NAME["OPEN_LOOP"].fields[err.fields["field"]].name == "vent"
+    assert err.fields["element"] == other
+    vent[other] = 100.0  # what STREAMING does: the antagonist vents fully
+    _one(b.send("OPEN_LOOP", {"pump": pump, "vent": vent, "duration_ms": 100}), "ACK")
+
+
 def test_open_loop_longer_than_allowed_is_refused():
     b = Bench()
     b.hello()
@@ -312,8 +573,12 @@ def test_open_loop_longer_than_allowed_is_refused():
     assert codec.BY_NAME["OPEN_LOOP"].fields[err.fields["field"]].name == "duration_ms"
 
 
+# a 0..65.4 kPa sensor (the default calibration's full scale), -2 kPa below its zero output
+SENSOR = (-20, 654)
+
+
 def test_overpressure_faults_and_vents():
-    b = Bench()
+    b = Bench(pressure_range=(SENSOR, SENSOR, SENSOR, None))
     b.hw.pressures = [0, 0, 0, -1]  # sensors on the three used channels
     b.hello()
     b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0))
@@ -324,6 +589,69 @@ def test_overpressure_faults_and_vents():
     b.tick()
     assert b.fw.state == fwm.FAULT and b.fw.faults & codec.FAULT_BITS["OVERPRESSURE"]
     assert b.hw.last == SAFE
+
+
+@pytest.mark.parametrize("cap_kpa, ok", [(65.3, True), (65.4, False), (500.0, False)])
+def test_a_cap_at_or_above_the_sensors_full_scale_is_refused(cap_kpa, ok):
+    b = Bench(pressure_range=(SENSOR, SENSOR, SENSOR, None))
+    b.hw.pressures = [0, 0, 0, -1]
+    r = _one(b.hello(), "HELLO_REPLY")
+    assert r.fields["pressure_full_scale"] == pytest.approx((65.4, 65.4, 65.4, 0.0))
+    frames = b.configure(pressure_cap=(cap_kpa, cap_kpa, cap_kpa, 0.0))
+    if ok:
+        _one(frames, "CONFIG_REPLY")
+        return
+    err = _one(frames, "ERROR")
+    names = [f[0] for f in codec.BY_NAME["CONFIG"].fields]
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_CONFIG"
+    assert (names[err.fields["field"]], err.fields["element"]) == ("pressure_cap", 0)
+
+
+def test_a_cap_is_refused_when_the_sensor_range_is_unknown():
+    b = Bench()  # no range declared: a sensor is there, its full scale is not known
+    b.hw.pressures = [0, 0, 0, -1]
+    b.hello()
+    assert codec.ERROR_NAMES[_one(b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0)), "ERROR")
+                             .fields["code"]] == "BAD_CONFIG"  # fmt: skip
+
+
+@pytest.mark.parametrize("reading", [-400, 654, 700])
+def test_an_unplugged_or_railed_sensor_faults_after_three_ticks(reading):
+    b = Bench(pressure_range=(SENSOR, SENSOR, SENSOR, None))
+    b.hw.pressures = [0, 0, 0, -1]
+    b.hello()
+    b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0))
+    b.send("ARM", {"joint_mask": 3})
+    b.stream(meas=(1.0, 0.2), setpoint=(1.0, 0.2))
+    b.tick()
+    b.hw.pressures[1] = reading
+    if reading < 0:  # below the cap: only the plausibility window can see it, debounced
+        b.tick()
+        b.tick()
+        assert b.fw.state == fwm.STREAMING
+    b.tick()
+    assert b.fw.state == fwm.FAULT and b.hw.last == SAFE
+    want = "PRESSURE_SENSOR" if reading < 0 else "OVERPRESSURE"
+    assert b.fw.faults & codec.FAULT_BITS[want]
+
+
+@pytest.mark.parametrize("command", ["ARM", "OPEN_LOOP"])
+def test_energised_to_vent_valves_refuse_to_drive_anything(command):
+    fields = (
+        {"joint_mask": 3}
+        if command == "ARM"
+        else {"pump": (0, 0, 10, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}
+    )
+    b = Bench(vent_energised=True)
+    b.hello()
+    b.configure()
+    err = _one(b.send(command, fields), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "NOT_FAIL_SAFE"
+    assert b.fw.state == fwm.CONFIGURED and b.hw.last == SAFE
+    b = Bench(vent_energised=True, vent_path=True)  # a declared hardware vent path
+    b.hello()
+    b.configure()
+    _one(b.send(command, fields), "ACK")
 
 
 def test_watchdog_reset_is_reported_until_cleared_but_does_not_block():
@@ -346,6 +674,15 @@ def test_error_replies_are_rate_limited_per_second_across_the_tick_wrap():
     b.advance(1010)  # past the 2**30 tick wrap
     b.feed(garbage)
     assert sum(f.msg == "ERROR" for f in b.frames()) == 20
+
+
+def test_line_noise_does_not_hide_a_refused_command():
+    b = Bench()
+    b.hello()
+    b.feed(b"\x05\x01\x02\x00" * 50)  # noise: uses up the budget for dropped frames
+    assert sum(f.msg == "ERROR" for f in b.frames()) == 20
+    err = _one(b.send("ARM", {"joint_mask": 3}), "ERROR")  # not configured: refused
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_STATE"
 
 
 def test_channel_used_twice_names_the_field_and_channel():
@@ -383,6 +720,31 @@ def test_random_frames_never_break_the_firmware(chunks):
     b.fw.exit_requested = False
     r = _one(b.hello(), "HELLO_REPLY")
     assert r.fields["boot_id"] == 42
+
+
+def _pins_between(writes):
+    """Every state the pins pass through when each write sets pump 0, vent 0, pump 1, ..."""
+    pump, vent = list(writes[0][0]), list(writes[0][1])
+    for p, v in writes[1:]:
+        for ch in range(len(p)):
+            pump[ch] = p[ch]
+            yield tuple(pump)
+            vent[ch] = v[ch]
+            yield tuple(pump)
+
+
+@pytest.mark.parametrize("act_a, act_b", [((0, 2), (1, 255)), ((1, 2), (0, 255))])
+def test_a_reversing_bidirectional_joint_never_has_both_pumps_on_between_writes(act_a, act_b):
+    b = Bench()
+    b.hello()
+    _one(b.configure(act_a=act_a, act_b=act_b), "CONFIG_REPLY")
+    b.send("ARM", {"joint_mask": 3})
+    for k in range(20):  # the shoulder's error flips sign every tick
+        b.stream(meas=(1.0 + (0.1 if k % 2 else -0.1), 0.2), setpoint=(1.0, 0.2))
+        b.tick()
+    assert b.fw.state == fwm.STREAMING
+    assert any(p[0] for p, _v in b.hw.writes) and any(p[1] for p, _v in b.hw.writes)
+    assert not any(p[0] and p[1] for p in _pins_between(b.hw.writes))
 
 
 @given(st.lists(st.tuples(st.floats(-0.5, 2.0), st.floats(0.0, 1.5707)), min_size=1, max_size=40))
