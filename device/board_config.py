@@ -15,6 +15,9 @@ PWM_FREQ_HZ = 1000
 # False: normally-open vent valves, so an unpowered valve vents (fail-safe
 # plumbing) and holding pressure means energising it. True: an energised valve vents.
 VALVE_ENERGISED_VENTS = False
+# True only with energised-to-vent valves AND a vent path that needs no power (a
+# normally-open relief valve on every chamber): the firmware refuses ARM otherwise.
+VENT_PATH = False
 
 # Optional pressure sensors: ADC pin per channel (None = no sensor), and the
 # linear calibration kPa = (read_u16 - PRESSURE_OFFSET) * PRESSURE_KPA_PER_COUNT.

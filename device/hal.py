@@ -42,8 +42,6 @@ class Hardware:
             pwm.freq(cfg.PWM_FREQ_HZ)
             self.valves.append(pwm)
         n = len(self.pumps)
-        self.last_pump = [-1] * n
-        self.last_vent = [-1] * n
         self.adcs = []
         for p in cfg.PRESSURE_ADC_PINS:
             self.adcs.append(machine.ADC(p) if p is not None else None)
@@ -54,27 +52,27 @@ class Hardware:
         self.p_offset = cfg.PRESSURE_OFFSET
         # 0.1 kPa per count in Q16, so the tick stays in integers
         self.p_scale_q = int(cfg.PRESSURE_KPA_PER_COUNT * 10 * 65536 + 0.5)
+        # per channel, the readings (0.1 kPa) a working sensor can give: a little below
+        # zero to its full scale; outside it the firmware sees an unplugged or railed one
+        full = ((65535 - self.p_offset) * self.p_scale_q) >> 16
+        self.pressure_range = [None if a is None else (-10, full) for a in self.adcs]
         safe = [0] * n
         vent = [_FULL] * n
         self.write(safe, vent)
 
     def write(self, pump, vent):
+        # every pin on every call: a register upset or a glitch is undone within a tick
         for ch in range(len(self.pumps)):
-            d = pump[ch]
-            if d != self.last_pump[ch]:
-                self.pumps[ch].duty_u16(d * 65535 // _FULL)
-                self.last_pump[ch] = d
+            self.pumps[ch].duty_u16(pump[ch] * 65535 // _FULL)
             v = vent[ch]
-            if v != self.last_vent[ch]:
-                self.valves[ch].duty_u16((v if self.vent_energised else _FULL - v) * 65535 // _FULL)
-                self.last_vent[ch] = v
+            self.valves[ch].duty_u16((v if self.vent_energised else _FULL - v) * 65535 // _FULL)
 
     def pressure(self, ch):
         a = self.adcs[ch] if ch < len(self.adcs) else None
         if a is None:
             return -1
-        raw = a.read_u16() - self.p_offset
-        return (raw * self.p_scale_q) >> 16 if raw > 0 else 0
+        # signed: below the offset is how an unplugged sensor shows (the firmware's window)
+        return ((a.read_u16() - self.p_offset) * self.p_scale_q) >> 16
 
     def safe(self):
         n = len(self.pumps)

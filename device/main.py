@@ -282,12 +282,17 @@ def boot_faults(by_watchdog, marker, carried):
 
 def make_firmware(hw, send, board_id, boot_id, unexpected, capabilities):
     """The Firmware, told whether this boot follows an unexpected watchdog reset."""
-    # by name, so that this file runs with a firmware.py from before the keyword as well
-    kw = {"capabilities": capabilities, "unexpected_watchdog_reset": unexpected}
-    try:
-        return Firmware(hw, send, board_id, boot_id, **kw)
-    except TypeError:  # a firmware.py from before the keyword: the same meaning, by position
-        return Firmware(hw, send, board_id, boot_id, unexpected, capabilities)
+    return Firmware(
+        hw,
+        send,
+        board_id,
+        boot_id,
+        wdt_reset=unexpected,
+        capabilities=capabilities,
+        pressure_range=getattr(hw, "pressure_range", None),  # a test double may have none
+        vent_energised=cfg.VALVE_ENERGISED_VENTS,
+        vent_path=cfg.VENT_PATH,
+    )
 
 
 def leave(wdt):

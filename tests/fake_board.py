@@ -253,7 +253,9 @@ class LoopEnv:
 
     def host_frame(self, at_ms: float, name: str, fields: dict | None = None, raw=False) -> None:
         self.seq = (self.seq + 1) & 0xFFFF
-        self.host_sends(at_ms, codec.encode_frame(name, self.seq, 0, fields or {}, raw=raw))
+        # stamped with the host's send time: the board ages data from it
+        t_ms = int(at_ms) & 0xFFFFFFFF
+        self.host_sends(at_ms, codec.encode_frame(name, self.seq, t_ms, fields or {}, raw=raw))
 
     def run(self, until_ms: float) -> Any:
         self.clock.end_us = self.at_us(until_ms)
