@@ -21,9 +21,18 @@ sys.modules["machine"] = _Machine  # type: ignore[assignment]
 from device import main  # noqa: E402
 from protocol import codec  # noqa: E402
 
-FRAME = codec.encode_frame(
-    "STREAM", 9, 0, {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500)}, raw=True
-)
+# One STREAM per 10 ms of the run (6.3 s), made before the heap lock, each stamped with
+# the host time it is sent at: the board ages data from the host's clock.
+FRAMES = [
+    codec.encode_frame(
+        "STREAM",
+        9 + k,
+        10 * k,
+        {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500)},
+        raw=True,
+    )
+    for k in range(700)
+]
 SETUP = (
     codec.encode_frame(
         "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
@@ -43,14 +52,18 @@ class Line:
         self.fifo = 0
         self.ready = [(self, 1)]
         self.none = []
+        self.frame = FRAMES[0]
 
     def readinto(self, buf):
         if self.i < len(self.setup):
             buf[0] = self.setup[self.i]
             self.i += 1
         else:
-            buf[0] = FRAME[self.j]
-            self.j = self.j + 1 if self.j + 1 < len(FRAME) else 0
+            if self.j == 0:  # a new frame: the one stamped with the board's present
+                k = board.us // 10000
+                self.frame = FRAMES[k if k < len(FRAMES) else len(FRAMES) - 1]
+            buf[0] = self.frame[self.j]
+            self.j = self.j + 1 if self.j + 1 < len(self.frame) else 0
         return 1
 
     def write(self, buf):

@@ -126,7 +126,8 @@ def test_a_host_that_holds_the_port_without_reading_does_not_stall_the_board(tmp
         t_end = time.monotonic() + 6
         while time.monotonic() < t_end:
             fields = {"meas": (0.5, 0.4), "valid": 3, "setpoint": (0.6 - 0.2 * (seq % 2), 0.4)}
-            s.write(codec.encode_frame("STREAM", seq, 0, fields))
+            host_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF  # the board ages from it
+            s.write(codec.encode_frame("STREAM", seq, host_ms, fields))
             seq += 1
             time.sleep(0.01)
         s.reset_input_buffer()  # the backlog; then the line from now on
