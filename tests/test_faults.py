@@ -1,8 +1,4 @@
-"""The fault suite: its table is well formed, and the faults already handled pass.
-
-The rows whose defects are still open (issue 10) are reported but not asserted:
-``PASSING_TODAY`` lists the ones asserted; add a key here when its fix lands.
-"""
+"""The fault suite: its table is well formed, and every fault is survived within its bound."""
 
 from __future__ import annotations
 
@@ -18,18 +14,8 @@ from host.rig import load_rig
 
 ROOT = Path(__file__).resolve().parents[1]
 
-PASSING_TODAY = {
-    "bytes_dropped",
-    "bytes_duplicated",
-    "bits_flipped",
-    "gc_pause_50",
-    "setpoint_non_finite",
-    "bad_config",
-    "fuzz_dump",
-}
 
-
-def test_quick_suite_writes_a_complete_table_and_the_handled_faults_pass(tmp_path):
+def test_quick_suite_writes_a_complete_table_and_every_fault_passes(tmp_path):
     res = subprocess.run(
         [sys.executable, "-m", "host", "faults", "--quick", "--out", str(tmp_path)],
         cwd=ROOT,
@@ -48,8 +34,7 @@ def test_quick_suite_writes_a_complete_table_and_the_handled_faults_pass(tmp_pat
     assert res.returncode == (0 if all(r["verdict"] == "pass" for r in rows.values()) else 1)
     md = (tmp_path / "reliability.md").read_text()
     assert md.count("\n| ") == len(rows) + 1  # a header and one line per row
-    failing = {k: r["repetitions"][0]["notes"] for k, r in rows.items() if k in PASSING_TODAY
-               and r["verdict"] != "pass"}  # fmt: skip
+    failing = {k: r["repetitions"][0]["notes"] for k, r in rows.items() if r["verdict"] != "pass"}
     assert not failing
 
 

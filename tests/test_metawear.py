@@ -166,8 +166,19 @@ def test_parse_rejects_other_signals() -> None:
 
 @given(st.tuples(*[st.floats(-1.0, 1.0, width=32)] * 4))
 def test_encode_parse_round_trip(q: tuple[float, float, float, float]) -> None:
-    assert mw.parse_quaternion(mw.encode_quaternion(*q)) == q
     assert mw.encode_quaternion(*q)[2:] == struct.pack("<4f", *q)
+    if sum(v * v for v in q) >= 0.25:
+        assert mw.parse_quaternion(mw.encode_quaternion(*q)) == q
+    else:  # far from a rotation: a corrupted sample
+        with pytest.raises(mw.MetaWearError, match="not a rotation"):
+            mw.parse_quaternion(mw.encode_quaternion(*q))
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_quaternion_is_refused(bad: float) -> None:
+    data = bytes((0x19, 0x07)) + struct.pack("<4f", bad, 0.0, 0.0, 0.0)
+    with pytest.raises(mw.MetaWearError, match="not a rotation"):
+        mw.parse_quaternion(data)
 
 
 def test_bad_settings_name_the_value() -> None:

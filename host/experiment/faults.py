@@ -391,6 +391,10 @@ def _loss_time(fault: Fault, trace: Trace, t_fault: float, streams: list[float])
     return t_fault
 
 
+# What a killed host's run.json must hold from the start, to line it up with the trace.
+_IDENTITY = ("t0_monotonic", "trajectory_start_s", "board", "rig", "software_version")
+
+
 def judge(
     fault: Fault,
     trace: Trace,
@@ -478,7 +482,13 @@ def judge(
     if lost:
         ok = False
         notes.append("%d rows lost" % lost)
-    if meta.get("exit_reason") in (None, "running") or "rows" not in meta:
+    killed = host_exit is not None and host_exit < 0  # a host killed by a signal
+    if killed:  # it cannot finish its sidecar; what identifies the run must be there already
+        missing = [k for k in _IDENTITY if k not in meta]
+        if missing:
+            ok = False
+            notes.append("run.json of the killed host lacks %s" % ", ".join(missing))
+    elif meta.get("exit_reason") in (None, "running") or "rows" not in meta:
         ok = False
         notes.append("run.json incomplete (exit_reason %r)" % meta.get("exit_reason"))
     reason = _reason(meta, folder)

@@ -277,11 +277,7 @@ class MetaWearFeed:
             self.bad_notifications += 1
             self._record_error(str(exc))
             return
-        norm = math.sqrt(w * w + x * x + y * y + z * z)
-        if not math.isfinite(norm) or norm < 0.5:
-            self.bad_notifications += 1
-            self._record_error(f"quaternion ({w}, {x}, {y}, {z}): not a rotation")
-            return
+        norm = math.sqrt(w * w + x * x + y * y + z * z)  # finite, >= 0.5 (parse_quaternion)
         sample = QuaternionSample(t_s=arrival, w=w / norm, x=x / norm, y=y / norm, z=z / norm)
         with self._lock:
             first = self._session_last_arrival is None

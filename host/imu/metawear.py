@@ -260,7 +260,8 @@ def is_quaternion_notification(data: bytes) -> bool:
 def parse_quaternion(data: bytes) -> tuple[float, float, float, float]:
     """Decode a sensor-fusion quaternion notification into (w, x, y, z).
 
-    The notification is ``19 07`` followed by w, x, y, z as little-endian float32.
+    The notification is ``19 07`` followed by w, x, y, z as little-endian float32;
+    one that is not a rotation (non-finite, or far from unit length) is refused.
     """
     if len(data) != QUATERNION_NOTIFICATION_LEN:
         raise MetaWearError(
@@ -273,6 +274,9 @@ def parse_quaternion(data: bytes) -> tuple[float, float, float, float]:
             f"{SENSOR_FUSION_MODULE:02x} {QUATERNION_REGISTER:02x}, got {data[0]:02x} {data[1]:02x}"
         )
     w, x, y, z = _QUATERNION.unpack_from(data, 2)
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(norm) or norm < 0.5:  # NaN, inf, zeros: a corrupted sample
+        raise MetaWearError(f"quaternion ({w}, {x}, {y}, {z}): not a rotation")
     return (w, x, y, z)
 
 
