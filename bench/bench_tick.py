@@ -51,7 +51,7 @@ def feed(data, now):
 feed(codec.encode_frame("HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": 1}), now)
 feed(codec.encode_frame("CONFIG", 2, 0, CONFIG, raw=True), now)
 feed(codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}), now)
-frame = codec.encode_frame("STREAM", 4, 0, {"meas": (15000, 3000), "valid": 3, "setpoint": (15500, 3500)}, raw=True)
+frame = codec.encode_frame("STREAM", 4, 0, {"meas": (15000, 3000), "valid": 3, "setpoint": (15500, 3500), "ff": (0, 0)}, raw=True)
 feed(frame, now)
 fw.tick(now)
 assert fw.state == 3, fw.state

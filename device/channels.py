@@ -80,6 +80,19 @@ class ChannelMap:
                 vent[a] = 0
                 vent[b] = 0
 
+    def relieve(self, j, v, pump, vent):
+        """Bidirectional joint ``j``, no pump: vent the chamber on v's side by |v|, the other fully."""
+        a = self.a[j]
+        b = self.b[j]
+        if v < 0:
+            a = b
+            b = self.a[j]
+            v = -v
+        pump[a] = 0
+        pump[b] = 0
+        vent[a] = v if v < FULL else FULL
+        vent[b] = FULL
+
     def check(self, n_channels=4):
         """Return (joint, field, channel) of the first channel used twice or missing, or None."""
         used = [False] * n_channels

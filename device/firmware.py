@@ -19,6 +19,7 @@ the INTERNAL fault.
 
 from device import channels
 from device.channels import ChannelMap
+from device.control import Improved, PressureEstimate
 from device.pd import PD
 from device.ticks import ticks_add, ticks_diff
 from protocol import cobs, codec, table
@@ -68,6 +69,12 @@ T_TELEMETRY = _T["TELEMETRY"]
 _SM = codec.offset("STREAM", "meas")
 _SV = codec.offset("STREAM", "valid")
 _SS = codec.offset("STREAM", "setpoint")
+_SF = codec.offset("STREAM", "ff")
+_FI_FF = codec.field_index("STREAM", "ff")
+_FF_LIMITS = codec.wire_limits(codec.field("STREAM", "ff"))
+_FF_SCALE = codec.field("STREAM", "ff").scale
+IMPROVED = codec.CONTROLLER_KINDS["IMPROVED"]
+_IMPROVED_FILTER_MAX_MS = const(200)  # its latency alignment keeps this many ms of setpoints
 _FI_MEAS = codec.field_index("STREAM", "meas")
 _FI_VALID = codec.field_index("STREAM", "valid")
 _FI_SP = codec.field_index("STREAM", "setpoint")
@@ -151,6 +158,11 @@ class Firmware:
         self.cap = [0] * NC
         self.ol_max_ms = 0
         self.pd = [PD() for _ in range(NJ)]
+        self.ctl = [Improved() for _ in range(NJ)]
+        self.ctl_kind = [0] * NJ
+        self.ff = [0] * NJ
+        self.pest = PressureEstimate(NC)
+        self.uses_pest = False
         self.map = ChannelMap(NJ, NC)
         # run-time state
         self.armed = 0
@@ -319,8 +331,13 @@ class Firmware:
                         E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_MEAS, j, m * _ANGLE_SCALE
                     )
                     return
+            ff = codec.get_i16(buf, _SF + 2 * j)
+            if ff < _FF_LIMITS[0] or ff > _FF_LIMITS[1]:
+                self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_FF, j, ff * _FF_SCALE)
+                return
         for j in range(NJ):
             self.sp[j] = codec.get_i16(buf, _SS + 2 * j)
+            self.ff[j] = codec.get_i16(buf, _SF + 2 * j)
             if (valid >> j) & 1:
                 self.meas[j] = codec.get_i16(buf, _SM + 2 * j)
                 self.meas_ms[j] = now
@@ -421,6 +438,12 @@ class Firmware:
             if f["act_kind"][j] == channels.BIDIRECTIONAL and f["act_b"][j] >= NC:
                 self._refuse(E["BAD_CONFIG"], t, seq, now, index["act_b"], j, f["act_b"][j])
                 return
+            if f["act_kind"][j] and f["ctl_kind"][j] == IMPROVED:
+                for name in ("fill_ms", "vent_ms", "d_filter_ms"):
+                    v = f[name][j]
+                    if v <= 0 if name != "d_filter_ms" else v > _IMPROVED_FILTER_MAX_MS:
+                        self._refuse(E["BAD_CONFIG"], t, seq, now, index[name], j, v)
+                        return
         for ch in range(NC):
             if f["pressure_cap"][ch] and self.hw.pressure(ch) < 0:
                 # a cap the board cannot measure would never trip
@@ -458,6 +481,10 @@ class Firmware:
                 f["rate_limit"][j],
                 f["d_on_meas"][j],
             )
+            self.ctl_kind[j] = f["ctl_kind"][j] if f["act_kind"][j] else 0
+            if self.ctl_kind[j] == IMPROVED:
+                self._configure_improved(f, j, trial, hz)
+        self.uses_pest = IMPROVED in self.ctl_kind
         for ch in range(NC):
             self.cap[ch] = f["pressure_cap"][ch]
         self.map = trial
@@ -465,6 +492,31 @@ class Firmware:
         if self.state == IDLE:
             self.state = CONFIGURED
         self._send("CONFIG_REPLY", f, now)
+
+    def _configure_improved(self, f, j, cmap, hz):
+        a = f["act_a"][j]
+        bidir = f["act_kind"][j] == channels.BIDIRECTIONAL
+        b = f["act_b"][j] if bidir else a
+        self.ctl[j].configure(
+            f["kp"][j],
+            f["ki"][j],
+            f["kd"][j],
+            hz,
+            f["d_filter_ms"][j],
+            f["i_max"][j],
+            f["e_band"][j],
+            f["e_max"][j],
+            f["p_band"][j],
+            f["fill_ms"][j],
+            f["vent_ms"][j],
+            f["delay_ms"][j],
+            bidir,
+            a,
+            b,
+            cmap.max_duty[a],
+        )
+        for ch in (a, b):
+            self.pest.configure(ch, f["fill_ms"][j], f["vent_ms"][j], hz)
 
     def _on_arm(self, f, seq, now):
         t = T_ARM
@@ -577,15 +629,21 @@ class Firmware:
                 if self.have_sp and (self.fresh & self.armed) == self.armed:
                     for j in range(NJ):
                         self.pd[j].reset(self.sp[j], self.meas[j])
+                        self.ctl[j].reset(self.sp[j], self.meas[j])
                     self.state = STREAMING
             if self.state == STREAMING:
                 for j in range(NJ):
                     self.err[j] = self.sp[j] - self.meas[j]
-                    if (self.armed >> j) & 1:
-                        self.u[j] = self.pd[j].step(self.sp[j], self.meas[j])
-                    else:
+                    if not (self.armed >> j) & 1:
                         self.u[j] = 0
+                    elif self.ctl_kind[j] == IMPROVED:
+                        self.u[j] = self.ctl[j].step(self.sp[j], self.meas[j], self.ff[j], self.pest.p)
+                    else:
+                        self.u[j] = self.pd[j].step(self.sp[j], self.meas[j])
                 self.map.apply(self.u, self.armed, self.pump, self.vent)
+                for j in range(NJ):
+                    if self.ctl_kind[j] == IMPROVED and (self.armed >> j) & 1 and self.ctl[j].relief:
+                        self.map.relieve(j, self.ctl[j].relief, self.pump, self.vent)
         elif st == OPEN_LOOP:
             if ticks_diff(now, self.host_ms) > self.ol_timeout:
                 self.fault(F_STALE_SP, now)  # the host went away mid-run
@@ -607,6 +665,8 @@ class Firmware:
                         self.fault(F_OVERPRESSURE, now)
                         break
         self.hw.write(self.pump, self.vent)
+        if self.uses_pest:
+            self.pest.update(self.pump, self.vent)
         self.tick_n = (self.tick_n + 1) & 0x3FFFFFFF
         st = self.state
         active = st == ARMED or st == STREAMING or st == OPEN_LOOP

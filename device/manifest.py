@@ -22,6 +22,7 @@ FIRMWARE = (
     "device/__init__.py",
     "device/board_config.py",
     "device/channels.py",
+    "device/control.py",
     "device/firmware.py",
     "device/hal.py",
     "device/main.py",

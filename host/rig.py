@@ -82,6 +82,9 @@ class Control:
     board_silence_s: float = key(
         "s", "host declares a board silent after this long without TELEMETRY", 0.25, 10.0
     )
+    controller: Literal["pd", "improved"] = key(
+        "", "the board's control law: the PD of [joints.*] or the law of [improved.*]"
+    )
 
 
 @dataclass(frozen=True)
@@ -105,6 +108,29 @@ class Joint:
     timeout_s: float = key("s", "stale measurement or setpoint -> safe state", 0.02, 5.0)
     measurement_margin_rad: float = key(
         "rad", "the board refuses measurements this far outside the limits", 0.0, math.pi
+    )
+
+
+@dataclass(frozen=True)
+class ImprovedGains:
+    """The IMPROVED law's gains (device/control.py); its model is [plant.*] and [pressure]."""
+
+    joint: str
+    kp_pct_per_deg: float = key("%/deg", "proportional gain on the filtered error", 0.0, 100.0)
+    ki_pct_per_deg_s: float = key("%/(deg*s)", "integral gain", 0.0, 1000.0)
+    kd_pct_s_per_deg: float = key("%*s/deg", "derivative gain on the filtered measurement", 0.0, 10.0)
+    filter_s: float = key("s", "measurement low-pass time constant (P, I and D)", 0.001, 0.2)
+    integral_limit_pct: float = key("%", "largest integral term", 0.0, 100.0)
+    error_band_deg: float = key("deg", "error dead band of P and I", 0.0, 5.0)
+    error_limit_deg: float = key(
+        "deg", "P, I and D see the error clipped to this; I integrates only inside", 0.0, 45.0
+    )
+    pressure_band_pct: float = key("%", "pressure hold band: no valve moves inside it", 0.0, 50.0)
+    measurement_delay_s: float = key(
+        "s", "age of the measurement at the board: the feedback aligns the setpoint by it", 0.0, 0.2
+    )
+    feedforward_lead_s: float = key(
+        "s", "the host's feedforward is the pressure for the setpoint this far ahead", 0.0, 0.2
     )
 
 
@@ -147,8 +173,12 @@ class Board:
 
 @dataclass(frozen=True)
 class Pressure:
-    fill_time_constant_s: float = key("s", "first-order fill of a channel (sim)", 0.001, 10.0)
-    vent_time_constant_s: float = key("s", "first-order vent of a channel (sim)", 0.001, 10.0)
+    fill_time_constant_s: float = key(
+        "s", "first-order fill of a channel (sim; the IMPROVED law's estimate)", 0.001, 5.0
+    )
+    vent_time_constant_s: float = key(
+        "s", "first-order vent of a channel (sim; the IMPROVED law's estimate)", 0.001, 5.0
+    )
 
 
 @dataclass(frozen=True)
@@ -202,7 +232,12 @@ SECTIONS: dict[str, type] = {
     "imu": Imu,
     "sim": Sim,
 }
-PER_JOINT_SECTIONS: dict[str, type] = {"joints": Joint, "actuators": Actuator, "plant": Plant}
+PER_JOINT_SECTIONS: dict[str, type] = {
+    "joints": Joint,
+    "actuators": Actuator,
+    "plant": Plant,
+    "improved": ImprovedGains,
+}
 
 
 # --- the checker, derived from the declarations ----------------------------
@@ -337,6 +372,7 @@ class Rig:
     joints: dict[str, Joint]
     actuators: dict[str, Actuator]
     plant: dict[str, Plant]
+    improved: dict[str, ImprovedGains]
     board: Board
     pressure: Pressure
     imu: Imu
@@ -382,6 +418,7 @@ def parse_rig(data: dict[str, Any], path: str = "<memory>") -> Rig:
     joints: dict[str, Joint] = _per_joint(data, "joints", Joint)
     actuators: dict[str, Actuator] = _per_joint(data, "actuators", Actuator)
     plants: dict[str, Plant] = _per_joint(data, "plant", Plant)
+    improved: dict[str, ImprovedGains] = _per_joint(data, "improved", ImprovedGains)
 
     # Checks across keys; each names the key it blames and the values involved.
     for name, j in joints.items():
@@ -450,6 +487,7 @@ def parse_rig(data: dict[str, Any], path: str = "<memory>") -> Rig:
         joints=joints,
         actuators=actuators,
         plant=plants,
+        improved=improved,
         board=board,
         pressure=fixed["pressure"],
         imu=fixed["imu"],

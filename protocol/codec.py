@@ -54,6 +54,9 @@ ACTUATOR_NAMES = {}
 for _code, _name, _doc in table.ACTUATORS:
     ACTUATOR_KINDS[_name] = _code
     ACTUATOR_NAMES[_code] = _name
+CONTROLLER_KINDS = {}
+for _code, _name, _doc in table.CONTROLLERS:
+    CONTROLLER_KINDS[_name] = _code
 SENTINELS = {}
 for _value, _name, _doc in table.SENTINELS:
     SENTINELS[_name] = _value
@@ -209,6 +212,7 @@ def canonical_layout():
         table.ERRORS,
         table.CAPABILITIES,
         table.ACTUATORS,
+        table.CONTROLLERS,
         table.SENTINELS,
     ):
         parts.append(",".join("%d=%s" % (g[0], g[1]) for g in group))

@@ -23,7 +23,7 @@ _BEGIN_PREFIX = "<!-- BEGIN GENERATED: "
 # The worked example: the STREAM vector of tests/golden/frames.json (wire units).
 EXAMPLE_SEQ = 105
 EXAMPLE_T_MS = 0x3FFFFFF5  # 11 ms before the board's ticks_ms wraps at 2**30
-EXAMPLE_FIELDS: dict = {"meas": (15708, -3), "valid": 2, "setpoint": (7854, 0)}
+EXAMPLE_FIELDS: dict = {"meas": (15708, -3), "valid": 2, "setpoint": (7854, 0), "ff": (2500, 0)}
 
 _TYPES = {
     "B": "uint8",

@@ -95,6 +95,17 @@ ACTUATORS = (
     (2, "BIDIRECTIONAL", "two chambers against each other: act_a raises the angle, act_b lowers"),
 )
 
+# Control laws, the values of CONFIG.ctl_kind.
+CONTROLLERS = (
+    (0, "PD", "the paper's PD (eq. 7): kp, kd, d_filter_ms, rate_limit, d_on_meas; ff ignored"),
+    (
+        1,
+        "IMPROVED",
+        "STREAM.ff plus PI-D on a filtered measurement (kp, ki, kd, d_filter_ms), through a "
+        "pressure estimate (fill_ms, vent_ms) and a hold band (p_band) to pump/hold/vent",
+    ),
+)
+
 # Values that mean "none" in a field that otherwise holds an index or a reading.
 SENTINELS = (
     (255, "NO_CHANNEL", "CONFIG.act_b of a joint that is not bidirectional"),
@@ -171,6 +182,33 @@ _CONFIG_FIELDS = (
         "vent and fault above this pressure; 0 = no sensor/cap",
     ),
     ("open_loop_max_ms", "H", 1, "ms", 1, 0, 60000, "longest OPEN_LOOP run accepted"),
+    ("ctl_kind", "B", _J, "", 1, 0, CONTROLLERS[-1][0], "control law per joint: CONTROLLERS"),
+    ("ki", "f", _J, "%/(rad*s)", 1, 0.0, 100000.0, "IMPROVED: integral gain per joint"),
+    ("i_max", "H", _J, "%", 0.01, 0.0, 100.0, "IMPROVED: limit of the integral term"),
+    ("e_band", "H", _J, "rad", 0.0001, 0.0, 0.1, "IMPROVED: error dead band of P and I"),
+    (
+        "e_max",
+        "H",
+        _J,
+        "rad",
+        0.0001,
+        0.0,
+        1.0,
+        "IMPROVED: P, I and D see the error clipped to this, I integrates only inside; 0 = off",
+    ),
+    ("p_band", "H", _J, "%", 0.01, 0.0, 50.0, "IMPROVED: pressure hold band (anti-chatter)"),
+    ("fill_ms", "H", _J, "ms", 1, 0, 5000, "IMPROVED: chamber fill time constant (> 0)"),
+    ("vent_ms", "H", _J, "ms", 1, 0, 5000, "IMPROVED: chamber vent time constant (> 0)"),
+    (
+        "delay_ms",
+        "H",
+        _J,
+        "ms",
+        1,
+        0,
+        200,
+        "IMPROVED: measurement age; feedback compares it with the setpoint that old",
+    ),
 )
 
 # (type id, name, direction, fields, doc); direction "HB" host->board, "BH" board->host.
@@ -257,6 +295,16 @@ MESSAGES = (
                 -_PI,
                 _PI,
                 "desired joint angle; must lie in [angle_min, angle_max]",
+            ),
+            (
+                "ff",
+                "h",
+                _J,
+                "%",
+                0.01,
+                -100.0,
+                100.0,
+                "IMPROVED: feedforward chamber pressure (signed, % of max); 0 for the PD",
             ),
         ),
         "One control tick's data from the host (default 100 Hz).",

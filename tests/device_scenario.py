@@ -62,6 +62,9 @@ CONFIG = {
     "timeout_ms": (200, 200), "d_filter_ms": (0, 30), "rate_limit": (0.0, 5000.0),
     "d_on_meas": (0, 1), "act_kind": (2, 1), "act_a": (0, 2), "act_b": (1, 255),
     "max_duty": (10000, 10000, 8000, 0), "pressure_cap": (0, 0, 0, 0), "open_loop_max_ms": 10000,
+    "ctl_kind": (0, 0), "ki": (0.0, 0.0), "i_max": (0, 0), "e_band": (0, 0), "e_max": (0, 0),
+    "p_band": (0, 0),
+    "fill_ms": (50, 50), "vent_ms": (50, 50), "delay_ms": (0, 0),
 }  # fmt: skip
 
 
@@ -93,7 +96,7 @@ def main():
         sp = (15708 - 60 * k, 80 * k + (k % 7) * 13)
         frames.append(
             codec.encode_frame(
-                "STREAM", 10 + k, 0, {"meas": meas, "valid": 3, "setpoint": sp}, raw=True
+                "STREAM", 10 + k, 0, {"meas": meas, "valid": 3, "setpoint": sp, "ff": (0, 0)}, raw=True
             )
         )
     # a fast move against a large error: P and D both far beyond full scale, opposed
@@ -101,7 +104,7 @@ def main():
         meas = (12708 + 500 * (k % 2), 4000 + 1000 * (k % 2))
         frames.append(
             codec.encode_frame(
-                "STREAM", 70 + k, 0, {"meas": meas, "valid": 3, "setpoint": (15708, 8000)},
+                "STREAM", 70 + k, 0, {"meas": meas, "valid": 3, "setpoint": (15708, 8000), "ff": (0, 0)},
                 raw=True,
             )
         )  # fmt: skip

@@ -76,8 +76,8 @@ class Bench:
         fields.update(over)
         return self.send("CONFIG", fields)
 
-    def stream(self, meas, setpoint, valid=3):
-        return self.send("STREAM", {"meas": meas, "valid": valid, "setpoint": setpoint})
+    def stream(self, meas, setpoint, valid=3, ff=(0.0, 0.0)):
+        return self.send("STREAM", {"meas": meas, "valid": valid, "setpoint": setpoint, "ff": ff})
 
     def ready(self):
         self.hello()

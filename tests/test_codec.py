@@ -73,7 +73,7 @@ def test_fnv1a_published_vectors():
 
 
 def test_physical_units_round_trip_at_wire_resolution():
-    fields = {"meas": (1.0, -0.5), "valid": 3, "setpoint": (math.pi / 2, math.pi / 4)}
+    fields = {"meas": (1.0, -0.5), "valid": 3, "setpoint": (math.pi / 2, math.pi / 4), "ff": (0, 0)}
     frame = codec.decode_frame(codec.encode_frame("STREAM", 1, 2, fields)[:-1])
     for got, want in zip(frame.fields["setpoint"], fields["setpoint"], strict=True):
         assert abs(got - want) <= 0.5e-4
@@ -83,7 +83,7 @@ def test_physical_units_round_trip_at_wire_resolution():
 
 def test_encoder_refuses_out_of_range_and_non_finite_by_field_name():
     with pytest.raises(codec.ProtocolError, match=r"STREAM setpoint\[1\] = 4: out of range"):
-        codec.encode_frame("STREAM", 1, 0, {"meas": (0, 0), "valid": 0, "setpoint": (0, 4.0)})
+        codec.encode_frame("STREAM", 1, 0, {"meas": (0, 0), "valid": 0, "setpoint": (0, 4.0), "ff": (0, 0)})
     cfg = dict(_fields(next(v for v in VECTORS if v["msg"] == "CONFIG")))
     cfg["kp"] = (float("nan"), 1.0)
     with pytest.raises(codec.ProtocolError, match=r"kp\[0\] = nan: not a finite number") as exc:

@@ -12,7 +12,7 @@ from protocol import codec, dump
 
 def _capture():
     stream = codec.encode_frame(
-        "STREAM", 5, 1234, {"meas": (0.1, 1.2), "valid": 3, "setpoint": (1.5, 0.7854)}
+        "STREAM", 5, 1234, {"meas": (0.1, 1.2), "valid": 3, "setpoint": (1.5, 0.7854), "ff": (0, 0)}
     )
     err = codec.encode_frame(
         "ERROR",

@@ -171,7 +171,7 @@ def test_outputs_go_safe_within_timeout_plus_one_tick_after_the_stream_stops(tmp
         (lambda: _unknown_type(), "UNKNOWN_TYPE"),
         (
             lambda: codec.encode_frame(
-                "STREAM", 9, 0, {"meas": (1.0, 0.1), "valid": 3, "setpoint": (1.0, 2.0)}
+                "STREAM", 9, 0, {"meas": (1.0, 0.1), "valid": 3, "setpoint": (1.0, 2.0), "ff": (0, 0)}
             ),
             "OUT_OF_RANGE",
         ),
@@ -205,7 +205,7 @@ def test_100000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
     rnd = random.Random(20261213)
     templates = [
         codec.encode_frame(
-            "STREAM", 1, 0, {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4)}
+            "STREAM", 1, 0, {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4), "ff": (0, 0)}
         ),
         codec.encode_frame("ARM", 2, 0, {"joint_mask": 3}),
         codec.encode_frame(

@@ -19,6 +19,7 @@ from protocol import codec, table
 # The rig file names a kind in lower case ("single"); the wire carries the table's code.
 _KIND = {name.lower(): code for name, code in codec.ACTUATOR_KINDS.items() if code}
 _DEG_PER_RAD = 180.0 / math.pi
+_CONTROLLER = {"pd": codec.CONTROLLER_KINDS["PD"], "improved": codec.CONTROLLER_KINDS["IMPROVED"]}
 
 
 def config_fields(rig: Rig) -> dict[str, Any]:
@@ -36,24 +37,45 @@ def config_fields(rig: Rig) -> dict[str, Any]:
         for ch in a.channels:
             max_duty[ch] = a.max_duty_pct
             cap[ch] = rig.board.pressure_cap_kpa
+    improved = rig.control.controller == "improved"
+    gains = [rig.improved[j.name] for j in joints]
+    fill_ms = int(round(rig.pressure.fill_time_constant_s * 1000))
+    vent_ms = int(round(rig.pressure.vent_time_constant_s * 1000))
+    if improved:
+        kp = tuple(g.kp_pct_per_deg * _DEG_PER_RAD for g in gains)
+        kd = tuple(g.kd_pct_s_per_deg * _DEG_PER_RAD for g in gains)
+        d_filter_ms = tuple(int(round(g.filter_s * 1000)) for g in gains)
+    else:
+        kp = tuple(j.kp_pct_per_deg * _DEG_PER_RAD for j in joints)
+        kd = tuple(j.kd_pct_s_per_deg * _DEG_PER_RAD for j in joints)
+        d_filter_ms = tuple(int(round(j.derivative_filter_s * 1000)) for j in joints)
     return {
         "loop_hz": rig.control.loop_hz,
         "telemetry_div": rig.control.telemetry_divider,
-        "kp": tuple(j.kp_pct_per_deg * _DEG_PER_RAD for j in joints),
-        "kd": tuple(j.kd_pct_s_per_deg * _DEG_PER_RAD for j in joints),
+        "kp": kp,
+        "kd": kd,
         "angle_min": tuple(j.min_rad for j in joints),
         "angle_max": tuple(j.max_rad for j in joints),
         "meas_margin": tuple(j.measurement_margin_rad for j in joints),
         "timeout_ms": tuple(int(round(j.timeout_s * 1000)) for j in joints),
-        "d_filter_ms": tuple(int(round(j.derivative_filter_s * 1000)) for j in joints),
-        "rate_limit": tuple(j.rate_limit_pct_per_s for j in joints),
-        "d_on_meas": tuple(1 if j.derivative == "measurement" else 0 for j in joints),
+        "d_filter_ms": d_filter_ms,
+        "rate_limit": tuple(0.0 if improved else j.rate_limit_pct_per_s for j in joints),
+        "d_on_meas": tuple(1 if improved or j.derivative == "measurement" else 0 for j in joints),
         "act_kind": tuple(kind),
         "act_a": tuple(act_a),
         "act_b": tuple(act_b),
         "max_duty": tuple(max_duty),
         "pressure_cap": tuple(cap),
         "open_loop_max_ms": int(round(rig.control.open_loop_max_s * 1000)),
+        "ctl_kind": (_CONTROLLER[rig.control.controller],) * len(joints),
+        "ki": tuple(g.ki_pct_per_deg_s * _DEG_PER_RAD for g in gains),
+        "i_max": tuple(g.integral_limit_pct for g in gains),
+        "e_band": tuple(math.radians(g.error_band_deg) for g in gains),
+        "e_max": tuple(math.radians(g.error_limit_deg) for g in gains),
+        "p_band": tuple(g.pressure_band_pct for g in gains),
+        "fill_ms": (fill_ms,) * len(joints),
+        "vent_ms": (vent_ms,) * len(joints),
+        "delay_ms": tuple(int(round(g.measurement_delay_s * 1000)) for g in gains),
     }
 
 

@@ -14,7 +14,7 @@ type) is handed to ``protocol.codec``, which gives the answer, error or not,
 so both codecs agree on every input; ``tests/test_fastcodec.py`` checks that
 against the golden vectors and random frames.
 
-    wire = encode_frame("STREAM", seq, t_ms, {"meas": (0.1, 0.2), "valid": 3, "setpoint": ...})
+    wire = encode_frame("STREAM", seq, t_ms, {"meas": (0.1, 0.2), "valid": 3, ...})
     frame = decode_frame(wire[:-1])       # a protocol.codec.Frame
     decoder = codec.FrameDecoder(decode=decode_frame)
 """

@@ -134,6 +134,7 @@ class Session:
         theta_rad: tuple[float, float],
         valid: tuple[bool, bool],
         setpoint_rad: tuple[float, float],
+        ff_pct: tuple[float, float] = (0.0, 0.0),
     ) -> int:
         # An angle the wire cannot carry (NaN, inf, beyond +/-pi) is sent as invalid:
         # never a stand-in value with its valid bit set.
@@ -144,7 +145,9 @@ class Session:
         mask = sum(1 << j for j, v in enumerate(ok) if v)
         meas = tuple(t if v else 0.0 for t, v in zip(theta_rad, ok, strict=True))
         sent = self.link.clock.now()
-        seq = self.link.send("STREAM", {"meas": meas, "valid": mask, "setpoint": setpoint_rad})
+        seq = self.link.send(
+            "STREAM", {"meas": meas, "valid": mask, "setpoint": setpoint_rad, "ff": ff_pct}
+        )
         self.send_times[seq] = sent
         if len(self.send_times) > 4096:
             for k in list(self.send_times)[:2048]:

@@ -3,14 +3,16 @@
 A controller is a name, one line that says what it is, and a function that
 turns the lab's rig into the rig whose CONFIG the board runs: the plant, the
 sensors and every safety value stay the lab's; only the control law and its
-gains change. ``paper`` is the rig as it stands: on the paper rig, the PD of
-eq. 7 with the gains of Sec. III-C.
+gains change. ``paper`` is the rig's PD: on the paper rig, eq. 7 with the
+gains of Sec. III-C. ``improved`` is the rig's ``[improved.*]`` law
+(``device/control.py``), its model the rig's ``[plant.*]`` and ``[pressure]``.
 
     rig_for("paper", load_rig())
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -31,7 +33,17 @@ CONTROLLERS: dict[str, Controller] = {
         Controller(
             "paper",
             "the rig's PD as configured (paper rig: eq. 7, Kp 211/213 %/deg, Kd 15/27 %s/deg)",
-            lambda rig: rig,
+            lambda rig: dataclasses.replace(
+                rig, control=dataclasses.replace(rig.control, controller="pd")
+            ),
+        ),
+        Controller(
+            "improved",
+            "the rig's [improved.*] law: feedforward from [plant.*], PI-D on a filtered "
+            "measurement, pressure servo with a hold band (device/control.py)",
+            lambda rig: dataclasses.replace(
+                rig, control=dataclasses.replace(rig.control, controller="improved")
+            ),
         ),
     )
 }

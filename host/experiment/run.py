@@ -41,6 +41,8 @@ from host.board.session import Session
 from host.board.transport import Transport
 from host.board.watch import BoardWatch
 from host.errors import BoardError, LinkLost, UserError
+from host.experiment.feedforward import Feedforward
+from host.experiment.metrics import reachable_ranges
 from host.experiment.runlog import RunLog, Tick, git_commit
 from host.geometry.trajectory import QuinticTrajectory, plan
 from host.imu.source import AngleSource
@@ -254,6 +256,16 @@ class Schedule:
         self.trajectory = trajectory
         self.t_traj = self.return_s + opts.settle_s
         self.end_s = self.t_traj + trajectory.duration_s + opts.hold_s
+        # the path the feedforward follows: the same, to the target clipped to the reach
+        path = getattr(trajectory, "trajectory", trajectory)  # a Plan's quintic
+        self.reach_path = path
+        if isinstance(path, QuinticTrajectory):
+            reach = reachable_ranges(rig)
+            lo = [reach[j.name][0] for j in rig.joint_list]
+            hi = [reach[j.name][1] for j in rig.joint_list]
+            self.reach_path = QuinticTrajectory(
+                np.clip(path.q0, lo, hi), np.clip(path.q1, lo, hi), path.duration_s
+            )
 
     def setpoint(self, t: float) -> tuple[float, float]:
         if self.back is not None and t < self.return_s:
@@ -263,6 +275,19 @@ class Schedule:
         else:
             q = self.trajectory.sample(min(t - self.t_traj, self.trajectory.duration_s))[0]
         return (float(q[0]), float(q[1]))
+
+    def motion(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Angle, rate and acceleration of the path the feedforward follows at ``t``."""
+        zero = np.zeros(2)
+        if self.back is not None and t < self.return_s:
+            q, qd, qdd = self.back.sample(t)
+        elif t < self.t_traj:
+            q, qd, qdd = self.start, zero, zero
+        elif t - self.t_traj < self.reach_path.duration_s:
+            q, qd, qdd = self.reach_path.sample(t - self.t_traj)
+        else:
+            q, qd, qdd = self.reach_path.sample(self.reach_path.duration_s)[0], zero, zero
+        return np.asarray(q, dtype=float), np.asarray(qd, dtype=float), np.asarray(qdd, dtype=float)
 
 
 def _return_duration(rig: Rig, q0: np.ndarray, q1: np.ndarray) -> float:
@@ -321,6 +346,9 @@ class TickLoop:
         self.clock = clock
         self.status = status
         self.watch = BoardWatch(session, session.rig.control.board_silence_s)
+        rig = session.rig
+        self.feedforward = Feedforward(rig) if rig.control.controller == "improved" else None
+        self.ff_lead_s = [rig.improved[j.name].feedforward_lead_s for j in rig.joint_list]
 
     def run(self, stop: _Stop) -> tuple[str, int]:
         clock = self.clock
@@ -342,12 +370,24 @@ class TickLoop:
             else:
                 next_t = clock.now()  # late: do not try to catch up
 
+    def _feedforward(self, t: float) -> tuple[float, float]:
+        assert self.feedforward is not None
+        q, qd, qdd = np.zeros(2), np.zeros(2), np.zeros(2)
+        for j, lead in enumerate(self.ff_lead_s):
+            mj = self.schedule.motion(t + lead)
+            q[j], qd[j], qdd[j] = mj[0][j], mj[1][j], mj[2][j]
+        ff = self.feedforward.pressure_pct(q, qd, qdd)
+        return (ff[0], ff[1])
+
     def tick(self, now: float, t: float) -> Tick:
         session = self.session
         session.link.pump()
         sp = self.schedule.setpoint(t)
         sample = self.source.read()
-        seq = session.stream(sample.theta_rad, sample.valid, sp)
+        ff = (0.0, 0.0)
+        if self.feedforward is not None:
+            ff = self._feedforward(t)
+        seq = session.stream(sample.theta_rad, sample.valid, sp, ff)
         verdict = self.watch.check(now)
         if not verdict.ok:
             raise BoardError(verdict.message)
