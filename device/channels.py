@@ -81,7 +81,7 @@ class ChannelMap:
                 vent[b] = 0
 
     def relieve(self, j, v, pump, vent):
-        """Bidirectional joint ``j``, no pump: vent the chamber on v's side by |v|, the other fully."""
+        """Bidirectional joint ``j``, pumps off: v's side vents by |v|, the other fully."""
         a = self.a[j]
         b = self.b[j]
         if v < 0:

@@ -637,13 +637,15 @@ class Firmware:
                     if not (self.armed >> j) & 1:
                         self.u[j] = 0
                     elif self.ctl_kind[j] == IMPROVED:
-                        self.u[j] = self.ctl[j].step(self.sp[j], self.meas[j], self.ff[j], self.pest.p)
+                        c = self.ctl[j]
+                        self.u[j] = c.step(self.sp[j], self.meas[j], self.ff[j], self.pest.p)
                     else:
                         self.u[j] = self.pd[j].step(self.sp[j], self.meas[j])
                 self.map.apply(self.u, self.armed, self.pump, self.vent)
                 for j in range(NJ):
-                    if self.ctl_kind[j] == IMPROVED and (self.armed >> j) & 1 and self.ctl[j].relief:
-                        self.map.relieve(j, self.ctl[j].relief, self.pump, self.vent)
+                    c = self.ctl[j]
+                    if self.ctl_kind[j] == IMPROVED and (self.armed >> j) & 1 and c.relief:
+                        self.map.relieve(j, c.relief, self.pump, self.vent)
         elif st == OPEN_LOOP:
             if ticks_diff(now, self.host_ms) > self.ol_timeout:
                 self.fault(F_STALE_SP, now)  # the host went away mid-run

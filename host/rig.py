@@ -118,7 +118,7 @@ class ImprovedGains:
     joint: str
     kp_pct_per_deg: float = key("%/deg", "proportional gain on the filtered error", 0.0, 100.0)
     ki_pct_per_deg_s: float = key("%/(deg*s)", "integral gain", 0.0, 1000.0)
-    kd_pct_s_per_deg: float = key("%*s/deg", "derivative gain on the filtered measurement", 0.0, 10.0)
+    kd_pct_s_per_deg: float = key("%*s/deg", "derivative gain on the filtered error", 0.0, 10.0)
     filter_s: float = key("s", "measurement low-pass time constant (P, I and D)", 0.001, 0.2)
     integral_limit_pct: float = key("%", "largest integral term", 0.0, 100.0)
     error_band_deg: float = key("deg", "error dead band of P and I", 0.0, 5.0)

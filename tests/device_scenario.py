@@ -96,7 +96,11 @@ def main():
         sp = (15708 - 60 * k, 80 * k + (k % 7) * 13)
         frames.append(
             codec.encode_frame(
-                "STREAM", 10 + k, 0, {"meas": meas, "valid": 3, "setpoint": sp, "ff": (0, 0)}, raw=True
+                "STREAM",
+                10 + k,
+                0,
+                {"meas": meas, "valid": 3, "setpoint": sp, "ff": (0, 0)},
+                raw=True,
             )
         )
     # a fast move against a large error: P and D both far beyond full scale, opposed

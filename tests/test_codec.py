@@ -83,7 +83,9 @@ def test_physical_units_round_trip_at_wire_resolution():
 
 def test_encoder_refuses_out_of_range_and_non_finite_by_field_name():
     with pytest.raises(codec.ProtocolError, match=r"STREAM setpoint\[1\] = 4: out of range"):
-        codec.encode_frame("STREAM", 1, 0, {"meas": (0, 0), "valid": 0, "setpoint": (0, 4.0), "ff": (0, 0)})
+        codec.encode_frame(
+            "STREAM", 1, 0, {"meas": (0, 0), "valid": 0, "setpoint": (0, 4.0), "ff": (0, 0)}
+        )
     cfg = dict(_fields(next(v for v in VECTORS if v["msg"] == "CONFIG")))
     cfg["kp"] = (float("nan"), 1.0)
     with pytest.raises(codec.ProtocolError, match=r"kp\[0\] = nan: not a finite number") as exc:

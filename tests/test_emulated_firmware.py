@@ -171,7 +171,10 @@ def test_outputs_go_safe_within_timeout_plus_one_tick_after_the_stream_stops(tmp
         (lambda: _unknown_type(), "UNKNOWN_TYPE"),
         (
             lambda: codec.encode_frame(
-                "STREAM", 9, 0, {"meas": (1.0, 0.1), "valid": 3, "setpoint": (1.0, 2.0), "ff": (0, 0)}
+                "STREAM",
+                9,
+                0,
+                {"meas": (1.0, 0.1), "valid": 3, "setpoint": (1.0, 2.0), "ff": (0, 0)},
             ),
             "OUT_OF_RANGE",
         ),

@@ -165,7 +165,12 @@ def test_the_frame_decoder_takes_the_fast_decoder() -> None:
 
 
 def test_a_stream_frame_round_trips_at_wire_resolution() -> None:
-    fields = {"meas": (1.2345, -0.6789), "valid": 3, "setpoint": (math.pi / 2, 0.0), "ff": (0.0, 0.0)}
+    fields = {
+        "meas": (1.2345, -0.6789),
+        "valid": 3,
+        "setpoint": (math.pi / 2, 0.0),
+        "ff": (0.0, 0.0),
+    }
     wire = fastcodec.encode_frame("STREAM", 9, 1000, fields)
     assert wire == codec.encode_frame("STREAM", 9, 1000, fields)
     back = fastcodec.decode_frame(wire[:-1]).fields

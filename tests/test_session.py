@@ -35,7 +35,9 @@ def test_link_rejects_out_of_range_frames_from_the_board_side():
 
 def test_unencodable_values_are_a_user_error():
     with Link("loop://") as link, pytest.raises(UserError, match="cannot send STREAM"):
-        link.send("STREAM", {"meas": (math.inf, 0.0), "valid": 3, "setpoint": (0.0, 0.0), "ff": (0, 0)})
+        link.send(
+            "STREAM", {"meas": (math.inf, 0.0), "valid": 3, "setpoint": (0.0, 0.0), "ff": (0, 0)}
+        )
 
 
 def test_capture_into_a_folder_is_one_line(tmp_path, capsys):

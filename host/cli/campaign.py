@@ -30,6 +30,18 @@ def _targets(text: str) -> tuple[str, ...]:
     return tuple(get_target(n).name for n in names)
 
 
+def _plant_error(text: str) -> tuple[float, float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) not in (1, 2) or not all(-0.9 <= v <= 2.0 for v in vals):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected G or G,D, fractions from -0.9 to 2 (e.g. 0.3 or 0.3,-0.3)"
+        )
+    return (vals[0], vals[-1])
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--targets", default=ALL_TARGETS, help=f"comma-separated (default {ALL_TARGETS})"
@@ -60,6 +72,14 @@ def register(sub: Any) -> None:
     _common(p)
     p.add_argument("--port", help="the board's serial port (--engine board)")
     p.add_argument("--imu", help="IMU source, e.g. metawear: (--engine board)")
+    p.add_argument(
+        "--plant-error",
+        type=_plant_error,
+        default=(0.0, 0.0),
+        metavar="G[,D]",
+        help="lockstep: the simulated arm's gain and damping off by these fractions from the "
+        "rig's model, which the controllers keep (0.3 = 30 %% more; one value for both)",
+    )
     p.add_argument("--out", required=True, help="campaign folder (new or empty)")
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -89,6 +109,7 @@ def _options(args: argparse.Namespace, engine: str, out: Path, reps: int) -> Cam
         imu=getattr(args, "imu", None),
         settle_s=args.settle,
         hold_s=args.hold,
+        plant_error=getattr(args, "plant_error", (0.0, 0.0)),
         progress=not getattr(args, "no_progress", False),
     )
 

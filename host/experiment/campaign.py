@@ -80,6 +80,7 @@ class CampaignOptions:
     imu: str | None = None
     settle_s: float = 1.0
     hold_s: float = 2.0
+    plant_error: tuple[float, float] = (0.0, 0.0)  # lockstep: the arm's (gain, damping) error
     progress: bool = True
     prompt: Callable[[str], str] = input  # the board engine's pause between runs
 
@@ -152,13 +153,20 @@ def _judge(key: RunKey, folder: Path, rig: Rig, reason: str, code: int) -> RunOu
 
 
 def _lockstep_job(
-    key: RunKey, out: str, rig_path: str | None, seed: int, settle_s: float, hold_s: float
+    key: RunKey,
+    out: str,
+    rig_path: str | None,
+    seed: int,
+    settle_s: float,
+    hold_s: float,
+    plant_error: tuple[float, float] = (0.0, 0.0),
 ) -> RunOutcome:
     """One lockstep run in a worker process; everything it needs travels as plain values."""
-    from host.experiment.lockstep import run_lockstep
+    from host.experiment.lockstep import perturbed_plant, run_lockstep
 
     folder = key.folder(Path(out))
     rig = rig_for(key.controller, load_rig(rig_path))
+    arm = perturbed_plant(rig, *plant_error) if any(plant_error) else rig
     res = run_lockstep(
         key.target,
         rig=rig,
@@ -166,11 +174,13 @@ def _lockstep_job(
         log_folder=folder,
         settle_s=settle_s,
         hold_s=hold_s,
+        plant_rig=arm,
     )
     if res.run.log_folder is None:
         return RunOutcome(key, res.run.exit_reason, res.run.exit_code or 1)
     _write_truth(folder, res.t_s - (res.t0_s or 0.0), res.theta_rad)
-    return _judge(key, folder, rig, res.run.exit_reason, res.run.exit_code)
+    # judged on what the simulated arm can reach, not what the controller's model says
+    return _judge(key, folder, arm, res.run.exit_reason, res.run.exit_code)
 
 
 def _ignore_sigint() -> None:
@@ -181,12 +191,23 @@ def _lockstep(opts: CampaignOptions, keys: list[RunKey], out: Path) -> Iterator[
     jobs = opts.jobs or os.cpu_count() or 1
     if jobs == 1:
         for k in keys:
-            yield _lockstep_job(k, str(out), opts.rig, opts.seed, opts.settle_s, opts.hold_s)
+            yield _lockstep_job(
+                k, str(out), opts.rig, opts.seed, opts.settle_s, opts.hold_s, opts.plant_error
+            )
         return
     pool = concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
     try:
         futures = [
-            pool.submit(_lockstep_job, k, str(out), opts.rig, opts.seed, opts.settle_s, opts.hold_s)
+            pool.submit(
+                _lockstep_job,
+                k,
+                str(out),
+                opts.rig,
+                opts.seed,
+                opts.settle_s,
+                opts.hold_s,
+                opts.plant_error,
+            )
             for k in keys
         ]
         for fut in concurrent.futures.as_completed(futures):
@@ -326,6 +347,10 @@ def _check(opts: CampaignOptions) -> None:
             raise UserError("--targets: P0 is the start pose of every run, not a target")
     if not 0 <= opts.jobs <= 64:
         raise UserError(f"--jobs {opts.jobs}: expected 0 (one per core) to 64")
+    if any(opts.plant_error) and opts.engine != "lockstep":
+        raise UserError("--plant-error: the lockstep engine only (its arm is simulated in process)")
+    if not all(-0.9 <= e <= 2.0 for e in opts.plant_error):
+        raise UserError(f"--plant-error {opts.plant_error}: expected fractions from -0.9 to 2")
 
 
 def _metrics(
@@ -357,6 +382,7 @@ def _metrics(
             "targets": [get_target(t).name for t in opts.targets],
             "settle_s": opts.settle_s,
             "hold_s": opts.hold_s,
+            "plant_error": {"gain": opts.plant_error[0], "damping": opts.plant_error[1]},
             "rig": {"name": rig.name, "path": rig.path},
             "software_version": __version__,
             "git_commit": git_commit(REPO),

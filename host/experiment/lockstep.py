@@ -38,6 +38,7 @@ The emulator's IMU server delays its notifications by the same ``imu_latency_s``
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import time
@@ -116,6 +117,7 @@ class LockstepRig:
         latencies: Latencies | None = None,
         clock: VirtualClock | None = None,
         plant_step_s: float = 0.002,
+        plant_rig: Rig | None = None,
     ) -> None:
         self.rig = rig
         self.seed = seed  # None: the rig's own [sim] seed
@@ -137,7 +139,8 @@ class LockstepRig:
             calibration_timeout_s=2.0,
         )
         # the arm starts where the sensors are calibrated, at rest there
-        self.plant = PlantSim.from_rig(rig, seed=seed)
+        # the arm as it is (``plant_rig``), which the controller's model may not match
+        self.plant = PlantSim.from_rig(plant_rig or rig, seed=seed)
         self.plant.reset(self.source.estimator.calibration_pose_rad)
         self._plant_us = self.clock.t_us
         self.imus = SimulatedImus(rig, seed=seed)
@@ -229,6 +232,22 @@ class LockstepRig:
         return lambda: feed.push(notification, self.clock.now())
 
 
+def perturbed_plant(rig: Rig, gain: float, damping: float) -> Rig:
+    """``rig`` with every joint model's gain and damping term scaled by ``1 + gain`` and
+    ``1 + damping`` (``0.3`` = 30 % more): the arm as it might be, not as identified."""
+    plant = {
+        name: dataclasses.replace(
+            p,
+            num=tuple(c * (1.0 + gain) for c in p.num),
+            den=tuple(
+                c * (1.0 + damping) if i == len(p.den) - 2 else c for i, c in enumerate(p.den)
+            ),
+        )
+        for name, p in rig.plant.items()
+    }
+    return dataclasses.replace(rig, plant=plant)
+
+
 @dataclass
 class LockstepResult:
     """One lockstep run: the host's result, the board's states and the true joint angles."""
@@ -259,15 +278,18 @@ def run_lockstep(
     duration: str | float = "auto",
     latencies: Latencies | None = None,
     prepare: Callable[[LockstepRig], None] | None = None,
+    plant_rig: Rig | None = None,
 ) -> LockstepResult:
     """Track ``target`` once in lockstep: calibrate, then the whole ``host run`` path.
 
     ``prepare(world)`` is called once the sensors are calibrated, before the
     host connects: the place to schedule a fault (``world.clock.call_at(t, world.power_off)``).
+    ``plant_rig`` simulates another arm than the one ``rig`` describes to the controller
+    (:func:`perturbed_plant`).
     """
     wall0 = time.perf_counter()
     the_rig = rig if isinstance(rig, Rig) else load_rig(rig)
-    world = LockstepRig(the_rig, seed=seed, latencies=latencies)
+    world = LockstepRig(the_rig, seed=seed, latencies=latencies, plant_rig=plant_rig)
     world.source.start()  # calibrates at the rest pose, the world running meanwhile
     if prepare is not None:
         prepare(world)

@@ -258,14 +258,9 @@ class Schedule:
         self.end_s = self.t_traj + trajectory.duration_s + opts.hold_s
         # the path the feedforward follows: the same, to the target clipped to the reach
         path = getattr(trajectory, "trajectory", trajectory)  # a Plan's quintic
-        self.reach_path = path
-        if isinstance(path, QuinticTrajectory):
-            reach = reachable_ranges(rig)
-            lo = [reach[j.name][0] for j in rig.joint_list]
-            hi = [reach[j.name][1] for j in rig.joint_list]
-            self.reach_path = QuinticTrajectory(
-                np.clip(path.q0, lo, hi), np.clip(path.q1, lo, hi), path.duration_s
-            )
+        self.reach_paths = [path, path]
+        if isinstance(path, QuinticTrajectory) and rig.control.controller == "improved":
+            self.reach_paths = _reach_paths(rig, path)
 
     def setpoint(self, t: float) -> tuple[float, float]:
         if self.back is not None and t < self.return_s:
@@ -283,11 +278,38 @@ class Schedule:
             q, qd, qdd = self.back.sample(t)
         elif t < self.t_traj:
             q, qd, qdd = self.start, zero, zero
-        elif t - self.t_traj < self.reach_path.duration_s:
-            q, qd, qdd = self.reach_path.sample(t - self.t_traj)
         else:
-            q, qd, qdd = self.reach_path.sample(self.reach_path.duration_s)[0], zero, zero
+            q, qd, qdd = np.zeros(2), np.zeros(2), np.zeros(2)
+            for j, path in enumerate(self.reach_paths):
+                s = path.sample(min(t - self.t_traj, path.duration_s))
+                q[j] = s[0][j]
+                if t - self.t_traj < path.duration_s:
+                    qd[j], qdd[j] = s[1][j], s[2][j]
         return np.asarray(q, dtype=float), np.asarray(qd, dtype=float), np.asarray(qdd, dtype=float)
+
+
+def _reach_paths(rig: Rig, path: QuinticTrajectory) -> list[QuinticTrajectory]:
+    """Per joint, the path the feedforward follows: ``path``, or for a joint whose target is
+    beyond its model's reach, a quintic to the reachable angle that gets there as soon as the
+    setpoint does, or as the actuator's pressure range allows."""
+    reach = reachable_ranges(rig)
+    lo = [reach[j.name][0] for j in rig.joint_list]
+    hi = [reach[j.name][1] for j in rig.joint_list]
+    q1 = np.clip(path.q1, lo, hi)
+    ff = Feedforward(rig)
+    out = []
+    for j in range(len(lo)):
+        if abs(q1[j] - path.q1[j]) < 1e-9:
+            out.append(path)
+            continue
+        clipped = QuinticTrajectory(path.q0, q1, path.duration_s)
+        # when the setpoint itself passes the reachable angle
+        ts = np.linspace(0.0, path.duration_s, 201)
+        q = path.sample(ts)[0][:, j]
+        past = np.flatnonzero((q - q1[j]) * np.sign(path.q1[j] - path.q0[j]) >= 0.0)
+        first = float(ts[past[0]]) if past.size else path.duration_s
+        out.append(QuinticTrajectory(path.q0, q1, ff.feasible_duration(j, clipped, first)))
+    return out
 
 
 def _return_duration(rig: Rig, q0: np.ndarray, q1: np.ndarray) -> float:

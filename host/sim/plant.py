@@ -258,7 +258,10 @@ class PlantSim:
         self._u_pct: tuple[float, ...] = (0.0,) * len(self._specs)
         self._carry_s = 0.0
         self.t_s = 0.0
-        self.reset()
+        try:
+            self.reset()
+        except ValueError:  # an arm too weak to hold the start pose starts at rest
+            self.reset(tuple(s.rest_rad for s in self._specs))
 
     @classmethod
     def from_rig(cls, rig: Rig, seed: int | None = None) -> PlantSim:
