@@ -122,6 +122,7 @@ def test_nan_and_bad_toml(tmp_path):
 # The unit a key's name promises (its suffix), longest suffix first; the declaration must agree.
 _NAME_UNITS = [
     ("_pct_s_per_deg", "%*s/deg"),
+    ("_pct_per_deg_s", "%/(deg*s)"),
     ("_pct_per_deg", "%/deg"),
     ("_pct_per_s", "%/s"),
     ("_deg_per_min", "deg/min"),
