@@ -308,6 +308,9 @@ def _reach_paths(rig: Rig, path: QuinticTrajectory) -> list[QuinticTrajectory]:
         q = path.sample(ts)[0][:, j]
         past = np.flatnonzero((q - q1[j]) * np.sign(path.q1[j] - path.q0[j]) >= 0.0)
         first = float(ts[past[0]]) if past.size else path.duration_s
+        if first > 0.8 * path.duration_s:  # only just out of reach: the setpoint's own pace
+            out.append(clipped)
+            continue
         out.append(QuinticTrajectory(path.q0, q1, ff.feasible_duration(j, clipped, first)))
     return out
 
