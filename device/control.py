@@ -209,9 +209,10 @@ class Improved:
 
         # the error, clipped; its derivative filtered once more
         e = self.r_f - self.m_f
-        inside = -self.e_max < e < self.e_max
-        if not inside:
-            e = self.e_max if e > 0 else -self.e_max
+        if e > self.e_max:
+            e = self.e_max
+        elif e < -self.e_max:
+            e = -self.e_max
         self.d_f += ((e - self.e_prev - self.d_f) * a) >> _Q
         self.e_prev = e
         eb = self.e_band
@@ -228,7 +229,7 @@ class Improved:
         dt_ = (self.kd_q * df) >> (_Q + _M)  # (the error's rate: D damps, opposing no path)
 
         # integral: clamped, frozen into a saturated side
-        if inside and ((e > 0 and self.sat <= 0) or (e < 0 and self.sat >= 0)):
+        if (e > 0 and self.sat <= 0) or (e < 0 and self.sat >= 0):
             ei = e if -self.ei_lim < e < self.ei_lim else (self.ei_lim if e > 0 else -self.ei_lim)
             self.i_acc += self.ki_q * ei
             lim = self.i_max << _QI

@@ -123,7 +123,7 @@ class ImprovedGains:
     integral_limit_pct: float = key("%", "largest integral term", 0.0, 100.0)
     error_band_deg: float = key("deg", "error dead band of P and I", 0.0, 5.0)
     error_limit_deg: float = key(
-        "deg", "P, I and D see the error clipped to this; I integrates only inside", 0.0, 45.0
+        "deg", "P, I and D see the error clipped to this (a far target: no kick)", 0.0, 45.0
     )
     pressure_band_pct: float = key("%", "pressure hold band: no valve moves inside it", 0.0, 50.0)
     measurement_delay_s: float = key(

@@ -194,7 +194,7 @@ _CONFIG_FIELDS = (
         0.0001,
         0.0,
         1.0,
-        "IMPROVED: P, I and D see the error clipped to this, I integrates only inside; 0 = off",
+        "IMPROVED: P, I and D see the error clipped to this (a far target, no kick); 0 = off",
     ),
     ("p_band", "H", _J, "%", 0.01, 0.0, 50.0, "IMPROVED: pressure hold band (anti-chatter)"),
     ("fill_ms", "H", _J, "ms", 1, 0, 5000, "IMPROVED: chamber fill time constant (> 0)"),

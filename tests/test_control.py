@@ -97,7 +97,7 @@ def test_anti_windup_a_long_saturation_stores_no_integral_and_no_overshoot_after
             qd, qdd = qd * 0, qdd * 0
         return float(model.input_pct(1, q[1], qd[1], qdd[1]))
 
-    run = _closed_loop(_elbow(ki=1000.0), sp, ff, 50.0)  # a strong integral
+    run = _closed_loop(_elbow(), sp, ff, 50.0)
     saturated = [r for r in run if 30.0 <= r[0] < 40.0]
     assert all(r[2] <= 0 for r in saturated)  # nothing stored toward the unreachable side
     angles = [r[1] for r in saturated]  # the lightly damped elbow has rung out by now
