@@ -4,7 +4,8 @@ Runs the firmware (device/) under MicroPython's WebAssembly port: per
 iteration, one STREAM frame fed byte by byte plus one control tick with
 TELEMETRY, against an empty loop of the same shape. Prints the medians of
 several runs, in microseconds on this machine and as a ratio to the empty
-loop (the ratio carries over to a board better than the absolute figure).
+loop (the ratio carries over to a board better than the absolute figure),
+for both joints on the paper's PD and both on the IMPROVED law.
 
     python bench/bench_tick.py [--iterations 3000] [--runs 5]
 """
@@ -83,7 +84,13 @@ assert fw.state == 3, fw.state
 print(t_empty, t_rx, t_both - t_rx, out.n)
 """
 
-CONFIG = SAMPLES["CONFIG"]  # the golden vector's CONFIG, in wire units
+# the golden vector's CONFIG (wire units), with both joints on the paper's PD or on IMPROVED
+CONFIGS = {
+    "paper PD": dict(SAMPLES["CONFIG"], ctl_kind=(0, 0)),
+    "improved": dict(SAMPLES["CONFIG"], ctl_kind=(1, 1), ki=(229.18, 229.18),
+                     i_max=(3000, 3000), e_max=(349, 349), p_band=(200, 200),
+                     delay_ms=(20, 20)),
+}  # fmt: skip
 
 
 def main() -> None:
@@ -92,23 +99,27 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     args = ap.parse_args()
     ensure_micropython()
-    results = []
-    for _ in range(args.runs):
-        out = run_micropython(SCRIPT % {"config": CONFIG, "n": args.iterations}, timeout=300)
-        t_empty, t_rx, t_tick, sent = (int(x) for x in out.split())
-        assert sent == args.iterations  # one TELEMETRY per tick: the firmware stayed STREAMING
-        results.append((t_empty, t_rx, t_tick))
     n = args.iterations
-    empty = statistics.median(r[0] for r in results) / n
-    rx = statistics.median(r[1] for r in results) / n
-    tick = statistics.median(r[2] for r in results) / n
     print(f"MicroPython (webassembly port) firmware cost, median of {args.runs} x {n} iterations")
-    print(f"  empty loop over a STREAM frame's bytes : {empty:8.1f} us")
-    print(f"  receive one STREAM frame (byte by byte): {rx:8.1f} us  ({rx / empty:5.1f} x empty)")
-    print(
-        f"  control tick incl. TELEMETRY           : {tick:8.1f} us  ({tick / empty:5.1f} x empty)"
-    )
-    print(f"  receive + tick per 10 ms period        : {rx + tick:8.1f} us")
+    for name, config in CONFIGS.items():
+        results = []
+        for _ in range(args.runs):
+            out = run_micropython(SCRIPT % {"config": config, "n": n}, timeout=300)
+            t_empty, t_rx, t_tick, sent = (int(x) for x in out.split())
+            assert sent == n  # one TELEMETRY per tick: the firmware stayed STREAMING
+            results.append((t_empty, t_rx, t_tick))
+        empty = statistics.median(r[0] for r in results) / n
+        rx = statistics.median(r[1] for r in results) / n
+        tick = statistics.median(r[2] for r in results) / n
+        print(f"{name}:")
+        print(f"  empty loop over a STREAM frame's bytes : {empty:8.1f} us")
+        print(
+            f"  receive one STREAM frame (byte by byte): {rx:8.1f} us  ({rx / empty:5.1f} x empty)"
+        )
+        print(
+            f"  control tick incl. TELEMETRY           : {tick:8.1f} us  ({tick / empty:5.1f} x empty)"
+        )
+        print(f"  receive + tick per 10 ms period        : {rx + tick:8.1f} us")
 
 
 if __name__ == "__main__":
