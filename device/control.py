@@ -7,11 +7,12 @@ almost every tick. This law leaves the work to the model instead:
 - **Feedforward.** The host knows the trajectory and the identified plant,
   so it sends with each STREAM the chamber pressure that moves the joint
   along the setpoint (``ff``, signed % of the maximum pressure).
-- **Feedback** only corrects what the model misses: a PI-D on the
-  measurement low-passed with ``d_filter_ms`` (the IMU estimate is noisy),
-  compared with the setpoint of the same age (``delay_ms`` +
-  ``d_filter_ms`` ago: latency compensation), the derivative on that
-  filtered measurement filtered once more, P and I with an error dead band
+- **Feedback** only corrects what the model misses: a PI-D on the error
+  between the setpoint of the measurement's age (``delay_ms`` ago: latency
+  compensation) and the measurement, both low-passed alike with
+  ``d_filter_ms`` (the IMU estimate is noisy), the derivative of that
+  error filtered once more. The error is clipped to ``e_max`` (a far or
+  unreachable target gets no kick) and P and I have a dead band
   (``e_band``). The integral is clamped (``i_max``), frozen while the output
   saturates in its direction and bled off by the excess (anti-windup): a
   target out of reach leaves no stored integral behind.

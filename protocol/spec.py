@@ -205,6 +205,10 @@ def section_actuators() -> str:
     return _enum(["code", "kind", "meaning"], table.ACTUATORS, 0)
 
 
+def section_controllers() -> str:
+    return _enum(["code", "law", "meaning"], table.CONTROLLERS, 0)
+
+
 def section_sentinels() -> str:
     return _enum(["value", "name", "meaning"], table.SENTINELS, 0)
 
@@ -348,6 +352,7 @@ SECTIONS = (
     ("errors", section_errors),
     ("capabilities", section_capabilities),
     ("actuators", section_actuators),
+    ("controllers", section_controllers),
     ("sentinels", section_sentinels),
     ("hash", section_hash),
     ("example", section_example),

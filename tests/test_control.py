@@ -308,3 +308,29 @@ print("modes", [m for m in range(8) if modes[m]])
     modes = eval(out[1].split(" ", 1)[1])
     # FILL and RELIEVE were both exercised on the shoulder, and both sides of it
     assert {m >> 2 for m in modes} == {0, 1} and {m & 1 for m in modes} == {0, 1}, modes
+
+
+def test_the_feedforward_inverts_the_identified_model():
+    # Driven open loop by the feedforward, the paper's elbow model (exactly discretised)
+    # follows the quintic it was computed for.
+    from host.experiment.feedforward import Feedforward
+    from host.geometry.trajectory import QuinticTrajectory
+    from host.sim.plant import JointModel
+
+    rig = load_rig()
+    p = rig.plant["elbow"]
+    model = JointModel(p.num, p.den)
+    path = QuinticTrajectory(np.array([0.0, 0.0]), np.array([0.0, math.radians(35.0)]), 0.8)
+    ff = Feedforward(rig)
+    dt = 0.001
+    worst = 0.0
+    for k in range(1500):
+        t = k * dt
+        q, qd, qdd = path.sample(min(t + dt / 2, path.duration_s))  # the step's midpoint
+        if t >= path.duration_s:
+            qd, qdd = qd * 0, qdd * 0
+        model.step(dt, float(ff.input_pct(1, q[1], qd[1], qdd[1])))
+        want = path.sample(min(t + dt, path.duration_s))[0][1]
+        worst = max(worst, abs(math.radians(model.y) - want))
+    assert worst < math.radians(0.05)
+    assert ff.pressure_pct((0.0, 0.0), (0.0, 0.0), (0.0, -1e4))[1] == 0.0  # cannot pull
