@@ -334,3 +334,33 @@ def test_the_feedforward_inverts_the_identified_model():
         worst = max(worst, abs(math.radians(model.y) - want))
     assert worst < math.radians(0.05)
     assert ff.pressure_pct((0.0, 0.0), (0.0, 0.0), (0.0, -1e4))[1] == 0.0  # cannot pull
+
+
+def test_the_campaign_compares_both_on_the_same_seeds_and_on_a_perturbed_arm(tmp_path):
+    from host.errors import UserError
+    from host.experiment.campaign import CampaignOptions, run_campaign
+
+    def camp(name, **kw):
+        opts = CampaignOptions(
+            out=str(tmp_path / name),
+            targets=("P4",),
+            reps=1,
+            controllers=("paper", "improved"),
+            jobs=1,
+            progress=False,
+            **kw,
+        )
+        m = run_campaign(opts).metrics
+        per = {c: m["controllers"][c]["targets"]["P4"] for c in ("paper", "improved")}
+        err = {c: np.mean(list(a["true"]["rms_achievable_deg"].values())) for c, a in per.items()}
+        return m, err, {c: a["switches"] for c, a in per.items()}
+
+    m, err, sw = camp("nominal")
+    assert err["improved"] < 0.25 * err["paper"] and sw["improved"] < 0.2 * sw["paper"]
+    m, err, sw = camp("weak", plant_error=(-0.3, -0.3))
+    assert m["plant_error"] == {"gain": -0.3, "damping": -0.3}
+    assert err["improved"] < 0.5 * err["paper"]
+    with pytest.raises(UserError, match="lockstep engine only"):
+        run_campaign(
+            CampaignOptions(out=str(tmp_path / "e"), engine="emulator", plant_error=(0.3, 0.3))
+        )
