@@ -33,6 +33,7 @@ the INTERNAL fault.
 
 from device import channels
 from device.channels import ChannelMap
+from device.control import Improved, PressureEstimate
 from device.pd import PD
 from device.pd import check as pd_check
 from device.ticks import ticks_add, ticks_diff
@@ -85,6 +86,12 @@ T_TELEMETRY = _T["TELEMETRY"]
 _SM = codec.offset("STREAM", "meas")
 _SV = codec.offset("STREAM", "valid")
 _SS = codec.offset("STREAM", "setpoint")
+_SF = codec.offset("STREAM", "ff")
+_FI_FF = codec.field_index("STREAM", "ff")
+_FF_LIMITS = codec.wire_limits(codec.field("STREAM", "ff"))
+_FF_SCALE = codec.field("STREAM", "ff").scale
+IMPROVED = codec.CONTROLLER_KINDS["IMPROVED"]
+_IMPROVED_FILTER_MAX_MS = const(200)  # its latency alignment keeps this many ms of setpoints
 _FI_MEAS = codec.field_index("STREAM", "meas")
 _FI_VALID = codec.field_index("STREAM", "valid")
 _FI_SP = codec.field_index("STREAM", "setpoint")
@@ -209,6 +216,11 @@ class Firmware:
                 self.p_hi[ch] = r[1]
         self.ol_max_ms = 0
         self.pd = [PD() for _ in range(NJ)]
+        self.ctl = [Improved() for _ in range(NJ)]
+        self.ctl_kind = [0] * NJ
+        self.ff = [0] * NJ
+        self.pest = PressureEstimate(NC)
+        self.uses_pest = False
         self.map = ChannelMap(NJ, NC)
         # run-time state
         self.armed = 0
@@ -464,7 +476,7 @@ class Firmware:
         old = False
         bad_field = NO_FIELD
         bad_j = 0
-        bad_v = 0
+        bad_v = 0.0
         beyond = False
         for j in range(NJ):
             if delay >= self.timeout[j]:
@@ -472,13 +484,20 @@ class Firmware:
                 continue
             armed = (self.armed >> j) & 1
             sp = codec.get_i16(buf, _SS + 2 * j)
+            ff = codec.get_i16(buf, _SF + 2 * j)  # the setpoint's feedforward: one with it
             if sp < sp_lo or sp > sp_hi or (armed and (sp < self.amin[j] or sp > self.amax[j])):
                 if bad_field == NO_FIELD:
                     bad_field = _FI_SP
                     bad_j = j
-                    bad_v = sp
+                    bad_v = sp * _ANGLE_SCALE
+            elif ff < _FF_LIMITS[0] or ff > _FF_LIMITS[1]:
+                if bad_field == NO_FIELD:
+                    bad_field = _FI_FF
+                    bad_j = j
+                    bad_v = ff * _FF_SCALE
             else:
                 self.sp[j] = sp
+                self.ff[j] = ff
                 self.sp_ms[j] = stamp
                 self.sp_fresh |= 1 << j
             if (valid >> j) & 1:
@@ -492,7 +511,7 @@ class Firmware:
                     if bad_field == NO_FIELD or (armed and not beyond):
                         bad_field = _FI_MEAS
                         bad_j = j
-                        bad_v = m
+                        bad_v = m * _ANGLE_SCALE
                     if armed:
                         beyond = True
                 else:
@@ -503,9 +522,7 @@ class Firmware:
         if old:
             self._refuse(E["TOO_OLD"], T_STREAM, seq, now, NO_FIELD, 0, delay)
         elif bad_field != NO_FIELD:
-            self._refuse(
-                E["OUT_OF_RANGE"], T_STREAM, seq, now, bad_field, bad_j, bad_v * _ANGLE_SCALE
-            )
+            self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, bad_field, bad_j, bad_v)
         if beyond:
             self.fault(F_MEAS_RANGE, now)
 
@@ -616,6 +633,12 @@ class Firmware:
             if f["act_kind"][j] == channels.BIDIRECTIONAL and f["act_b"][j] >= NC:
                 self._refuse(E["BAD_CONFIG"], t, seq, now, index["act_b"], j, f["act_b"][j])
                 return
+            if f["act_kind"][j] and f["ctl_kind"][j] == IMPROVED:
+                for name in ("fill_ms", "vent_ms", "d_filter_ms"):
+                    v = f[name][j]
+                    if v <= 0 if name != "d_filter_ms" else v > _IMPROVED_FILTER_MAX_MS:
+                        self._refuse(E["BAD_CONFIG"], t, seq, now, index[name], j, v)
+                        return
         for ch in range(NC):
             cap = f["pressure_cap"][ch]
             if cap and (not self.p_known[ch] or cap >= self.p_hi[ch]):
@@ -656,6 +679,12 @@ class Firmware:
             )
             pds.append(pd)
             stale_after.append(f["timeout_ms"][j] - period_ms)
+        ctl_kind = [f["ctl_kind"][j] if f["act_kind"][j] else 0 for j in range(NJ)]
+        ctls = [Improved() for _ in range(NJ)]
+        pest = PressureEstimate(NC)
+        for j in range(NJ):
+            if ctl_kind[j] == IMPROVED:
+                self._configure_improved(f, j, trial, hz, ctls[j], pest)
         amin = list(f["angle_min"])
         amax = list(f["angle_max"])
         margin = list(f["meas_margin"])
@@ -672,12 +701,41 @@ class Firmware:
         self.timeout = timeout
         self.stale_after = stale_after
         self.pd = pds
+        self.ctl = ctls
+        self.ctl_kind = ctl_kind
+        self.pest = pest
+        self.uses_pest = IMPROVED in ctl_kind
         self.cap = cap
         self.map = trial
         self.ol_max_ms = f["open_loop_max_ms"]
         if self.state == IDLE:
             self.state = CONFIGURED
         self._send("CONFIG_REPLY", f, now)
+
+    def _configure_improved(self, f, j, cmap, hz, ctl, pest):
+        a = f["act_a"][j]
+        bidir = f["act_kind"][j] == channels.BIDIRECTIONAL
+        b = f["act_b"][j] if bidir else a
+        ctl.configure(
+            f["kp"][j],
+            f["ki"][j],
+            f["kd"][j],
+            hz,
+            f["d_filter_ms"][j],
+            f["i_max"][j],
+            f["e_band"][j],
+            f["e_max"][j],
+            f["p_band"][j],
+            f["fill_ms"][j],
+            f["vent_ms"][j],
+            f["delay_ms"][j],
+            bidir,
+            a,
+            b,
+            cmap.max_duty[a],
+        )
+        for ch in (a, b):
+            pest.configure(ch, f["fill_ms"][j], f["vent_ms"][j], hz)
 
     def _on_arm(self, f, seq, now):
         t = T_ARM
@@ -843,15 +901,23 @@ class Firmware:
                 if (self.fresh & self.sp_fresh & self.armed) == self.armed:
                     for j in range(NJ):
                         self.pd[j].reset(self.sp[j], self.meas[j])
+                        self.ctl[j].reset(self.sp[j], self.meas[j])
                     self.state = STREAMING
             if self.state == STREAMING:
                 for j in range(NJ):
                     self.err[j] = self.sp[j] - self.meas[j]
-                    if (self.armed >> j) & 1:
-                        self.u[j] = self.pd[j].step(self.sp[j], self.meas[j])
-                    else:
+                    if not (self.armed >> j) & 1:
                         self.u[j] = 0
+                    elif self.ctl_kind[j] == IMPROVED:
+                        c = self.ctl[j]
+                        self.u[j] = c.step(self.sp[j], self.meas[j], self.ff[j], self.pest.p)
+                    else:
+                        self.u[j] = self.pd[j].step(self.sp[j], self.meas[j])
                 self.map.apply(self.u, self.armed, self.pump, self.vent)
+                for j in range(NJ):
+                    c = self.ctl[j]
+                    if self.ctl_kind[j] == IMPROVED and (self.armed >> j) & 1 and c.relief:
+                        self.map.relieve(j, c.relief, self.pump, self.vent)
         elif st == OPEN_LOOP:
             if ticks_diff(now, self.host_ms) > self.ol_timeout - self.period_ms:
                 self.fault(F_STALE_SP, now)  # the host went away mid-run
@@ -881,6 +947,8 @@ class Firmware:
                     else:
                         self.p_bad[ch] = 0
         self._write()
+        if self.uses_pest:
+            self.pest.update(self.pump, self.vent)
         self.tick_n = (self.tick_n + 1) & 0x3FFFFFFF
         st = self.state
         active = st == ARMED or st == STREAMING or st == OPEN_LOOP

@@ -202,6 +202,16 @@ _PROBE_CONFIG = {
     "max_duty": (10000, 10000, 10000, 0),
     "pressure_cap": (0, 0, 0, 0),
     "open_loop_max_ms": 10000,
+    # both joints on the IMPROVED law, the costlier one: the capacity holds for either
+    "ctl_kind": (1, 1),
+    "ki": (1000.0, 1000.0),
+    "i_max": (3000, 3000),
+    "e_band": (10, 10),
+    "e_max": (2000, 2000),
+    "p_band": (200, 200),
+    "fill_ms": (50, 50),
+    "vent_ms": (50, 50),
+    "delay_ms": (20, 20),
 }
 # The rate reported leaves this factor of the period for GC pauses, the link and jitter.
 CAPACITY_MARGIN = 2
@@ -236,7 +246,11 @@ def measure_capacity_hz(board, runs=16):
             for b in frame:
                 fw.rx_byte(b, now)
         stream = codec.encode_frame(
-            "STREAM", 4, 0, {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500)}, raw=True
+            "STREAM",
+            4,
+            0,
+            {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500), "ff": (0, 0)},
+            raw=True,
         )
         worst = 1
         for k in range(runs):

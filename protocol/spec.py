@@ -23,7 +23,7 @@ _BEGIN_PREFIX = "<!-- BEGIN GENERATED: "
 # The worked example: the STREAM vector of tests/golden/frames.json (wire units).
 EXAMPLE_SEQ = 105
 EXAMPLE_T_MS = 0x3FFFFFF5  # 11 ms before the board's ticks_ms wraps at 2**30
-EXAMPLE_FIELDS: dict = {"meas": (15708, -3), "valid": 2, "setpoint": (7854, 0)}
+EXAMPLE_FIELDS: dict = {"meas": (15708, -3), "valid": 2, "setpoint": (7854, 0), "ff": (2500, 0)}
 
 _TYPES = {
     "B": "uint8",
@@ -205,6 +205,10 @@ def section_actuators() -> str:
     return _enum(["code", "kind", "meaning"], table.ACTUATORS, 0)
 
 
+def section_controllers() -> str:
+    return _enum(["code", "law", "meaning"], table.CONTROLLERS, 0)
+
+
 def section_sentinels() -> str:
     return _enum(["value", "name", "meaning"], table.SENTINELS, 0)
 
@@ -348,6 +352,7 @@ SECTIONS = (
     ("errors", section_errors),
     ("capabilities", section_capabilities),
     ("actuators", section_actuators),
+    ("controllers", section_controllers),
     ("sentinels", section_sentinels),
     ("hash", section_hash),
     ("example", section_example),

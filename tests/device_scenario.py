@@ -63,6 +63,9 @@ CONFIG = {
     "timeout_ms": (200, 200), "d_filter_ms": (0, 30), "rate_limit": (0.0, 5000.0),
     "d_on_meas": (0, 1), "act_kind": (2, 1), "act_a": (0, 2), "act_b": (1, 255),
     "max_duty": (10000, 10000, 8000, 0), "pressure_cap": (0, 0, 0, 0), "open_loop_max_ms": 10000,
+    "ctl_kind": (0, 0), "ki": (0.0, 0.0), "i_max": (0, 0), "e_band": (0, 0), "e_max": (0, 0),
+    "p_band": (0, 0),
+    "fill_ms": (50, 50), "vent_ms": (50, 50), "delay_ms": (0, 0),
 }  # fmt: skip
 
 
@@ -115,7 +118,7 @@ def pressure_window(now):
     for k in range(6):
         t = ticks_add(now, 10 * (k + 1))
         frames.append(codec.encode_frame("STREAM", 4 + k, t, {"meas": (15000, 3000), "valid": 3,
-                                         "setpoint": (15500, 3500)}, raw=True))  # fmt: skip
+                                         "setpoint": (15500, 3500), "ff": (0, 0)}, raw=True))  # fmt: skip
     states = [0] * 6
     heap_lock()
     try:
@@ -160,7 +163,11 @@ def main():
         sp = (15708 - 60 * k, 80 * k + (k % 7) * 13)
         frames.append(
             codec.encode_frame(
-                "STREAM", 10 + k, _host_t(k), {"meas": meas, "valid": 3, "setpoint": sp}, raw=True
+                "STREAM",
+                10 + k,
+                _host_t(k),
+                {"meas": meas, "valid": 3, "setpoint": sp, "ff": (0, 0)},
+                raw=True,
             )
         )
     # a fast move against a large error: P and D both far beyond full scale, opposed
@@ -169,7 +176,7 @@ def main():
         frames.append(
             codec.encode_frame(
                 "STREAM", 70 + k, _host_t(60 + k), {"meas": meas, "valid": 3,
-                "setpoint": (15708, 8000)}, raw=True,
+                "setpoint": (15708, 8000), "ff": (0, 0)}, raw=True,
             )
         )  # fmt: skip
     locked_ok = 0

@@ -81,8 +81,9 @@ class Bench:
         fields.update(over)
         return self.send("CONFIG", fields)
 
-    def stream(self, meas, setpoint, valid=3, t_ms=None):
-        return self.send("STREAM", {"meas": meas, "valid": valid, "setpoint": setpoint}, t_ms=t_ms)
+    def stream(self, meas, setpoint, valid=3, t_ms=None, ff=(0.0, 0.0)):
+        fields = {"meas": meas, "valid": valid, "setpoint": setpoint, "ff": ff}
+        return self.send("STREAM", fields, t_ms=t_ms)
 
     def ready(self):
         self.hello()

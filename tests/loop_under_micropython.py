@@ -28,7 +28,7 @@ FRAMES = [
         "STREAM",
         9 + k,
         10 * k,
-        {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500)},
+        {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500), "ff": (0, 0)},
         raw=True,
     )
     for k in range(700)

@@ -125,7 +125,12 @@ def test_a_host_that_holds_the_port_without_reading_does_not_stall_the_board(tmp
         seq = 4
         t_end = time.monotonic() + 6
         while time.monotonic() < t_end:
-            fields = {"meas": (0.5, 0.4), "valid": 3, "setpoint": (0.6 - 0.2 * (seq % 2), 0.4)}
+            fields = {
+                "meas": (0.5, 0.4),
+                "valid": 3,
+                "setpoint": (0.6 - 0.2 * (seq % 2), 0.4),
+                "ff": (0, 0),
+            }
             host_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF  # the board ages from it
             s.write(codec.encode_frame("STREAM", seq, host_ms, fields))
             seq += 1

@@ -17,7 +17,7 @@ from protocol import codec
 from tests.fake_board import LoopEnv
 
 PERIOD_MS = 10
-STREAM = {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4)}
+STREAM = {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4), "ff": (0, 0)}
 
 
 def _start_streaming(env: LoopEnv, until_ms: float, every_ms: float = PERIOD_MS) -> None:

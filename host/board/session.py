@@ -150,6 +150,7 @@ class Session:
         theta_rad: tuple[float, float],
         valid: tuple[bool, bool],
         setpoint_rad: tuple[float, float],
+        ff_pct: tuple[float, float] = (0.0, 0.0),
         before_send: Callable[[int], None] | None = None,
     ) -> int:
         """Send one STREAM; ``before_send(seq)`` runs once its seq is known, before it goes out."""
@@ -164,7 +165,7 @@ class Session:
         sent = self.link.clock.now()
         seq = self.link.send(
             "STREAM",
-            {"meas": meas, "valid": mask, "setpoint": setpoint_rad},
+            {"meas": meas, "valid": mask, "setpoint": setpoint_rad, "ff": ff_pct},
             before_write=before_send,
         )
         self.send_times[seq] = sent

@@ -637,7 +637,7 @@ def fuzzed_frames(n: int, seed: int) -> bytes:
     rnd = random.Random(seed)
     templates = [
         codec.encode_frame(
-            "STREAM", 1, 0, {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4)}
+            "STREAM", 1, 0, {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4), "ff": (0, 0)}
         ),
         codec.encode_frame("ARM", 2, 0, {"joint_mask": 3}),
         codec.encode_frame(

@@ -42,6 +42,8 @@ from host.board.session import Session
 from host.board.transport import Transport
 from host.board.watch import BoardWatch
 from host.errors import BoardError, LinkLost, UserError
+from host.experiment.feedforward import Feedforward
+from host.experiment.metrics import reachable_ranges
 from host.experiment.runlog import RunLog, Tick, git_commit
 from host.geometry.trajectory import QuinticTrajectory, plan
 from host.imu.source import AngleSource
@@ -256,6 +258,11 @@ class Schedule:
         self.trajectory = trajectory
         self.t_traj = self.return_s + opts.settle_s
         self.end_s = self.t_traj + trajectory.duration_s + opts.hold_s
+        # the path the feedforward follows: the same, to the target clipped to the reach
+        path = getattr(trajectory, "trajectory", trajectory)  # a Plan's quintic
+        self.reach_paths = [path, path]
+        if isinstance(path, QuinticTrajectory) and rig.control.controller == "improved":
+            self.reach_paths = _reach_paths(rig, path)
 
     def setpoint(self, t: float) -> tuple[float, float]:
         if self.back is not None and t < self.return_s:
@@ -265,6 +272,49 @@ class Schedule:
         else:
             q = self.trajectory.sample(min(t - self.t_traj, self.trajectory.duration_s))[0]
         return (float(q[0]), float(q[1]))
+
+    def motion(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Angle, rate and acceleration of the path the feedforward follows at ``t``."""
+        zero = np.zeros(2)
+        if self.back is not None and t < self.return_s:
+            q, qd, qdd = self.back.sample(t)
+        elif t < self.t_traj:
+            q, qd, qdd = self.start, zero, zero
+        else:
+            q, qd, qdd = np.zeros(2), np.zeros(2), np.zeros(2)
+            for j, path in enumerate(self.reach_paths):
+                s = path.sample(min(t - self.t_traj, path.duration_s))
+                q[j] = s[0][j]
+                if t - self.t_traj < path.duration_s:
+                    qd[j], qdd[j] = s[1][j], s[2][j]
+        return np.asarray(q, dtype=float), np.asarray(qd, dtype=float), np.asarray(qdd, dtype=float)
+
+
+def _reach_paths(rig: Rig, path: QuinticTrajectory) -> list[QuinticTrajectory]:
+    """Per joint, the path the feedforward follows: ``path``, or for a joint whose target is
+    beyond its model's reach, a quintic to the reachable angle that gets there as soon as the
+    setpoint does, or as the actuator's pressure range allows."""
+    reach = reachable_ranges(rig)
+    lo = [reach[j.name][0] for j in rig.joint_list]
+    hi = [reach[j.name][1] for j in rig.joint_list]
+    q1 = np.clip(path.q1, lo, hi)
+    ff = Feedforward(rig)
+    out = []
+    for j in range(len(lo)):
+        if abs(q1[j] - path.q1[j]) < 1e-9:
+            out.append(path)
+            continue
+        clipped = QuinticTrajectory(path.q0, q1, path.duration_s)
+        # when the setpoint itself passes the reachable angle
+        ts = np.linspace(0.0, path.duration_s, 201)
+        q = path.sample(ts)[0][:, j]
+        past = np.flatnonzero((q - q1[j]) * np.sign(path.q1[j] - path.q0[j]) >= 0.0)
+        first = float(ts[past[0]]) if past.size else path.duration_s
+        if first > 0.8 * path.duration_s:  # only just out of reach: the setpoint's own pace
+            out.append(clipped)
+            continue
+        out.append(QuinticTrajectory(path.q0, q1, ff.feasible_duration(j, clipped, first)))
+    return out
 
 
 def _return_duration(rig: Rig, q0: np.ndarray, q1: np.ndarray) -> float:
@@ -324,6 +374,9 @@ class TickLoop:
         self.status = status
         self.watch = BoardWatch(session, session.rig.control.board_silence_s)
         self._last_sent: float | None = None  # when the last STREAM's write returned
+        rig = session.rig
+        self.feedforward = Feedforward(rig) if rig.control.controller == "improved" else None
+        self.ff_lead_s = [rig.improved[j.name].feedforward_lead_s for j in rig.joint_list]
 
     def run(self, stop: _Stop) -> tuple[str, int]:
         clock = self.clock
@@ -345,6 +398,15 @@ class TickLoop:
             else:
                 next_t = clock.now()  # late: do not try to catch up
 
+    def _feedforward(self, t: float) -> tuple[float, float]:
+        assert self.feedforward is not None
+        q, qd, qdd = np.zeros(2), np.zeros(2), np.zeros(2)
+        for j, lead in enumerate(self.ff_lead_s):
+            mj = self.schedule.motion(t + lead)
+            q[j], qd[j], qdd[j] = mj[0][j], mj[1][j], mj[2][j]
+        ff = self.feedforward.pressure_pct(q, qd, qdd)
+        return (ff[0], ff[1])
+
     def tick(self, now: float, t: float) -> Tick:
         session = self.session
         session.link.pump()
@@ -363,7 +425,10 @@ class TickLoop:
         start = self.clock.now()
         if self._last_sent is not None and start - self._last_sent > self.watch.rtt_bound_s:
             raise BoardError(self._stalled(start - self._last_sent))  # the first cause
-        session.stream(sample.theta_rad, sample.valid, sp, before_send=log_row)
+        ff = (0.0, 0.0)
+        if self.feedforward is not None:
+            ff = self._feedforward(t)
+        session.stream(sample.theta_rad, sample.valid, sp, ff, before_send=log_row)
         self._last_sent = self.clock.now()
         tick = ticks[0]
         verdict = self.watch.check(now)
