@@ -281,7 +281,8 @@ for k in range(40):
     sp_e = 300 * k if k < 20 else 2000
     ff_s = 8650 - 600 * k if k < 30 else -5000
     ff_e = 700 * k if k < 14 else 2000
-    frames.append(codec.encode_frame("STREAM", 10 + k, 0, {"meas": (sp_s + 50, sp_e - 40),
+    # stamped with the time it is fed at: the board ages data from the host's clock
+    frames.append(codec.encode_frame("STREAM", 10 + k, 1010 + 10 * k, {"meas": (sp_s + 50, sp_e - 40),
         "valid": 3, "setpoint": (sp_s, sp_e), "ff": (ff_s, ff_e)}, raw=True))
 modes = [0] * 8
 
