@@ -1,1 +1,2 @@
-"""Experiments on a board: one tracked run with its log, the demo over the paper's targets."""
+"""Experiments on a board: one tracked run and its log, the campaign and its report,
+identification and tuning, the fault suite; real, emulated or in lockstep."""
