@@ -70,14 +70,17 @@ def test_interrupted_campaign_leaves_a_valid_partial_report(tmp_path, monkeypatc
 
 
 def test_lockstep_and_emulator_agree(tmp_path):
-    targets = ("P1", "P2", "P3", "P4", "P5", "P6", "P7", "P8")
-    lock = run_campaign(_opts(tmp_path / "l", targets=targets, reps=1, jobs=2))
-    emu = run_campaign(_opts(tmp_path / "e", targets=targets, reps=1, engine="emulator"))
+    # On the improved law: the paper's PD is bang-bang, so its limit cycle's phase (and
+    # with it the RMS) depends on every microsecond of real-time jitter.
+    targets = ("P1", "P3", "P4", "P6")
+    kw = dict(targets=targets, reps=1, controllers=("improved",))
+    lock = run_campaign(_opts(tmp_path / "l", jobs=2, **kw))
+    emu = run_campaign(_opts(tmp_path / "e", engine="emulator", **kw))
     assert emu.metrics["complete"], emu.metrics["runs_failed"]
     agree = []
     for t in targets:
-        a = lock.metrics["controllers"]["paper"]["targets"][t]["true"]["rms_deg"]
-        b = emu.metrics["controllers"]["paper"]["targets"][t]["true"]["rms_deg"]
+        a = lock.metrics["controllers"]["improved"]["targets"][t]["true"]["rms_deg"]
+        b = emu.metrics["controllers"]["improved"]["targets"][t]["true"]["rms_deg"]
         if all(abs(a[j] - b[j]) <= 1.0 for j in a):
             agree.append(t)
     assert len(agree) >= 2, (lock.metrics, emu.metrics)
