@@ -79,7 +79,7 @@ class RunResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
-class _Stop:
+class StopRequest:
     """Signal-driven stop request; a second SIGINT exits at once."""
 
     def __init__(self) -> None:
@@ -109,7 +109,7 @@ class _Stopped(Exception):
     """A signal arrived while connecting: do not go on to ARM."""
 
 
-def _check_stop(stop: _Stop) -> None:
+def _check_stop(stop: StopRequest) -> None:
     if stop.reason:
         raise _Stopped()
 
@@ -133,7 +133,7 @@ def run(
     """
     own_source = source is None
     out = out or sys.stderr
-    stop = _Stop()
+    stop = StopRequest()
     rig = opts.rig if isinstance(opts.rig, Rig) else load_rig(opts.rig)
     trajectory = plan(opts.target, rig, opts.duration)
     label = opts.target if isinstance(opts.target, str) else "xyz"
@@ -378,7 +378,7 @@ class TickLoop:
         self.feedforward = Feedforward(rig) if rig.control.controller == "improved" else None
         self.ff_lead_s = [rig.improved[j.name].feedforward_lead_s for j in rig.joint_list]
 
-    def run(self, stop: _Stop) -> tuple[str, int]:
+    def run(self, stop: StopRequest) -> tuple[str, int]:
         clock = self.clock
         t0 = clock.now()
         # on disk now, so a run, even a killed one, can be laid over the emulator's trace

@@ -26,9 +26,7 @@ import csv
 import json
 import math
 import os
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -42,6 +40,7 @@ from host.board.faults import face_faults
 from host.board.link import Link
 from host.board.session import Session
 from host.errors import BoardError, LinkLost, UserError
+from host.experiment.run import StopRequest
 from host.experiment.runlog import git_commit
 from host.imu.source import AngleSource
 from host.rig import JOINT_NAMES, N_CHANNELS, Rig, load_rig
@@ -73,29 +72,6 @@ class RecordResult:
     exit_reason: str
     files: list[Path] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
-
-
-class _Stop:
-    def __init__(self) -> None:
-        self.reason: str | None = None
-        self.code = 0
-        self._old: dict[int, Any] = {}
-
-    def install(self) -> None:
-        if threading.current_thread() is not threading.main_thread():
-            return
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._handle)
-
-    def restore(self) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-    def _handle(self, signum: int, _frame: Any) -> None:
-        if self.reason is not None and signum == signal.SIGINT:
-            os._exit(130)  # second Ctrl-C: the board's own timeout makes it safe
-        self.reason = "stopped by " + ("SIGINT" if signum == signal.SIGINT else "SIGTERM")
-        self.code = 130 if signum == signal.SIGINT else 143
 
 
 class _Stopped(Exception):
@@ -151,7 +127,7 @@ def record(opts: RecordOptions, source: AngleSource | None = None, out: Any = No
         from host.experiment.sources import open_source
 
         source = open_source(opts.imu, rig)
-    stop = _Stop()
+    stop = StopRequest()
     result = RecordResult(0, "completed")
     link: Link | None = None
     stop.install()
@@ -227,7 +203,9 @@ def record(opts: RecordOptions, source: AngleSource | None = None, out: Any = No
     return result
 
 
-def _wait(seconds: float, link: Link, stop: _Stop, out: Any, label: str, status: bool) -> None:
+def _wait(
+    seconds: float, link: Link, stop: StopRequest, out: Any, label: str, status: bool
+) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         if stop.reason:
@@ -241,7 +219,7 @@ def _wait(seconds: float, link: Link, stop: _Stop, out: Any, label: str, status:
 
 def _step(
     opts: RecordOptions, rig: Rig, session: Session, link: Link, source: AngleSource,
-    stop: _Stop, j: int, ch: int, duty: float, label: str, out: Any,
+    stop: StopRequest, j: int, ch: int, duty: float, label: str, out: Any,
 ) -> tuple[list[tuple[float, float, float]], str | None]:  # fmt: skip
     """One step: baseline, OPEN_LOOP, hold; DISARM confirmed before returning."""
     joint = rig.joint_list[j]
