@@ -215,6 +215,7 @@ class Firmware:
                 self.p_lo[ch] = r[0]
                 self.p_hi[ch] = r[1]
         self.ol_max_ms = 0
+        self.tick_capacity_hz = 0  # measured by main at boot; 0 = not measured
         self.pd = [PD() for _ in range(NJ)]
         self.ctl = [Improved() for _ in range(NJ)]
         self.ctl_kind = [0] * NJ
@@ -575,6 +576,10 @@ class Firmware:
         elif t == T_OPEN_LOOP:
             self._on_open_loop(f, seq, now)
 
+    def set_tick_capacity_hz(self, hz):
+        """The loop rate main measured at boot; CONFIG refuses a faster one, HELLO reports it."""
+        self.tick_capacity_hz = hz if 0 < hz < 65536 else (65535 if hz >= 65536 else 0)
+
     def _ack(self, t, seq, now):
         self._send("ACK", {"ack_type": t, "ack_seq": seq, "state": self.state}, now)
 
@@ -596,6 +601,7 @@ class Firmware:
                 "pressure_full_scale": tuple(
                     self.p_hi[ch] if self.p_known[ch] else 0 for ch in range(NC)
                 ),
+                "tick_capacity_hz": self.tick_capacity_hz,
             },
             now,
         )
@@ -606,6 +612,10 @@ class Firmware:
             self._refuse(E["BAD_STATE"], t, seq, now)
             return
         index = _CONFIG_INDEX
+        if self.tick_capacity_hz and f["loop_hz"] > self.tick_capacity_hz:
+            # a rate the board cannot hold would starve the link and the checks
+            self._refuse(E["BAD_CONFIG"], t, seq, now, index["loop_hz"], 0, f["loop_hz"])
+            return
         for j in range(NJ):
             if f["act_kind"][j] and f["angle_min"][j] >= f["angle_max"][j]:
                 self._refuse(

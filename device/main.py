@@ -230,7 +230,7 @@ def _nothing(buf):
 
 
 def measure_capacity_hz(board, runs=16):
-    """The highest loop rate this board holds: 1 s over CAPACITY_MARGIN x the worst
+    """The highest loop rate this board holds: 1 s over CAPACITY_MARGIN x the median
     period's work (one STREAM frame received byte by byte, one tick with TELEMETRY)
     of a scratch firmware, streaming both joints. 0 when the probe could not stream."""
     try:
@@ -252,30 +252,27 @@ def measure_capacity_hz(board, runs=16):
             {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500), "ff": (0, 0)},
             raw=True,
         )
-        worst = 1
+        costs = []
         for k in range(runs):
             t0 = board.ticks_us()
             now = board.ticks_ms()
             for b in stream:
                 fw.rx_byte(b, now)
             fw.tick(now)
-            spent = ticks_diff(board.ticks_us(), t0)
-            if spent > worst:
-                worst = spent
+            costs.append(ticks_diff(board.ticks_us(), t0))
         if fw.state != codec.STATE_CODES["STREAMING"]:
             return 0
-        return 1000000 // (worst * CAPACITY_MARGIN)
+        # the median period: a preempted probe (an emulator on a busy host) says nothing
+        # about the board; GC pauses and jitter are what CAPACITY_MARGIN leaves room for
+        costs.sort()
+        return 1000000 // (max(1, costs[len(costs) // 2]) * CAPACITY_MARGIN)
     except Exception:  # a probe failure must not stop the board; 0 = not measured
         return 0
 
 
 def tell_capacity(fw, hz):
     """Hand the measured rate to the firmware (HELLO reports it, CONFIG refuses above it)."""
-    setter = getattr(fw, "set_tick_capacity_hz", None)
-    if setter is not None:
-        setter(hz)
-    else:
-        fw.tick_capacity_hz = hz
+    fw.set_tick_capacity_hz(hz)
 
 
 def boot_faults(by_watchdog, marker, carried):

@@ -286,6 +286,17 @@ MESSAGES = (
                 "each channel's sensor full-scale reading; a pressure_cap must be below it; "
                 "0 = no sensor (or its range unknown): no cap accepted",
             ),
+            (
+                "tick_capacity_hz",
+                "H",
+                1,
+                "Hz",
+                1,
+                None,
+                None,
+                "the highest loop_hz this board holds, measured at boot; CONFIG refuses more; "
+                "0 = not measured",
+            ),
         ),
         "The board's identity and protocol.",
     ),

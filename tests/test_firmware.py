@@ -757,3 +757,20 @@ def test_bidirectional_channels_never_both_inflate(seq):
         b.tick()
         pump, _vent = b.hw.last
         assert not (pump[0] > 0 and pump[1] > 0)
+
+
+def test_a_loop_rate_above_the_measured_capacity_is_refused_and_hello_reports_it():
+    b = Bench()
+    b.fw.set_tick_capacity_hz(250)
+    assert _one(b.hello(), "HELLO_REPLY").fields["tick_capacity_hz"] == 250
+    err = _one(b.configure(loop_hz=400), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_CONFIG"
+    assert err.fields["field"] == codec.field_index("CONFIG", "loop_hz")
+    assert b.fw.state == fwm.IDLE  # refused: the last good state stays
+    assert _one(b.configure(loop_hz=200), "CONFIG_REPLY").fields["loop_hz"] == 200
+
+
+def test_an_unmeasured_capacity_refuses_no_rate():
+    b = Bench()
+    b.hello()
+    assert _one(b.configure(loop_hz=1000), "CONFIG_REPLY").fields["loop_hz"] == 1000

@@ -145,8 +145,7 @@ def test_capacity_is_measured_on_a_streaming_probe_and_handed_to_the_firmware(mo
 
     assert main.measure_capacity_hz(Slow(env.clock, 2000)) == 1_000_000 // (2 * 2000)
     main.tell_capacity(env.fw, 321)
-    setter = getattr(env.fw, "set_tick_capacity_hz", None)
-    assert setter is not None or env.fw.tick_capacity_hz == 321
+    assert env.fw.tick_capacity_hz == 321
 
 
 @pytest.mark.parametrize(

@@ -41,6 +41,7 @@ class BoardInfo:
     capabilities: int
     state: str
     faults: list[str]
+    tick_capacity_hz: int = 0  # 0: not measured
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -52,6 +53,7 @@ class BoardInfo:
             "capabilities": [n for bit, n, _d in table.CAPABILITIES if self.capabilities & bit],
             "state": self.state,
             "faults": self.faults,
+            "tick_capacity_hz": self.tick_capacity_hz,
         }
 
 
@@ -66,6 +68,7 @@ def board_info(frame: codec.Frame) -> BoardInfo:
         capabilities=f["capabilities"],
         state=codec.STATE_NAMES.get(f["state"], str(f["state"])),
         faults=codec.fault_names(f["faults"]),
+        tick_capacity_hz=f.get("tick_capacity_hz", 0),
     )
 
 

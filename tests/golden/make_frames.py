@@ -27,6 +27,7 @@ SAMPLES = {
         "state": 0,
         "faults": 0x0010,
         "pressure_full_scale": (654, 654, 0, 0),
+        "tick_capacity_hz": 1150,
     },
     "CONFIG": {
         "loop_hz": 100,
