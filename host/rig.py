@@ -32,7 +32,8 @@ from typing import Any, Literal
 
 from protocol import codec
 
-DEFAULT_RIG = Path(__file__).resolve().parent.parent / "config" / "paper-rig.toml"
+# Package data, so an installed (non-editable) softwear finds it too.
+DEFAULT_RIG = Path(__file__).resolve().parent / "paper-rig.toml"
 
 JOINT_NAMES = ("shoulder", "elbow")
 N_CHANNELS = 4
