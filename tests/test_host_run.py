@@ -161,3 +161,29 @@ def test_a_board_that_goes_silent_mid_run_stops_the_run(tmp_path):
         or "went silent" in result.exit_reason
     )
     assert time.monotonic() - t0 < 8.0
+
+
+def test_a_failed_run_reports_no_final_error_not_the_previous_runs(tmp_path, capsys):
+    import io
+
+    from host.cli import main
+    from host.experiment.run import print_summary
+
+    with start_emulator(tmp_path) as emu:
+        first = run(_opts(emu, tmp_path, "P3"))
+        assert first.exit_code == 0, first.exit_reason
+        assert len(first.summary["final_error_rad"]) == 2
+        # the board still holds P3's error; an IMU that never answers fails before STREAM
+        code = main(
+            ["run", "--port", emu.port, "--target", "P1", "--imu", "sim:127.0.0.1:9"]
+            + ["--settle", "0.3", "--hold", "0.3", "--log", str(tmp_path / "runs"), "--json"]
+        )
+    out = json.loads(capsys.readouterr().out)
+    assert code != 0 and out["exit_code"] == code
+    assert out["final_error_rad"] is None
+    assert {"exit_reason", "frames_sent", "faults", "disarm_confirmed"} <= set(out)
+    from host.experiment.run import RunResult
+
+    text = io.StringIO()
+    print_summary(RunResult(code, out["exit_reason"], None, out), text)
+    assert "no final error" in text.getvalue() and "[]" not in text.getvalue()

@@ -23,7 +23,7 @@ from host.board.reset import reset_board
 from host.board.session import Session
 from host.cli.argtypes import seconds
 from host.errors import BoardError, UserError
-from host.experiment.run import RunOptions, print_summary, run
+from host.experiment.run import RunOptions, print_summary, run, summary_json
 from host.rig import load_rig
 from protocol import codec
 
@@ -65,6 +65,9 @@ def register(sub: Any) -> None:
         "--clear-faults",
         action="store_true",
         help="clear stale-data faults (STALE_*) first, saying which; others need: reset",
+    )
+    p.add_argument(
+        "--json", action="store_true", help="the closing summary as one JSON object on stdout"
     )
     p.set_defaults(func=cmd_run)
 
@@ -134,7 +137,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         clear_faults=args.clear_faults,
     )
     result = run(opts)
-    print_summary(result)
+    if args.json:
+        print(json.dumps(summary_json(result)))
+    else:
+        print_summary(result)
     return result.exit_code
 
 

@@ -331,6 +331,9 @@ def _summary(link: Link, session: Session | None, confirmed: bool) -> dict[str, 
     rtts = session.rtt_ms if session else []
     last = session.last_telemetry if session else None
     fields = last.frame.fields if last else {}
+    # The board's error is this run's only once its TELEMETRY echoes one of our STREAMs:
+    # before that it is whatever the board last tracked (an earlier run's).
+    ours = bool(session and fields and fields.get("last_seq") in session.send_times)
     return {
         "frames_sent": link.sent,
         "frames_received": link.received,
@@ -341,7 +344,7 @@ def _summary(link: Link, session: Session | None, confirmed: bool) -> dict[str, 
         "rtt_p99_ms": _percentile(rtts, 99),
         "rtt_max_ms": max(rtts) if rtts else None,
         "faults": codec.fault_names(fields.get("faults", 0)),
-        "final_error_rad": list(fields.get("error", ())),
+        "final_error_rad": list(fields["error"]) if ours else None,
         "disarm_confirmed": confirmed,
     }
 
@@ -493,6 +496,16 @@ def _kinds(kinds: dict[str, int] | None) -> str:
     return f" ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})" if kinds else ""
 
 
+def summary_json(result: RunResult) -> dict[str, Any]:
+    """The closing summary as ``print_summary`` gives it, as one JSON-ready object."""
+    return {
+        "exit_code": result.exit_code,
+        "exit_reason": result.exit_reason,
+        "log_folder": str(result.log_folder) if result.log_folder else None,
+        **result.summary,
+    }
+
+
 def print_summary(result: RunResult, out: Any = None) -> None:
     out = out or sys.stderr
     s = result.summary
@@ -505,12 +518,17 @@ def print_summary(result: RunResult, out: Any = None) -> None:
             if s.get("rtt_p50_ms") is not None
             else "-"
         )
-        err = ", ".join(f"{math.degrees(e):+.2f}" for e in s.get("final_error_rad", []))
+        final = s.get("final_error_rad")
+        err = (
+            "final error [" + ", ".join(f"{math.degrees(e):+.2f}" for e in final) + "] deg"
+            if final
+            else "no final error (no STREAM of this run was answered)"
+        )
         print(
             f"frames sent {s['frames_sent']}, received {s['frames_received']}, bad "
             f"{s['frames_bad']}{_kinds(s.get('frames_bad_by_kind'))}; "
             f"stream-to-telemetry p50/p99 {rtt}; faults "
-            f"{', '.join(s['faults']) or 'none'}; final error [{err}] deg; "
+            f"{', '.join(s['faults']) or 'none'}; {err}; "
             f"disarm {'confirmed' if s.get('disarm_confirmed') else 'NOT confirmed'}",
             file=out,
         )
