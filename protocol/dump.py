@@ -20,6 +20,19 @@ _ENUMS = {
     "code": codec.ERROR_NAMES,
 }
 
+# Fields whose raw value may be a sentinel (table.SENTINELS), shown by meaning, not as
+# a number: a channel without a pressure sensor is absent, not at 6553.5 kPa.
+_SENTINEL_FIELDS = {
+    ("TELEMETRY", "pressure"): (codec.NO_PRESSURE, "absent"),
+    ("CONFIG", "act_b"): (codec.NO_CHANNEL, "none"),
+    ("ERROR", "field"): (codec.NO_FIELD, "none"),
+}
+
+
+def _is_sentinel(msg, f, v):
+    s = _SENTINEL_FIELDS.get((msg, f.name))
+    return s is not None and isinstance(v, (int, float)) and round(v / f.scale) == s[0]
+
 
 def _split(data):
     """Yield (offset, chunk, terminated) for each 0x00-delimited chunk."""
@@ -58,14 +71,18 @@ def frame_line(frame):
     parts = ["%s seq=%d t=%d ms" % (frame.msg, frame.seq, frame.t_ms)]
     for f in m.fields:
         v = frame.fields[f.name]
-        note = _annotate(f.name, v) if f.count == 1 else None
+        values = v if f.count > 1 else (v,)
+        marks = [_is_sentinel(frame.msg, f, x) for x in values]
+        label = _SENTINEL_FIELDS.get((frame.msg, f.name), (None, None))[1]
+        items = [label if mk else _value_text(f, x) for x, mk in zip(values, marks)]
+        note = _annotate(f.name, v) if f.count == 1 and not marks[0] else None
         if note is not None:
             text = note
         elif f.count > 1:
-            text = "[" + ", ".join(_value_text(f, x) for x in v) + "]"
+            text = "[" + ", ".join(items) + "]"
         else:
-            text = _value_text(f, v)
-        unit = (" " + f.unit) if f.unit else ""
+            text = items[0]
+        unit = (" " + f.unit) if f.unit and not all(marks) else ""
         parts.append("%s=%s%s" % (f.name, text, unit))
     if frame.msg == "ERROR":
         parts.append("-> " + error_target(frame.fields))
@@ -113,7 +130,8 @@ def dump(data, out, as_json=False):
             warning = str(exc)
         if as_json:
             rec = {"index": index, "offset": off, "ok": True, "type": frame.msg}
-            rec.update({"seq": frame.seq, "t_ms": frame.t_ms, "fields": _jsonable(frame.fields)})
+            fields = _jsonable(frame.msg, frame.fields)
+            rec.update({"seq": frame.seq, "t_ms": frame.t_ms, "fields": fields})
             if warning:
                 rec["warning"] = warning
             out.write(json.dumps(rec) + "\n")
@@ -136,10 +154,16 @@ def dump(data, out, as_json=False):
     return good, total_bad
 
 
-def _jsonable(fields):
+def _jsonable(msg, fields):
+    # a sentinel (no sensor, no channel) is null, like a non-finite number
+    spec = {f.name: f for f in codec.BY_NAME[msg].fields}
+
+    def one(name, x):
+        return None if _is_sentinel(msg, spec[name], x) else _finite(x)
+
     res = {}
     for k, v in fields.items():
-        res[k] = [_finite(x) for x in v] if isinstance(v, tuple) else _finite(v)
+        res[k] = [one(k, x) for x in v] if isinstance(v, tuple) else one(k, v)
     return res
 
 

@@ -101,3 +101,23 @@ def test_dump_never_raises_for_any_input(data):
     sink = _Sink()
     good, bad = dump.dump(data, sink)
     assert sink.lines[-1].startswith("%d frames" % (good + bad))
+
+
+def _telemetry(pressure):
+    m = codec.BY_NAME["TELEMETRY"]
+    fields = {f.name: (0,) * f.count if f.count > 1 else 0 for f in m.fields}
+    fields["pressure"] = pressure
+    return codec.encode_frame("TELEMETRY", 7, 99, fields)
+
+
+def test_a_channel_without_pressure_sensor_is_absent_not_6553_kpa():
+    f = next(f for f in codec.BY_NAME["TELEMETRY"].fields if f.name == "pressure")
+    none = codec.NO_PRESSURE * f.scale  # what the wire's sentinel decodes to
+    data = _telemetry((none, 12.5) + (none,) * (f.count - 2))
+    text = _run(["-"], data).stdout.decode()
+    assert "pressure=[absent, 12.5000, absent" in text and "6553" not in text
+    (rec, _summary) = [json.loads(x) for x in _run(["--json", "-"], data).stdout.splitlines()]
+    assert rec["fields"]["pressure"][:2] == [None, 12.5]
+    # every channel absent: no unit after a list of no readings
+    text = _run(["-"], _telemetry((none,) * f.count)).stdout.decode()
+    assert "pressure=[" + ", ".join(["absent"] * f.count) + "] " in text
