@@ -185,6 +185,9 @@ class Firmware:
         self.rx_ms = 0
         self.rx_last = 0  # any byte, 0x00 included
         self.rx_heard = False
+        # Bytes before the first delimiter since boot are the tail of what the line held
+        # then (a frame the reset cut, the REPL's input): not a bad frame, not counted.
+        self.rx_synced = False
         self.esc_quiet = False  # the frame being received began after a silence
         self.esc_pending = False  # its first two bytes are the escape; what follows decides
         self.esc_ms = 0
@@ -297,6 +300,7 @@ class Firmware:
                 self._bad(E["TOO_LONG"], now)
             elif n:
                 self._frame(n, now)
+            self.rx_synced = True
             return 1 if self.exit_requested else 0
         n = self.rx_n
         if n == 0:  # a frame starts: after a silence?
@@ -343,6 +347,7 @@ class Firmware:
             self.rx_n = 0
             self.rx_overflow = False
             self._bad(E["INCOMPLETE"], now)
+            self.rx_synced = True  # a silence: the next byte starts a frame
 
     def _frame(self, n, now):
         m = cobs.decode_into(self.rx, n, self.dec)
@@ -376,6 +381,8 @@ class Firmware:
                 self.host_ms = now
 
     def _bad(self, code, now, ref_type=0, ref_seq=0):
+        if not self.rx_synced:
+            return
         self.rx_bad = (self.rx_bad + 1) & 0xFFFF
         self._error(0, code, ref_type, ref_seq, NO_FIELD, 0, 0.0, now)
 

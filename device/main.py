@@ -337,6 +337,7 @@ def main():
     capacity = measure_capacity_hz(board)
     gc.collect()  # the probe's garbage, before the loop starts
     link = hal.open_link(cfg)
+    link.write(b"\x00")  # ends the REPL's or boot's text on the line: our first frame is whole
     fw = make_firmware(hw, link.write, hal.unique_id(), _boot_id(), unexpected, caps)
     link.bulk = getattr(fw, "tel_wire", None)
     tell_capacity(fw, capacity)

@@ -30,7 +30,13 @@ SAFE = ((0, 0, 0, 0), (10000, 10000, 10000, 10000))
 
 
 class Bench:
-    def __init__(self, wdt_reset: bool = False, t0: int = (1 << 30) - 500, **firmware_args):
+    def __init__(
+        self,
+        wdt_reset: bool = False,
+        t0: int = (1 << 30) - 500,
+        synced: bool = True,
+        **firmware_args,
+    ):
         self.hw = FakeHardware()
         self.sent = bytearray()
         self.decoder = codec.FrameDecoder()
@@ -41,6 +47,8 @@ class Bench:
         self.seq = 0
         self.rx: list = []
         self.host_offset = 0  # the host's clock minus the board's (mod 2**32)
+        if synced:  # as a host's Link does on opening the port: a lone delimiter first
+            self.feed(b"\x00")
 
     def _send(self, buf):
         self.sent += bytes(buf)

@@ -5,7 +5,12 @@ pseudo-terminal, or a URL (``loop://``, ``socket://``) through
 ``serial.serial_for_url``. The reader thread splits the byte stream on 0x00,
 decodes with ``host.board.fastcodec`` (``protocol.codec``'s bytes, precompiled), counts bad
 frames and resynchronises at the next delimiter. A lone 0x00 is sent first,
-so whatever a REPL session left in the board's buffer ends as one bad frame.
+so whatever a REPL session left in the board's buffer ends there (the board
+drops what came before its first delimiter uncounted, and sends one at boot,
+so its REPL's text never swallows its first frame). In the same way, one
+chunk that is not a frame before the first frame since the port opened (or
+since :meth:`Link.resync`) is the tail of the board's REPL or boot, not a bad
+frame: it is counted in ``sync_dropped``.
 The bytes travel over a :mod:`host.board.transport`; a polled one (an
 in-process board on a virtual clock) has no reader thread, and what arrived
 is handed over by :meth:`Link.pump`, which every wait calls.
@@ -93,6 +98,8 @@ class Link:
         self.sent = 0
         self.received = 0
         self.bad = 0
+        self.sync_dropped = 0  # chunks before the first frame: a REPL's or boot's text
+        self._sync_pending = True
         self.peer_version: int | None = None  # the version of frames refused as BAD_VERSION
         self.bad_kinds: dict[str, int] = {}
         self.errors: collections.deque[Received] = collections.deque(maxlen=64)
@@ -178,6 +185,10 @@ class Link:
         """Bytes as they are (tests, REPL escape)."""
         self._write(data)
 
+    def resync(self) -> None:
+        """The board is about to restart: its boot text before its first frame is not bad."""
+        self._sync_pending = True
+
     # --- receiving -------------------------------------------------------------
 
     def _reader(self) -> None:
@@ -224,10 +235,15 @@ class Link:
             if isinstance(item, codec.ProtocolError):
                 if item.code == "BAD_VERSION":  # good checksum, another protocol version
                     self.peer_version = int(item.value)
+                elif self._sync_pending:
+                    self._sync_pending = False
+                    self.sync_dropped += 1
+                    continue
                 self.bad += 1
                 self.bad_kinds[item.code] = self.bad_kinds.get(item.code, 0) + 1
                 continue
             self.peer_version = None  # a frame of our version: whatever came before was noise
+            self._sync_pending = False
             try:
                 codec.validate(item)  # the host rejects out-of-range board->host fields
             except codec.ProtocolError as exc:
