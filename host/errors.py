@@ -7,6 +7,20 @@ prints its message on one line and exits non-zero, without a traceback.
 
 from __future__ import annotations
 
+import os
+import sys
+
+
+def program_name(argv0: str | None = None) -> str:
+    """``softwear`` when run as the console script, else ``python -m host``."""
+    name = os.path.basename(argv0 if argv0 is not None else sys.argv[0])
+    return "softwear" if name.startswith("softwear") else "python -m host"
+
+
+def command_hint(args: str) -> str:
+    """A command to run, named as the user started this program (``softwear reset ...``)."""
+    return f"{program_name()} {args}"
+
 
 class UserError(Exception):
     """A problem the user can fix; ``str(exc)`` says what and how."""

@@ -1,23 +1,22 @@
-"""The ``python -m host`` command line.
+"""The ``softwear`` command line (also ``python -m host``).
 
 Each group of commands lives in its own ``host.cli.*`` module exposing
 ``register(subparsers)``; a command's function takes the parsed arguments and
 returns an exit status. User errors (:class:`host.errors.UserError`,
 :class:`host.rig.RigError`) print one line and exit non-zero.
 
-    python -m host points --json
+    softwear points --json
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 from collections.abc import Sequence
 
 from host import __version__
-from host.errors import UserError
+from host.errors import UserError, program_name
 from host.rig import RigError
 from protocol.codec import ProtocolError
 
@@ -31,12 +30,6 @@ COMMAND_MODULES = (
     "host.cli.sysid",
     "host.cli.faults",
 )
-
-
-def program_name(argv0: str | None = None) -> str:
-    """``softwear`` when run as the console script, else ``python -m host``."""
-    name = os.path.basename(argv0 if argv0 is not None else sys.argv[0])
-    return "softwear" if name.startswith("softwear") else "python -m host"
 
 
 def build_parser() -> argparse.ArgumentParser:

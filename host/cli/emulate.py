@@ -1,10 +1,10 @@
-"""``python -m host emulate``: run the emulated board on a pseudo-terminal.
+"""``softwear emulate``: run the emulated board on a pseudo-terminal.
 
 Prints ``PORT <path>`` first (then ``IMU <host:port>`` when the simulated IMU
 server is available, ``FLASH <dir>``, and ``READY``), then serves until
 SIGINT/SIGTERM, when it drives every output safe, flushes the trace and exits 0.
 
-    python -m host emulate --trace run.csv
+    softwear emulate --trace run.csv
     mpremote connect /dev/pts/7 fs ls
 """
 

@@ -1,6 +1,6 @@
-"""``python -m host faults``: the fault suite on the emulated board, and its table.
+"""``softwear faults``: the fault suite on the emulated board, and its table.
 
-python -m host faults --quick --out build/faults
+softwear faults --quick --out build/faults
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Identification and tuning: ``sysid record``, ``sysid fit`` and ``tune``.
 
-python -m host sysid record --port P --imu sim:ADDR --joint elbow --duties 20,40,60 --out sysid/
-python -m host sysid fit sysid/elbow-*.csv --plot fit.png [--json] [--write-rig my-rig.toml]
-python -m host tune --rig my-rig.toml --joint elbow --bandwidth 12 [--plot step.png]
+softwear sysid record --port P --imu sim:ADDR --joint elbow --duties 20,40,60 --out sysid/
+softwear sysid fit sysid/elbow-*.csv --plot fit.png [--json] [--write-rig my-rig.toml]
+softwear tune --rig my-rig.toml --joint elbow --bandwidth 12 [--plot step.png]
 """
 
 from __future__ import annotations

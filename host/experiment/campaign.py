@@ -11,7 +11,7 @@ Engines, one host code path:
 - ``lockstep``: the firmware, the plant and the simulated IMUs in process on
   a virtual clock (:mod:`host.experiment.lockstep`), one process per run,
   ``jobs`` at a time; deterministic for a seed.
-- ``emulator``: real time through ``python -m host emulate``, its
+- ``emulator``: real time through ``softwear emulate``, its
   pseudo-terminal and its IMU socket; the true arm comes from its trace.
 - ``board``: a real board and real sensors; the operator puts the arm back
   to rest between runs.

@@ -24,7 +24,7 @@ and the run log holds a row for every STREAM the board received.
     report = run_suite(Path("build/faults"), quick=True)
     print(report.markdown)
 
-``python -m host faults --quick --out DIR`` writes ``DIR/reliability.md`` and
+``softwear faults --quick --out DIR`` writes ``DIR/reliability.md`` and
 ``DIR/reliability.json``.
 """
 
@@ -927,7 +927,7 @@ class Report:
         out = [
             "# Fault table",
             "",
-            "Measured on the emulated board from its own trace (`python -m host faults%s`); "
+            "Measured on the emulated board from its own trace (`softwear faults%s`); "
             "figures in ms, median / worst over %d repetition(s); %.0f s."
             % (
                 " --quick" if self.quick else "",

@@ -1,4 +1,4 @@
-"""``python -m host run``: drive the wrist to a target on a real or emulated board.
+"""``softwear run``: drive the wrist to a target on a real or emulated board.
 
 Connect, check the protocol, configure from the rig, arm, then stream the
 measured angles and the quintic setpoints at the rig's stream rate: a settle

@@ -2,7 +2,7 @@
 
 The paper identified each actuator with MATLAB's ``tfest`` from PWM-step
 responses (Sec. III-C, eq. 9, Fig. 5/6 top). This module does the same, in the
-open, on records written by ``python -m host sysid record`` (or any CSV with
+open, on records written by ``softwear sysid record`` (or any CSV with
 the columns ``time_s``, ``duty_pct``, ``angle_rad``):
 
     records = [read_record(p) for p in paths]

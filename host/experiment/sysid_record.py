@@ -1,4 +1,4 @@
-"""``python -m host sysid record``: open-loop PWM steps on a board, the joint angle logged.
+"""``softwear sysid record``: open-loop PWM steps on a board, the joint angle logged.
 
 For each duty (and repetition): rest in the safe state, a short baseline at
 rest, then one OPEN_LOOP command holding the duty on the joint's inflating
