@@ -30,6 +30,7 @@ COMMAND_MODULES = (
     "host.cli.rig",
     "host.cli.sysid",
     "host.cli.faults",
+    "host.cli.plot",
 )
 
 

@@ -1,0 +1,92 @@
+"""Results a person reads: ``plot`` (a run as a figure) and ``export`` (runs to MATLAB).
+
+softwear plot runs/20261216T190039-P4                 # writes runs/.../run.png
+softwear plot runs/compare/runs/paper/P4/rep0 --out p4.png
+softwear export runs/compare --mat compare.mat         # a campaign: a struct per run + metrics
+softwear export runs/20261216T190039-P4 --mat p4.mat   # one run
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+from typing import Any
+
+from host.errors import UserError
+
+
+def _check_png(path: Path) -> None:
+    if path.is_dir():
+        raise UserError(f"--out {path}: is a folder; give a file name ending in .png")
+    if path.suffix.lower() != ".png":
+        raise UserError(f"--out {path}: expected a file name ending in .png")
+    parent = path.expanduser().resolve().parent
+    if not parent.is_dir():
+        raise UserError(f"--out {path}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UserError(f"--out {path}: the folder {parent} is not writable")
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from host.experiment.runplot import exit_faults, fault_summary, save_run_plot
+    from host.experiment.runread import read_run
+
+    rec = read_run(args.run_dir)
+    out = Path(args.out) if args.out else Path(args.run_dir) / "run.png"
+    _check_png(out)
+    save_run_plot(rec, out)
+    t = rec.t_s
+    truth = ", true arm from truth.csv" if rec.truth is not None else ""
+    print(
+        f"wrote {out}: {len(rec)} rows, {t[0]:.2f} to {t[-1]:.2f} s{truth}; "
+        f"exit: {rec.meta.get('exit_reason', 'running')}"
+    )
+    for line in fault_summary(rec):
+        print(f"  fault {line}")
+    late = exit_faults(rec)
+    if late:
+        print(f"  faults at exit (after the last row): {', '.join(late)}")
+    if rec.cut_rows:
+        print("  note: the log's last row was cut short (the writer was stopped); left out")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from host.experiment.matexport import export
+
+    res = export(args.folder, args.mat)
+    if "campaign" in res.variables:
+        runs = [v for v in res.variables if v not in ("metrics", "campaign")]
+        shown = ", ".join(runs[:4]) + (", ..." if len(runs) > 4 else "")
+        print(
+            f"wrote {res.path}: {res.runs} runs as structs ({shown}), "
+            f"metrics ({res.metrics_rows} rows; struct2table(metrics) in MATLAB), campaign"
+        )
+    else:
+        print(f"wrote {res.path}: one run, {len(res.variables)} variables (see description)")
+    return 0
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "plot",
+        help="a run's figure: tracking, duties, board state and faults over time (PNG)",
+        description="Draw one run folder (telemetry.csv, run.json and, in simulation, "
+        "truth.csv): per joint the setpoint, the IMU estimate and the true angle where known; "
+        "the pump and vent duties of each joint's channels; the board's state and faults.",
+    )
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (softwear run, campaign)")
+    p.add_argument("--out", metavar="FILE.png", help="the figure (default RUN_DIR/run.png)")
+    p.set_defaults(func=cmd_plot)
+
+    e = sub.add_parser(
+        "export",
+        help="a run or a campaign as a MATLAB .mat file (units in the variable names)",
+        description="Write a run folder's log (t_s, elbow_estimate_deg, pump2_duty_pct...) or "
+        "a campaign folder (a struct per run, the metrics table, the settings) with "
+        "scipy.io.savemat.",
+    )
+    e.add_argument("folder", metavar="RUN_DIR|CAMPAIGN_DIR", help="a run or campaign folder")
+    e.add_argument("--mat", required=True, metavar="FILE.mat", help="the file to write")
+    e.set_defaults(func=cmd_export)
