@@ -92,6 +92,12 @@ def register(sub: Any) -> None:
     _common(d)
     d.add_argument("--log", default="runs", help="folder for the demo's campaigns (default runs)")
     d.add_argument("--no-emulator", action="store_true", help="the lockstep campaign only")
+    d.add_argument(
+        "--json",
+        action="store_true",
+        help="print both campaigns (folders, reports, metrics.json) as one JSON document; "
+        "the tables go to stderr",
+    )
     d.set_defaults(func=cmd_demo)
 
 
@@ -138,6 +144,17 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
+def _demo_part(result: Any) -> dict[str, Any]:
+    """One campaign of the demo as ``--json`` prints it: what its text report says."""
+    return {
+        "folder": str(result.out),
+        "report_md": None if result.report_md is None else str(result.report_md),
+        "report_html": None if result.report_html is None else str(result.report_html),
+        "exit_code": result.exit_code,
+        "metrics": result.metrics,
+    }
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     root = Path(args.log) / time.strftime("demo-%Y%m%dT%H%M%S")
     if Path(args.log).exists() and not Path(args.log).is_dir():
@@ -146,13 +163,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--log {args.log}: cannot create {root} ({exc.strerror})") from None
-    print(f"lockstep campaign: the firmware, plant and IMUs on a virtual clock ({root}/lockstep)")
+    # with --json, stdout holds the JSON document only; the narration goes to stderr
+    say = sys.stderr if args.json else sys.stdout
+    print(
+        f"lockstep campaign: the firmware, plant and IMUs on a virtual clock ({root}/lockstep)",
+        file=say,
+    )
     lock = run_campaign(_options(args, "lockstep", root / "lockstep", args.reps))
-    _report(lock)
-    if lock.exit_code == 130 or args.no_emulator:
-        return lock.exit_code
-    print()
-    print(f"emulator: the same targets once, in real time on the emulated board ({root}/emulator)")
-    emu = run_campaign(_options(args, "emulator", root / "emulator", 1))
-    _report(emu)
-    return max(lock.exit_code, emu.exit_code)
+    _report(lock, say)
+    emu = None
+    if not (lock.exit_code == 130 or args.no_emulator):
+        print(file=say)
+        print(
+            f"emulator: the same targets once, in real time on the emulated board "
+            f"({root}/emulator)",
+            file=say,
+        )
+        emu = run_campaign(_options(args, "emulator", root / "emulator", 1))
+        _report(emu, say)
+    code = lock.exit_code if emu is None else max(lock.exit_code, emu.exit_code)
+    if args.json:
+        doc = {
+            "folder": str(root),
+            "lockstep": _demo_part(lock),
+            "emulator": None if emu is None else _demo_part(emu),
+            "exit_code": code,
+        }
+        print(json.dumps(doc, indent=1))
+    return code

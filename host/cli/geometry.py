@@ -131,6 +131,46 @@ def cmd_workspace(args: argparse.Namespace) -> int:
     ws = Workspace.from_rig(rig, samples_per_axis=args.samples)
     lo, hi = ws.points_m.min(axis=0), ws.points_m.max(axis=0)
     (s0, s1), (e0, e1) = _ranges(rig)
+    targets = []
+    for t in TARGETS:
+        fk = forward(t.theta_s_rad, t.theta_e_rad, *_links(rig))
+        m_fk = ws.check(fk, args.tol_mm * 1e-3)
+        m_paper = ws.check(t.xyz_paper_m, args.tol_mm * 1e-3)
+        targets.append((t, fk, m_fk, m_paper))
+    plot = None
+    if args.plot:
+        from host.geometry.plots import save_workspace
+
+        plot = str(save_workspace(ws, check_all(*_links(rig)), args.plot))
+    if args.json:
+        doc = {
+            "rig": rig.name,
+            "theta_s_range_rad": [s0, s1],
+            "theta_e_range_rad": [e0, e1],
+            "samples": len(ws.points_m),
+            "triangles": len(ws.triangles),
+            "alpha_rad": ws.alpha_rad,
+            "area_cm2": ws.area_m2 * 1e4,
+            "extent_m": {
+                axis: [float(lo[i]), float(hi[i])] for i, axis in enumerate(("x", "y", "z"))
+            },
+            "tol_mm": args.tol_mm,
+            "targets": [
+                {
+                    "name": t.name,
+                    "xyz_fk_m": [float(v) for v in fk],
+                    "fk_inside": m_fk.inside,
+                    "fk_reason": m_fk.reason or None,
+                    "xyz_paper_m": list(t.xyz_paper_m),
+                    "paper_inside": m_paper.inside,
+                    "paper_reason": m_paper.reason or None,
+                }
+                for t, fk, m_fk, m_paper in targets
+            ],
+            "plot": plot,
+        }
+        print(json.dumps(doc, indent=2))
+        return 0
     print(
         f"workspace of rig {rig.name}: theta_s in [{s0:.3f}, {s1:.3f}] rad, "
         f"theta_e in [{e0:.3f}, {e1:.3f}] rad"
@@ -144,18 +184,13 @@ def cmd_workspace(args: argparse.Namespace) -> int:
         f"  extent x [{lo[0]:+.4f}, {hi[0]:+.4f}] m, y [{lo[1]:+.4f}, {hi[1]:+.4f}] m, "
         f"z [{lo[2]:+.4f}, {hi[2]:+.4f}] m"
     )
-    for t in TARGETS:
-        fk = forward(t.theta_s_rad, t.theta_e_rad, *_links(rig))
-        m_fk = ws.check(fk, args.tol_mm * 1e-3)
-        m_paper = ws.check(t.xyz_paper_m, args.tol_mm * 1e-3)
+    for t, _fk, m_fk, m_paper in targets:
         line = f"  {t.name}: FK point {'inside' if m_fk else 'OUTSIDE: ' + m_fk.reason}"
         if not m_paper:
             line += f"; printed point {_xyz(t.xyz_paper_m)} m is not reachable: {m_paper.reason}"
         print(line)
-    if args.plot:
-        from host.geometry.plots import save_workspace
-
-        print(f"wrote {save_workspace(ws, check_all(*_links(rig)), args.plot)}")
+    if plot:
+        print(f"wrote {plot}")
     return 0
 
 
@@ -165,6 +200,35 @@ def cmd_singularities(args: argparse.Namespace) -> int:
     upper, fore = _links(rig)
     sr, er = _ranges(rig)
     found = find_singularities(upper, fore, sr, er)
+    ts, te = np.meshgrid(np.linspace(*sr, 91), np.linspace(*er, 91))
+    mu = manipulability(ts, te, upper, fore)
+    plot = None
+    if args.plot:
+        from host.geometry.plots import save_singularities
+
+        plot = str(save_singularities(upper, fore, sr, er, found, args.plot))
+    if args.json:
+        doc = {
+            "rig": rig.name,
+            "singularities": [
+                {
+                    "theta_s_rad": s.theta_s_rad,
+                    "theta_e_rad": s.theta_e_rad,
+                    "theta_s_deg": math.degrees(s.theta_s_rad),
+                    "theta_e_deg": math.degrees(s.theta_e_rad),
+                    "vanishing": list(s.vanishing),
+                    "kind": s.kind,
+                    "wrist_m": [
+                        float(v) for v in forward(s.theta_s_rad, s.theta_e_rad, upper, fore)
+                    ],
+                }
+                for s in found
+            ],
+            "min_manipulability_mm2": float(mu.min()) * 1e6,
+            "plot": plot,
+        }
+        print(json.dumps(doc, indent=2))
+        return 0
     print(f"singular configurations of J1, J2, J3 (rig {rig.name}), found numerically:")
     for s in found:
         p = forward(s.theta_s_rad, s.theta_e_rad, upper, fore)
@@ -173,16 +237,12 @@ def cmd_singularities(args: argparse.Namespace) -> int:
             f"({math.degrees(s.theta_s_rad):.1f}, {math.degrees(s.theta_e_rad):.1f}) deg: "
             f"det {', '.join(s.vanishing)} = 0 ({s.kind}); wrist {_xyz(p)} m"
         )
-    ts, te = np.meshgrid(np.linspace(*sr, 91), np.linspace(*er, 91))
-    mu = manipulability(ts, te, upper, fore)
     print(
         f"the 3x2 position Jacobian keeps full rank over the range: "
         f"min sqrt(det(J^T J)) = {float(mu.min()) * 1e6:.1f} mm^2"
     )
-    if args.plot:
-        from host.geometry.plots import save_singularities
-
-        print(f"wrote {save_singularities(upper, fore, sr, er, found, args.plot)}")
+    if plot:
+        print(f"wrote {plot}")
     return 0
 
 
@@ -296,6 +356,7 @@ def register(subparsers: Any) -> None:
 
     p = subparsers.add_parser("workspace", help="reachable wrist workspace (paper Fig. 3)")
     p.add_argument("--plot", metavar="FILE.png", help="write the workspace figure")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument(
         "--samples",
         type=integer(3, 101),
@@ -315,6 +376,7 @@ def register(subparsers: Any) -> None:
         "singularities", help="sub-Jacobian determinants and singular points (paper Fig. 4)"
     )
     p.add_argument("--plot", metavar="FILE.png", help="write the determinant figure")
+    p.add_argument("--json", action="store_true", help="print the configurations as JSON")
     rig_option(p)
     p.set_defaults(func=cmd_singularities)
 

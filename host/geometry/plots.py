@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -81,6 +82,22 @@ def save_workspace(ws: Workspace, checks: Sequence[TargetCheck], path: str | Pat
     return _save(fig, path)
 
 
+_CONFIG_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+
+
+def angle_label(theta_rad: float) -> str:
+    """A joint angle as the paper writes it: 0, pi/4, pi/2... (mathtext), else degrees."""
+    for num, den, text in ((0, 1, "0"), (1, 4, r"\pi/4"), (1, 2, r"\pi/2"), (3, 4, r"3\pi/4"),
+                           (1, 1, r"\pi")):  # fmt: skip
+        if abs(theta_rad - np.pi * num / den) < 1e-6:
+            return text
+    return f"{np.degrees(theta_rad):.1f}^\\circ"
+
+
+def config_label(s: Singularity) -> str:
+    return f"$({angle_label(s.theta_s_rad)}, {angle_label(s.theta_e_rad)})$"
+
+
 def save_singularities(
     upper_arm_m: float,
     forearm_m: float,
@@ -90,13 +107,36 @@ def save_singularities(
     path: str | Path,
     samples_per_axis: int = 91,
 ) -> Path:
-    """det J1, det J2, det J3 (mm^2) over the joint range, zero curves and singular points."""
+    """det J1, det J2, det J3 (mm^2) over the joint range, zero curves and singular points.
+
+    Each panel marks the configurations where its own determinant vanishes
+    (``Singularity.vanishing``), one marker shape per configuration across the
+    panels; a configuration is not drawn where that panel's determinant is far
+    from zero (det J1 is 4900 mm^2 at the flexed-elbow configurations).
+    """
+    fig = singularities_figure(
+        upper_arm_m, forearm_m, shoulder_range_rad, elbow_range_rad, singularities,
+        samples_per_axis,
+    )  # fmt: skip
+    return _save(fig, path)
+
+
+def singularities_figure(
+    upper_arm_m: float,
+    forearm_m: float,
+    shoulder_range_rad: tuple[float, float],
+    elbow_range_rad: tuple[float, float],
+    singularities: Sequence[Singularity],
+    samples_per_axis: int = 91,
+) -> Figure:
+    """The figure :func:`save_singularities` writes; marker ``gid`` = ``"singular:J1:<index>"``."""
     ts, te = np.meshgrid(
         np.linspace(*shoulder_range_rad, samples_per_axis),
         np.linspace(*elbow_range_rad, samples_per_axis),
     )
     dets = sub_determinants(ts, te, upper_arm_m, forearm_m) * _MM**2
-    fig = Figure(figsize=(13, 4.2))
+    fig = Figure(figsize=(13, 5.0))
+    handles: dict[int, Any] = {}
     for k, name in enumerate(("J1", "J2", "J3")):
         ax = fig.add_subplot(1, 3, k + 1)
         d = dets[..., k]
@@ -104,24 +144,47 @@ def save_singularities(
         mesh = ax.pcolormesh(ts, te, d, cmap="RdBu_r", vmin=-lim, vmax=lim, shading="auto")
         if np.min(d) < 0 < np.max(d):
             ax.contour(ts, te, d, levels=[0.0], colors="black", linewidths=1.0)
-        for s in singularities:
-            ax.plot(
+        here = [(i, s) for i, s in enumerate(singularities) if name in s.vanishing]
+        for i, s in here:
+            (line,) = ax.plot(
                 s.theta_s_rad,
                 s.theta_e_rad,
-                "o",
-                ms=9,
-                mfc="none",
-                mec="gold",
-                mew=2,
+                _CONFIG_MARKERS[i % len(_CONFIG_MARKERS)],
+                ms=10,
+                mfc="gold",
+                mec="black",
+                mew=1.2,
                 clip_on=False,
+                zorder=5,
+                gid=f"singular:{name}:{i}",
             )
+            handles.setdefault(i, line)
         ax.set_xlabel(r"$\theta_s$ (rad)")
         ax.set_ylabel(r"$\theta_e$ (rad)")
-        ax.set_title(f"det {name} (mm$^2$)", fontsize=10)
+        where = ", ".join(config_label(s) for _i, s in here) or "nowhere in the range"
+        ax.set_title(f"det {name} (mm$^2$)\nsingular at {where}", fontsize=9)
+        ax.margins(0.04)
+        ax.set_xlim(shoulder_range_rad[0] - 0.06, shoulder_range_rad[1] + 0.06)
+        ax.set_ylim(elbow_range_rad[0] - 0.06, elbow_range_rad[1] + 0.06)
         fig.colorbar(mesh, ax=ax)
-    fig.suptitle("Sub-Jacobian determinants; circles: singular configurations found", fontsize=10)
-    fig.tight_layout()
-    return _save(fig, path)
+    labels = [
+        f"{config_label(s)}: det {', '.join(s.vanishing)} = 0"
+        for i, s in enumerate(singularities)
+        if i in handles
+    ]
+    fig.legend(
+        [handles[i] for i in sorted(handles)],
+        labels,
+        loc="lower center",
+        ncol=min(4, max(1, len(labels))),
+        fontsize=8,
+        title=r"singular configurations $(\theta_s, \theta_e)$, each drawn where it is singular",
+        title_fontsize=8,
+        frameon=False,
+    )
+    fig.suptitle("Sub-Jacobian determinants (paper Fig. 4)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    return fig
 
 
 def save_trajectory(p: Plan, path: str | Path, samples: int = 400) -> Path:
