@@ -48,7 +48,7 @@ _STATE_COLORS = {
     "ARMED": "#fdd49e",
     "STREAMING": "#a1d99b",
     "OPEN_LOOP": "#9ecae1",
-    "FAULT": "#fb6a4a",
+    "FAULT": "#fcbba1",
 }
 _FAULT_SHADE = "#d62728"
 
@@ -119,6 +119,11 @@ def _title(rec: RunRecord) -> str:
         reason = "running (the run never finished: the host was stopped or is still running)"
     where = Path(*rec.folder.resolve().parts[-4:])
     lines = [f"{where}: " + ", ".join(head), f"exit: {reason}"]
+    late = exit_faults(rec)
+    if late:
+        lines.append(
+            "faults at exit (reported after the log's last row, marked X): " + ", ".join(late)
+        )
     if rec.cut_rows:
         lines.append("its last row was cut short (the writer was stopped) and is left out")
     return "\n".join(textwrap.fill(x, 120) for x in lines)
@@ -281,7 +286,7 @@ def _states(
         )
         ax.text(
             start,
-            0.55,
+            0.68,
             " " + ", ".join(names),
             fontsize=7,
             va="center",
@@ -293,10 +298,6 @@ def _states(
         ax.plot(
             [float(t[-1])], [0.5], "X", color=_FAULT_SHADE, ms=9, clip_on=False,
             gid="exitfault:" + ",".join(late),
-        )  # fmt: skip
-        ax.text(
-            float(t[-1]), 0.5, "faults at exit: " + ", ".join(late) + "  ",
-            fontsize=7, va="center", ha="right",
         )  # fmt: skip
     ax.set_ylim(0, 1)
     ax.set_yticks([])
