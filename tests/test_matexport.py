@@ -147,8 +147,9 @@ def test_a_campaign_is_a_struct_per_run_and_the_metrics_table(campaign, tmp_path
         assert t.variable[i] == f"{c}_{target}_rep{rep['rep']}"
         for joint in ("shoulder", "elbow"):
             assert getattr(t, f"{joint}_rms_deg")[i] == rep["rms_deg"][joint]
-            assert getattr(t, f"true_{joint}_rms_achievable_deg")[i] == (
-                rep["true"]["rms_achievable_deg"][joint]
+            assert (
+                getattr(t, f"true_{joint}_rms_achievable_deg")[i]
+                == (rep["true"]["rms_achievable_deg"][joint])
             )
             settling = rep["settling_s"][joint]
             got = getattr(t, f"{joint}_settling_s")[i]
@@ -179,5 +180,7 @@ def test_a_bad_target_or_folder_is_one_line(campaign, tmp_path, capsys):
     run = str(campaign / "runs" / "paper" / "P4" / "rep0")
     assert "ending in .mat" in one_line(["export", run, "--mat", str(tmp_path / "x.csv")])
     assert "does not exist" in one_line(["export", run, "--mat", str(tmp_path / "no" / "x.mat")])
-    assert "no telemetry.csv" in one_line(["export", str(tmp_path), "--mat", str(tmp_path / "x.mat")])
+    assert "no telemetry.csv" in one_line(
+        ["export", str(tmp_path), "--mat", str(tmp_path / "x.mat")]
+    )
     assert not (tmp_path / "x.mat").exists()

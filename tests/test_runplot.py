@@ -101,15 +101,21 @@ def test_the_duties_of_each_joints_channels_pumps_up_vents_down(run_dir):
     used = sorted(c for a in rig.actuators.values() for c in a.channels)
     assert used == [0, 1, 2]
     for c in used:
-        np.testing.assert_array_equal(lines[f"duty:pump{c}"].get_data()[1], _num(rows, f"pump{c}_pct"))
-        np.testing.assert_array_equal(lines[f"duty:vent{c}"].get_data()[1], -_num(rows, f"vent{c}_pct"))
+        np.testing.assert_array_equal(
+            lines[f"duty:pump{c}"].get_data()[1], _num(rows, f"pump{c}_pct")
+        )
+        np.testing.assert_array_equal(
+            lines[f"duty:vent{c}"].get_data()[1], -_num(rows, f"vent{c}_pct")
+        )
     assert "duty:pump3" not in lines  # the spare channel drives no joint of this rig
     # each joint's duties sit on the panel under its angle
     for joint in ("shoulder", "elbow"):
         angle_ax = lines[f"{joint}:setpoint"].axes
         duty_ax = fig.axes[fig.axes.index(angle_ax) + 1]
         want = {f"duty:{k}{c}" for c in rig.actuators[joint].channels for k in ("pump", "vent")}
-        assert {ln.get_gid() for ln in duty_ax.get_lines() if "duty:" in (ln.get_gid() or "")} == want
+        assert {
+            ln.get_gid() for ln in duty_ax.get_lines() if "duty:" in (ln.get_gid() or "")
+        } == want
         assert "actuator" in duty_ax.get_ylabel()
 
 
@@ -144,7 +150,9 @@ def test_the_board_state_spans_cover_the_rows_that_say_it(run_dir):
 def _faulted_log(folder: Path, summary_faults=()) -> tuple[float, int]:
     """A run log (the real writer) whose board faults at row 60: STALE_MEASUREMENT + STALE_SETPOINT."""
     bits = BITS["STALE_MEASUREMENT"] | BITS["STALE_SETPOINT"]
-    log = RunLog.at(folder, {"target": "P5", "trajectory_start_s": 0.2, "trajectory_duration_s": 0.5})
+    log = RunLog.at(
+        folder, {"target": "P5", "trajectory_start_s": 0.2, "trajectory_duration_s": 0.5}
+    )
     for i in range(100):
         faulted = i >= 60
         log.row(
@@ -161,7 +169,10 @@ def _faulted_log(folder: Path, summary_faults=()) -> tuple[float, int]:
                 "faults": bits if faulted else 0,
             }
         )
-    log.finish("error: the board faulted", {"faults": ["STALE_MEASUREMENT", "STALE_SETPOINT", *summary_faults]})
+    log.finish(
+        "error: the board faulted",
+        {"faults": ["STALE_MEASUREMENT", "STALE_SETPOINT", *summary_faults]},
+    )
     return 0.60, bits
 
 
