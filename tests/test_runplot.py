@@ -7,6 +7,7 @@ import json
 import math
 import shutil
 import struct
+import time
 from pathlib import Path
 
 import numpy as np
@@ -266,3 +267,61 @@ def test_the_output_must_be_a_png_in_an_existing_folder(run_dir, tmp_path, capsy
     assert "ending in .png" in _one_error_line(capsys, ["plot", str(run_dir), "--out", "x.jpg"])
     line = _one_error_line(capsys, ["plot", str(run_dir), "--out", str(tmp_path / "no" / "x.png")])
     assert "does not exist" in line
+
+
+def test_a_run_on_the_emulated_board_takes_its_true_arm_from_the_trace(tmp_path, capsys):
+    from host.emulator import start_emulator
+    from host.experiment.run import RunOptions, run
+
+    trace = tmp_path / "trace.csv"
+    with start_emulator(tmp_path, trace=trace) as emu:
+        time.sleep(1.0)  # the arm comes to rest (vented) before the sensors calibrate
+        opts = RunOptions(
+            port=emu.port,
+            target="P4",
+            imu=f"sim:{emu.imu}",
+            settle_s=0.3,
+            hold_s=0.5,
+            status_line=False,
+            log_dir=str(tmp_path / "runs"),
+        )
+        result = run(opts)
+    assert result.exit_code == 0, result.exit_reason
+    folder = result.log_folder
+    png = tmp_path / "emu.png"
+    assert main(["plot", str(folder), "--trace", str(trace), "--out", str(png)]) == 0
+    assert f"true arm from {trace}" in capsys.readouterr().out
+    _assert_png(png)
+    # the trace's plant rows, read here, on the log's clock through run.json's t0_monotonic
+    t0_trace = t_plant = None
+    plant = []
+    with open(trace, newline="") as f:
+        for r in csv.DictReader(f):
+            if r["event"] == "start" and "t0_monotonic=" in r["detail"]:
+                t0_trace = float(r["detail"].split("t0_monotonic=")[1].split()[0])
+            elif r["event"] == "plant":
+                plant.append((float(r["t_s"]), *map(float, r["value"].split())))
+    assert t0_trace is not None and plant
+    t0_run = json.loads((folder / "run.json").read_text())["t0_monotonic"]
+    p = np.array(plant)
+    t_plant = p[:, 0] + t0_trace - t0_run
+    rec = read_run(folder)
+    from host.cli.plot import _with_trace
+
+    lines = _lines(run_figure(_with_trace(rec, str(trace))))
+    rows = _csv(folder / "telemetry.csv")
+    t = _num(rows, "t_host_s")
+    keep = (t_plant >= t[0]) & (t_plant <= t[-1])
+    x, y = lines["elbow:true"].get_data()
+    np.testing.assert_allclose(x, t_plant[keep], atol=1e-9)
+    np.testing.assert_allclose(y, np.degrees(p[keep, 2]), atol=1e-9)
+    # laid right: the IMU estimate follows the true arm it measured (a misplaced clock would not)
+    est = np.degrees(_num(rows, "measured_e_rad"))
+    true_at_rows = np.interp(t, x, y)
+    ok = np.isfinite(est)
+    assert np.sqrt(np.mean((est[ok] - true_at_rows[ok]) ** 2)) < 3.0
+    # a trace of another session holds nothing of this run
+    other = tmp_path / "other.csv"
+    other.write_text(trace.read_text().replace("t0_monotonic=", "t0_monotonic=9e6 x="))
+    assert main(["plot", str(folder), "--trace", str(other)]) == 2
+    assert "holds no sample of this run" in capsys.readouterr().err

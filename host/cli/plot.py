@@ -9,6 +9,7 @@ softwear export runs/20261216T190039-P4 --mat p4.mat   # one run
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -28,16 +29,39 @@ def _check_png(path: Path) -> None:
         raise UserError(f"--out {path}: the folder {parent} is not writable")
 
 
+def _with_trace(rec: Any, trace: str | None) -> Any:
+    """The run with the true arm from an emulator trace (``softwear emulate --trace``)."""
+    if not trace:
+        return rec
+    from host.experiment.campaign import truth_from_trace
+
+    t0 = rec.meta.get("t0_monotonic")
+    if not isinstance(t0, int | float):
+        raise UserError(f"{rec.folder}: run.json has no t0_monotonic to lay the trace over")
+    if not Path(trace).is_file():
+        raise UserError(f"--trace {trace}: no such file")
+    try:
+        times, angles = truth_from_trace(Path(trace))
+    except (KeyError, ValueError, OSError) as exc:
+        raise UserError(f"--trace {trace}: not an emulator trace ({exc})") from None
+    t = times - t0
+    t_log = rec.t_s
+    if not ((t >= t_log[0]) & (t <= t_log[-1])).any():
+        raise UserError(f"--trace {trace}: holds no sample of this run's time (another session?)")
+    return dataclasses.replace(rec, truth=(t, angles))
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from host.experiment.runplot import exit_faults, fault_summary, save_run_plot
     from host.experiment.runread import read_run
 
-    rec = read_run(args.run_dir)
+    rec = _with_trace(read_run(args.run_dir), args.trace)
     out = Path(args.out) if args.out else Path(args.run_dir) / "run.png"
     _check_png(out)
     save_run_plot(rec, out)
     t = rec.t_s
-    truth = ", true arm from truth.csv" if rec.truth is not None else ""
+    source = args.trace or "truth.csv"
+    truth = f", true arm from {source}" if rec.truth is not None else ""
     print(
         f"wrote {out}: {len(rec)} rows, {t[0]:.2f} to {t[-1]:.2f} s{truth}; "
         f"exit: {rec.meta.get('exit_reason', 'running')}"
@@ -78,6 +102,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (softwear run, campaign)")
     p.add_argument("--out", metavar="FILE.png", help="the figure (default RUN_DIR/run.png)")
+    p.add_argument(
+        "--trace",
+        metavar="TRACE.csv",
+        help="the emulator's trace (softwear emulate --trace) for the true arm of a run on the "
+        "emulated board; a campaign's runs have theirs in truth.csv",
+    )
     p.set_defaults(func=cmd_plot)
 
     e = sub.add_parser(

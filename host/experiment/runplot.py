@@ -167,10 +167,11 @@ def run_figure(rec: RunRecord) -> Figure:
     for t0, name in _phases(rec.meta):
         for ax in axes[:-1]:
             ax.axvline(t0, color="0.45", lw=0.8, ls=":", gid=f"phase:{name}")
-        if t[0] - 1e-9 <= t0 <= t[-1]:
+        at = max(t0, float(t[0]))  # the first phase starts before the first row
+        if at <= t[-1]:
             axes[0].annotate(
                 name,
-                (t0, 1.0),
+                (at, 1.0),
                 xycoords=("data", "axes fraction"),
                 xytext=(2, 2),
                 textcoords="offset points",
