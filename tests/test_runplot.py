@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.io
 
 from host.cli import main
 from host.experiment.campaign import CampaignOptions, run_campaign
@@ -320,6 +321,14 @@ def test_a_run_on_the_emulated_board_takes_its_true_arm_from_the_trace(tmp_path,
     true_at_rows = np.interp(t, x, y)
     ok = np.isfinite(est)
     assert np.sqrt(np.mean((est[ok] - true_at_rows[ok]) ** 2)) < 3.0
+    # and the MATLAB export of the same run carries that true arm
+    mat = tmp_path / "emu.mat"
+    assert main(["export", str(folder), "--trace", str(trace), "--mat", str(mat)]) == 0
+    capsys.readouterr()
+    v = scipy.io.loadmat(mat, squeeze_me=True)
+    np.testing.assert_allclose(v["true_t_s"], t_plant, atol=1e-9)
+    np.testing.assert_allclose(v["shoulder_true_deg"], np.degrees(p[:, 1]), atol=1e-9)
+    np.testing.assert_allclose(v["elbow_estimate_deg"], est, atol=1e-9)
     # a trace of another session holds nothing of this run
     other = tmp_path / "other.csv"
     other.write_text(trace.read_text().replace("t0_monotonic=", "t0_monotonic=9e6 x="))

@@ -77,9 +77,13 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from host.experiment.matexport import export
+    from host.experiment.matexport import export, export_record
+    from host.experiment.runread import read_run
 
-    res = export(args.folder, args.mat)
+    if args.trace:
+        res = export_record(_with_trace(read_run(args.folder), args.trace), Path(args.mat))
+    else:
+        res = export(args.folder, args.mat)
     if "campaign" in res.variables:
         runs = [v for v in res.variables if v not in ("metrics", "campaign")]
         shown = ", ".join(runs[:4]) + (", ..." if len(runs) > 4 else "")
@@ -119,4 +123,9 @@ def register(sub: Any) -> None:
     )
     e.add_argument("folder", metavar="RUN_DIR|CAMPAIGN_DIR", help="a run or campaign folder")
     e.add_argument("--mat", required=True, metavar="FILE.mat", help="the file to write")
+    e.add_argument(
+        "--trace",
+        metavar="TRACE.csv",
+        help="a run on the emulated board: its true arm from the emulator's trace",
+    )
     e.set_defaults(func=cmd_export)

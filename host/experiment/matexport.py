@@ -267,7 +267,12 @@ def _save(path: Path, variables: dict[str, Any]) -> None:
 
 def export_run(folder: Path, path: Path) -> Exported:
     """One run folder to ``path``: its variables at the top level of the file."""
-    variables = run_struct(read_run(folder))
+    return export_record(read_run(folder), path)
+
+
+def export_record(rec: RunRecord, path: Path) -> Exported:
+    """A run already read (with its true arm from elsewhere, say) to ``path``."""
+    variables = run_struct(rec)
     _save(path, variables)
     return Exported(path, 1, list(variables))
 
