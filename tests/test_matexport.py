@@ -131,6 +131,8 @@ def test_a_campaign_is_a_struct_per_run_and_the_metrics_table(campaign, tmp_path
         assert name in v, name
         _assert_names_valid(v[name], name)
         _assert_run_matches_log(v[name], folder)
+        assert v[name].meta.controller == folder.parent.parent.name
+        assert v[name].meta.rep == int(folder.name[3:])
     # the metrics table: one row per judged run, the numbers of metrics.json
     metrics = json.loads((campaign / "metrics.json").read_text())
     t = v["metrics"]

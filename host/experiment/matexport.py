@@ -308,6 +308,8 @@ def export_campaign(folder: Path, path: Path) -> Exported:
         name = _unique(f"{ctrl}_{target}_rep{rep}", taken)
         names[(ctrl, target, rep)] = name
         variables[name] = run_struct(read_run(d))
+        # the campaign's own record of the run (run.json's rig text names the file's law)
+        variables[name]["meta"] |= {"controller": ctrl, "rep": float(rep)}
     variables["metrics"] = metrics_table(metrics, names)
     settings = {k: v for k, v in metrics.items() if k != "controllers"}
     variables["campaign"] = _mat(settings) | {"metrics_json": text, "folder": str(folder)}

@@ -105,13 +105,9 @@ def _phases(meta: dict[str, object]) -> list[tuple[float, str]]:
 
 def _title(rec: RunRecord) -> str:
     m = rec.meta
-    rig = m.get("rig")
-    ctrl = None
-    if isinstance(rig, dict) and isinstance(rig.get("control"), dict):
-        ctrl = rig["control"].get("controller")
+    # not the rig's control.controller: run.json keeps the rig file's text, which names the
+    # file's law even when a campaign ran another (its folder, runs/<controller>/..., says)
     head = [f"target {m.get('target', '?')}"]
-    if ctrl:
-        head.append(f"controller {ctrl}")
     if m.get("port"):
         head.append(f"port {m['port']}")
     reason = str(m.get("exit_reason", "running"))
