@@ -18,11 +18,12 @@ works as it reads:
 
 A campaign folder (``softwear campaign --out DIR``) becomes one struct per
 run, named ``<controller>_<target>_rep<k>`` (``paper_P4_rep0``) with the
-fields above, plus ``metrics``: one row per judged run (``controller``,
-``target``, ``rep``, ``variable`` naming the run's struct, then
-``shoulder_rms_deg``, ``true_elbow_final_deg``...) as a struct of columns
-(``struct2table(metrics)`` makes it a MATLAB table), and ``campaign``: the
-campaign's settings and ``metrics_json``, the text of ``metrics.json``.
+fields above (its ``meta`` also names the ``controller`` and ``rep``), plus
+``metrics``: one row per judged run (``controller``, ``target``, ``rep``,
+``variable`` naming the run's struct, then ``shoulder_rms_deg``,
+``true_elbow_final_deg``...) as a struct of columns (``struct2table(metrics)``
+makes it a MATLAB table), and ``campaign``: the campaign's settings and
+``metrics_json``, the text of ``metrics.json``.
 
 Every name is a valid MATLAB identifier: letters, digits and ``_``, a letter
 first, at most 63 characters.
