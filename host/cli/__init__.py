@@ -24,6 +24,7 @@ from protocol.codec import ProtocolError
 COMMAND_MODULES = (
     "host.cli.geometry",
     "host.cli.imu",
+    "host.cli.scan",
     "host.cli.emulate",
     "host.cli.board",
     "host.cli.campaign",

@@ -1,6 +1,7 @@
 """``python -m host angles``: joint angles from a pair of MetaBase recordings, offline.
 
     python -m host angles --imu replay:upper.csv,forearm.csv --out angles.csv
+    python -m host angles --imu replay:upper.csv,forearm.csv --plot angles.png
 
 Writes ``time_s, theta_s_rad, theta_e_rad, valid_s, valid_e`` (time since the
 calibration instant at the start of the recording; NaN angles where invalid).
@@ -71,17 +72,44 @@ def cmd_angles(args: argparse.Namespace) -> int:
             f"--imu {args.imu!r}: angles works offline on recordings; "
             "use replay:UPPER.csv,FOREARM.csv"
         )
+    if args.out is None and args.plot is None:
+        raise UserError("angles: give --out FILE.csv, --plot FILE.png, or both")
+    if args.plot is not None:
+        _check_plot_path(args.plot)
     upper_path, forearm_path = split_replay_paths(rest)
     rig = load_rig(args.rig)
     upper, forearm = load_metabase(upper_path), load_metabase(forearm_path)
     t_s, theta, valid = angles_from_recordings(upper, forearm, rig, rate_hz=args.rate)
-    write_angles_csv(args.out, t_s, theta, valid)
+    if args.out is not None:
+        write_angles_csv(args.out, t_s, theta, valid)
+    if args.plot is not None:
+        from host.imu.plot import angles_figure, save_angles_plot
+
+        title = f"{Path(upper_path).name} (upper arm) + {Path(forearm_path).name} (forearm)"
+        save_angles_plot(angles_figure(t_s, theta, valid, rig, title), args.plot)
     n = t_s.shape[0]
+    written = " and ".join(str(f) for f in (args.out, args.plot) if f is not None)
     print(
-        f"{args.out}: {n} samples over {t_s[-1]:.2f} s; valid shoulder "
+        f"{written}: {n} samples over {t_s[-1]:.2f} s; valid shoulder "
         f"{100.0 * valid[:, 0].mean():.1f} %, elbow {100.0 * valid[:, 1].mean():.1f} %"
     )
     return 0
+
+
+def _check_plot_path(path: str) -> None:
+    """Refuse a plot that cannot be written before reading the recordings."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    p = Path(path)
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        raise UserError(f"--plot {p}: folder {folder} does not exist")
+    ext = p.suffix.lower().lstrip(".")
+    kinds = FigureCanvasAgg.get_supported_filetypes()
+    if ext not in kinds:
+        raise UserError(
+            f"--plot {p}: unknown image type {ext!r} (use one of {', '.join(sorted(kinds))})"
+        )
 
 
 def register(subparsers: Any) -> None:
@@ -100,7 +128,12 @@ def register(subparsers: Any) -> None:
         help="the two recordings, upper arm first",
     )
     p.add_argument("--rig", metavar="FILE", default=None, help="rig TOML (default: paper rig)")
-    p.add_argument("--out", required=True, metavar="FILE", help="output CSV")
+    p.add_argument("--out", metavar="FILE", help="output CSV")
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        help="figure of both joint angles (deg) over time (s), gaps shaded",
+    )
     p.add_argument(
         "--rate",
         type=rate_hz,

@@ -55,6 +55,10 @@ class BleClient(Protocol):
 ClientFactory = Callable[[str, Callable[[Any], None]], BleClient]
 
 BLE_INSTALL_HINT = "install with pip install -e .[ble]"
+SCAN_HINT = (
+    "run 'softwear scan' to find your sensors, then 'softwear scan --write-rig RIG "
+    "--upper-arm ADDR --forearm ADDR' to store them"
+)
 _MAC = re.compile(r"^[0-9A-Fa-f]{2}(:[0-9A-Fa-f]{2}){5}$")
 # macOS (CoreBluetooth) names peripherals by a UUID instead of a MAC address.
 _UUID = re.compile(r"^[0-9A-Fa-f]{8}(-[0-9A-Fa-f]{4}){3}-[0-9A-Fa-f]{12}$")
@@ -86,6 +90,79 @@ def check_address(address: str) -> str:
             "(or a peripheral UUID on macOS)"
         )
     return a.upper()
+
+
+def is_placeholder(address: str) -> bool:
+    """True for an address no sensor has: five zero octets (the paper rig's
+    ``00:00:00:00:00:01/02``), or all ones (broadcast)."""
+    octets = address.strip().upper().split(":")
+    if len(octets) != 6:
+        return False
+    return all(o == "00" for o in octets[:5]) or all(o == "FF" for o in octets)
+
+
+# BlueZ's D-Bus errors that mean the Bluetooth service itself is missing or refuses us.
+_DBUS_UNAVAILABLE = {
+    "org.freedesktop.DBus.Error.ServiceUnknown": (
+        "bluetoothd is not running (no org.bluez on the D-Bus system bus): "
+        "start it (systemctl start bluetooth)"
+    ),
+    "org.freedesktop.DBus.Error.NameHasNoOwner": (
+        "bluetoothd is not running (no org.bluez on the D-Bus system bus): "
+        "start it (systemctl start bluetooth)"
+    ),
+    "org.bluez.Error.NotReady": (
+        "the Bluetooth adapter is not ready: switch it on (bluetoothctl power on)"
+    ),
+    "org.freedesktop.DBus.Error.AccessDenied": (
+        "the system denied access to BlueZ (is this user allowed to use Bluetooth?)"
+    ),
+}
+# bleak's BleakBluetoothNotAvailableReason names (bleak >= 2).
+_REASONS = {
+    "NO_BLUETOOTH": "no Bluetooth adapter found",
+    "NO_BLE_CENTRAL_ROLE": "the Bluetooth adapter cannot scan for BLE devices (no central role)",
+    "POWERED_OFF": "the Bluetooth adapter is off: switch it on (bluetoothctl power on)",
+    "DENIED_BY_USER": "access to Bluetooth was denied (allow this program in the settings)",
+    "DENIED_BY_SYSTEM": "the system denied access to Bluetooth",
+    "DENIED_BY_UNKNOWN": "access to Bluetooth was denied",
+}
+# Older bleak raises a plain BleakError with one of these texts.
+_TEXTS = {
+    "No Bluetooth adapters found": _REASONS["NO_BLUETOOTH"],
+    "No powered Bluetooth adapters found": _REASONS["POWERED_OFF"],
+}
+
+
+def bluetooth_unavailable(exc: BaseException) -> str | None:
+    """One line saying why this machine cannot use Bluetooth LE at all, or None.
+
+    On Linux bleak talks to BlueZ over the D-Bus system bus: no bus socket is a
+    FileNotFoundError (or a refused connection), a bus without bluetoothd is
+    ``ServiceUnknown``, and no adapter is ``BleakBluetoothNotAvailableError``.
+    None of these gets better by retrying, so callers stop at once.
+    """
+    detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    if isinstance(exc, FileNotFoundError | ConnectionRefusedError):
+        why = "no D-Bus system bus, which BlueZ needs (is dbus running on this machine?)"
+        return f"Bluetooth is unavailable: {why} ({detail})"
+    try:
+        from bleak import exc as bleak_exc
+    except ImportError:
+        return None
+    not_available = getattr(bleak_exc, "BleakBluetoothNotAvailableError", None)
+    if not_available is not None and isinstance(exc, not_available):
+        reason = getattr(getattr(exc, "reason", None), "name", "")
+        why = _REASONS.get(reason, "Bluetooth is not available here")
+        detail = f"{type(exc).__name__}: {exc.args[0]}"  # args are (message, reason)
+        return f"Bluetooth is unavailable: {why} ({detail})"
+    if isinstance(exc, bleak_exc.BleakDBusError) and exc.dbus_error in _DBUS_UNAVAILABLE:
+        return f"Bluetooth is unavailable: {_DBUS_UNAVAILABLE[exc.dbus_error]} ({detail})"
+    if isinstance(exc, bleak_exc.BleakError):
+        for text, why in _TEXTS.items():
+            if text in str(exc):
+                return f"Bluetooth is unavailable: {why} ({detail})"
+    return None
 
 
 class _Closing(Exception):
@@ -133,6 +210,8 @@ class MetaWearFeed:
         self._status = "not started"
         self._errors: deque[str] = deque(maxlen=20)
         self.connects = 0
+        # Set when this machine cannot do Bluetooth at all: the thread stops retrying.
+        self.fatal: str | None = None
         self.samples = 0
         self.ignored_notifications = 0
         self.bad_notifications = 0
@@ -220,7 +299,7 @@ class MetaWearFeed:
         backoff = self._backoff_initial_s
         while not self._closing.is_set():
             streamed = await self._session()
-            if self._closing.is_set():
+            if self._closing.is_set() or self.fatal is not None:
                 break
             if streamed:
                 backoff = self._backoff_initial_s
@@ -232,7 +311,8 @@ class MetaWearFeed:
             except _Closing:
                 break
             backoff = min(backoff * 2.0, self._backoff_max_s)
-        self._set_status("closed")
+        if self.fatal is None:
+            self._set_status("closed")
 
     async def _sleep(self, seconds: float) -> None:
         """Sleep, waking early (with _Closing) when close() is called."""
@@ -320,7 +400,14 @@ class MetaWearFeed:
         except _Closing:
             pass
         except Exception as exc:  # any BLE failure ends this session; the loop retries
-            self._record_error(f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__)
+            unavailable = bluetooth_unavailable(exc)
+            if unavailable is not None:  # retrying cannot help: stop, saying why
+                self.fatal = unavailable
+                self._record_error(unavailable)
+            else:
+                self._record_error(
+                    f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                )
         finally:
             if client is not None:
                 await self._end_session(client, connected)
@@ -393,6 +480,8 @@ class MetaWearSource:
                 # read before close(), after which the status says only "closed"
                 why = feed.errors[-1] if feed.errors else feed.status
                 self.close()
+                if feed.fatal is not None:
+                    raise UserError(f"MetaWear {name} sensor {feed.mac}: {feed.fatal}")
                 raise UserError(
                     f"MetaWear {name} sensor {feed.mac}: no quaternion within "
                     f"{self._ready_timeout_s:g} s ({why})"
@@ -427,6 +516,10 @@ def parse_macs(macs: str, rig: Rig) -> tuple[str, str]:
             "(metawear:MAC1,MAC2), or none for the rig's [imu] upper_arm_mac/forearm_mac"
         )
     upper, forearm = check_address(parts[0]), check_address(parts[1])
+    for address, key in ((upper, "upper_arm_mac"), (forearm, "forearm_mac")):
+        if is_placeholder(address):
+            where = f"metawear:{macs}" if text else f"{rig.path}: [imu] {key}"
+            raise UserError(f"{where}: {address} is a placeholder, not a sensor; {SCAN_HINT}")
     if upper == forearm:
         raise UserError(f"metawear:{macs}: the two sensors have the same address {upper}")
     return upper, forearm
@@ -454,11 +547,14 @@ def open_metawear_source(
 
 __all__ = [
     "BLE_INSTALL_HINT",
+    "SCAN_HINT",
     "BleClient",
     "ClientFactory",
     "MetaWearFeed",
     "MetaWearSource",
+    "bluetooth_unavailable",
     "check_address",
+    "is_placeholder",
     "open_metawear_source",
     "parse_macs",
 ]

@@ -1,0 +1,142 @@
+"""Find the MetaMotionRL sensors in range (``softwear scan``).
+
+A scan listens to BLE advertisements for a few seconds, through bleak's
+``BleakScanner.discover(return_adv=True, service_uuids=...)``, and keeps the
+devices that advertise the MetaWear service or, in bootloader mode, the
+MetaBoot firmware-update service: the two services MbientLab's own scanners
+filter on (``MetaWear.SCAN_UUIDS`` in mbientlab/MetaWear-SDK-JavaScript
+``lib/metawear.js``; ``MetaWearScanner.startScan`` and ``CBUUID.swift`` in
+mbientlab/MetaWear-SDK-iOS-macOS-tvOS). Each is reported with its name,
+address and signal strength, strongest first.
+
+The battery level is not in a MetaWear advertisement: the SDKs read it from
+the GATT battery service (0x180F) after connecting, so a scan, which never
+connects, does not show it.
+
+    found = scan(timeout_s=5.0)            # [Found(name='MetaWear', address='C4:...', ...)]
+
+``discover`` is the seam for tests: any coroutine function taking
+``(timeout_s, service_uuids)`` and returning what bleak's
+``discover(return_adv=True)`` returns, a mapping of address to
+``(BLEDevice, AdvertisementData)``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+from host.errors import UserError
+from host.imu import metawear
+from host.imu.ble import BLE_INSTALL_HINT, bluetooth_unavailable
+
+# The DFU service a MetaWear advertises in bootloader mode instead of its own
+# (METABOOT_DFU_SERVICE_UUID in lib/metawear.js, metaWearDfuService in CBUUID.swift).
+METABOOT_SERVICE_UUID = "00001530-1212-efde-1523-785feabcd123"
+SCAN_SERVICE_UUIDS = (metawear.METAWEAR_SERVICE_UUID, METABOOT_SERVICE_UUID)
+
+Discover = Callable[[float, list[str]], Awaitable[Mapping[str, tuple[Any, Any]]]]
+
+
+@dataclass(frozen=True)
+class Found:
+    """One sensor heard in a scan. ``mode`` is "metaboot" for one in its bootloader."""
+
+    name: str
+    address: str
+    rssi_dbm: int
+    mode: Literal["metawear", "metaboot"]
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+FOUND_KEYS = tuple(Found.__dataclass_fields__)
+
+
+def bleak_discover() -> Discover:
+    """bleak's scanner as a :data:`Discover`; UserError naming the extra if bleak is missing."""
+    try:
+        from bleak import BleakScanner
+    except ImportError:
+        raise UserError(f"softwear scan needs the bleak package: {BLE_INSTALL_HINT}") from None
+
+    async def discover(timeout_s: float, service_uuids: list[str]) -> Mapping[str, Any]:
+        found: Mapping[str, Any] = await BleakScanner.discover(
+            timeout=timeout_s, return_adv=True, service_uuids=service_uuids
+        )
+        return found
+
+    return discover
+
+
+def _mode(service_uuids: list[str]) -> Literal["metawear", "metaboot"] | None:
+    uuids = {u.lower() for u in service_uuids}
+    if metawear.METAWEAR_SERVICE_UUID in uuids:
+        return "metawear"
+    if METABOOT_SERVICE_UUID in uuids:
+        return "metaboot"
+    return None
+
+
+def scan(timeout_s: float = 5.0, discover: Discover | None = None) -> list[Found]:
+    """The MetaWear sensors heard within ``timeout_s``, strongest signal first.
+
+    The service filter is asked of the scanner and checked again here: a
+    backend may report devices it had already cached, whatever they advertise.
+    A machine that cannot do Bluetooth at all (no adapter, no bluetoothd, no
+    D-Bus) is a UserError as soon as the scanner says so.
+    """
+    if not timeout_s > 0:
+        raise UserError(f"scan timeout {timeout_s!r} s: must be positive")
+    run = discover if discover is not None else bleak_discover()
+    try:
+        heard = asyncio.run(_discover(run, timeout_s))
+    except UserError:
+        raise
+    except Exception as exc:
+        why = bluetooth_unavailable(exc)
+        if why is None:
+            why = f"scan failed ({type(exc).__name__}: {exc})"
+        raise UserError(why) from None
+    found = []
+    for device, adv in heard.values():
+        mode = _mode(list(adv.service_uuids or ()))
+        if mode is None:
+            continue
+        name = adv.local_name or getattr(device, "name", None) or ""
+        found.append(Found(str(name), str(device.address).upper(), int(adv.rssi), mode))
+    found.sort(key=lambda f: (-f.rssi_dbm, f.address))
+    return found
+
+
+async def _discover(run: Discover, timeout_s: float) -> Mapping[str, tuple[Any, Any]]:
+    return await run(timeout_s, list(SCAN_SERVICE_UUIDS))
+
+
+def table(found: list[Found]) -> str:
+    """The scan as an aligned text table with the same column names as the JSON keys."""
+    rows = [list(FOUND_KEYS)] + [[f.name or "-", f.address, str(f.rssi_dbm), f.mode] for f in found]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(FOUND_KEYS))]
+    lines = []
+    for r in rows:
+        cells = [
+            c.rjust(w) if k == 2 else c.ljust(w)
+            for k, (c, w) in enumerate(zip(r, widths, strict=True))
+        ]
+        lines.append("  ".join(cells).rstrip())
+    return "\n".join(lines)
+
+
+__all__ = [
+    "FOUND_KEYS",
+    "METABOOT_SERVICE_UUID",
+    "SCAN_SERVICE_UUIDS",
+    "Discover",
+    "Found",
+    "bleak_discover",
+    "scan",
+    "table",
+]
