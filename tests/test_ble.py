@@ -223,7 +223,8 @@ def test_addresses_are_checked(rig: Any) -> None:
     with pytest.raises(UserError, match="'C4:7A:61'"):
         check_address("C4:7A:61")
     assert parse_macs(f"{MAC},{MAC2}", rig) == (MAC, MAC2)
-    assert parse_macs("", rig) == (rig.imu.upper_arm_mac, rig.imu.forearm_mac)
+    with pytest.raises(UserError, match="00:00:00:00:00:01 is a placeholder"):
+        parse_macs("", rig)  # the paper rig's; a rig with real ones: tests/test_scan.py
     with pytest.raises(UserError, match="two addresses"):
         parse_macs(MAC, rig)
     with pytest.raises(UserError, match="same address"):
@@ -283,9 +284,11 @@ def test_source_start_names_the_connection_error(rig: Any) -> None:
             raise FileNotFoundError(2, "No such file or directory")  # no BlueZ
         return other.factory(address, on_disconnect)
 
-    src = open_metawear_source(f"{MAC},{MAC2}", rig, client_factory=factory, ready_timeout_s=0.5)
-    with pytest.raises(UserError, match=r"no quaternion within 0.5 s \(.*No such file"):
+    src = open_metawear_source(f"{MAC},{MAC2}", rig, client_factory=factory, ready_timeout_s=5.0)
+    t0 = time.monotonic()
+    with pytest.raises(UserError, match=r"Bluetooth is unavailable: .*No such file"):
         src.start()
+    assert time.monotonic() - t0 < 1.0  # no retrying what cannot get better
 
 
 def test_imuplus_rig_configures_without_magnetometer(rig: Any) -> None:

@@ -1,0 +1,406 @@
+"""``softwear scan`` without Bluetooth hardware.
+
+bleak's scanner is replaced at the ``discover`` seam by a fake that answers
+with bleak's own ``BLEDevice`` and ``AdvertisementData``, or raises bleak's own
+exceptions. The no-Bluetooth messages are also checked against the real
+bleak on this machine: no D-Bus system bus, a bus without bluetoothd, and a
+BlueZ with no adapter (a private ``dbus-daemon`` and a name owner on it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from host.cli import main
+from host.errors import UserError
+from host.imu import metawear as mw
+from host.imu import scan as scan_module
+from host.imu.ble import open_metawear_source, parse_macs
+from host.imu.scan import FOUND_KEYS, METABOOT_SERVICE_UUID, scan
+from host.rig import DEFAULT_RIG, load_rig
+
+bleak = pytest.importorskip("bleak")  # the optional extra; installed in the dev environment
+from bleak.backends.device import BLEDevice  # noqa: E402
+from bleak.backends.scanner import AdvertisementData  # noqa: E402
+from bleak.exc import (  # noqa: E402
+    BleakBluetoothNotAvailableError,
+    BleakBluetoothNotAvailableReason,
+    BleakDBusError,
+    BleakError,
+)
+
+UPPER = "C4:7A:61:0D:7E:01"
+FORE = "D2:11:9A:5B:33:02"
+THIRD = "E8:3C:11:22:AB:03"
+BOOT = "F1:00:5E:77:10:04"
+HEART = "AA:BB:CC:DD:EE:05"
+HEART_RATE_UUID = "0000180d-0000-1000-8000-00805f9b34fb"
+
+
+def _adv(name: str | None, uuids: list[str], rssi: int) -> AdvertisementData:
+    return AdvertisementData(
+        local_name=name,
+        manufacturer_data={},
+        service_data={},
+        service_uuids=uuids,
+        tx_power=None,
+        rssi=rssi,
+        platform_data=(),
+    )
+
+
+def _heard(*devices: tuple[str, str | None, list[str], int]) -> dict[str, Any]:
+    return {
+        address: (BLEDevice(address.lower(), name, None), _adv(name, uuids, rssi))
+        for address, name, uuids, rssi in devices
+    }
+
+
+# A MetaMotionRL advertises the service UUID in upper case on some stacks.
+ROOM = _heard(
+    (UPPER, "MetaWear", [mw.METAWEAR_SERVICE_UUID], -71),
+    (FORE, "MetaWear", [mw.METAWEAR_SERVICE_UUID.upper()], -48),
+    (THIRD, None, [mw.METAWEAR_SERVICE_UUID], -90),
+    (BOOT, "MetaBoot", [METABOOT_SERVICE_UUID], -60),
+    (HEART, "Polar H10", [HEART_RATE_UUID], -30),  # not a MetaWear: filtered out
+)
+
+
+class FakeDiscover:
+    """Stands in for ``BleakScanner.discover(return_adv=True, ...)``; records each call."""
+
+    def __init__(self, heard: Mapping[str, Any] | None = None, error: BaseException | None = None):
+        self.heard = dict(heard or {})
+        self.error = error
+        self.calls: list[tuple[float, list[str]]] = []
+
+    async def __call__(self, timeout_s: float, service_uuids: list[str]) -> Mapping[str, Any]:
+        self.calls.append((timeout_s, list(service_uuids)))
+        if self.error is not None:
+            raise self.error
+        await asyncio.sleep(0)
+        return self.heard
+
+
+@pytest.fixture()
+def fake(monkeypatch: pytest.MonkeyPatch) -> FakeDiscover:
+    """The command line's scanner, replaced; set ``heard`` or ``error`` on it."""
+    f = FakeDiscover(ROOM)
+    monkeypatch.setattr(scan_module, "bleak_discover", lambda: f)
+    return f
+
+
+def test_filter_sort_and_the_services_asked_for() -> None:
+    f = FakeDiscover(ROOM)
+    found = scan(2.5, f)
+    # Both services MbientLab's scanners filter on, asked of the scanner.
+    assert f.calls == [
+        (2.5, ["326a9000-85cb-9195-d9dd-464cfbbae75a", "00001530-1212-efde-1523-785feabcd123"])
+    ]
+    assert [(x.address, x.rssi_dbm, x.mode) for x in found] == [
+        (FORE, -48, "metawear"),
+        (BOOT, -60, "metaboot"),
+        (UPPER, -71, "metawear"),
+        (THIRD, -90, "metawear"),
+    ]
+    assert [x.name for x in found] == ["MetaWear", "MetaBoot", "MetaWear", ""]
+
+
+def test_table_and_json_have_the_same_keys(
+    fake: FakeDiscover, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["scan", "--timeout", "1.5"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == list(FOUND_KEYS) == ["name", "address", "rssi_dbm", "mode"]
+    assert [ln.split()[1] for ln in lines[1:]] == [FORE, BOOT, UPPER, THIRD]
+    assert lines[4].split() == ["-", THIRD, "-90", "metawear"]
+    assert fake.calls[0][0] == 1.5
+
+    assert main(["scan", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [tuple(r) for r in rows] == [FOUND_KEYS] * 4
+    assert rows[0] == {"name": "MetaWear", "address": FORE, "rssi_dbm": -48, "mode": "metawear"}
+
+
+def test_nothing_heard_says_what_to_check(
+    fake: FakeDiscover, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fake.heard = _heard((HEART, "Polar H10", [HEART_RATE_UUID], -30))
+    assert main(["scan", "--json"]) == 1
+    out, err = capsys.readouterr()
+    assert json.loads(out) == []
+    assert "no MetaWear sensor heard in 5 s" in err and "charged and awake" in err
+
+
+NOT_AVAILABLE = BleakBluetoothNotAvailableReason
+
+
+@pytest.mark.parametrize(
+    ("error", "message"),
+    [
+        (
+            BleakBluetoothNotAvailableError(
+                "No Bluetooth adapters found.", NOT_AVAILABLE.NO_BLUETOOTH
+            ),
+            "Bluetooth is unavailable: no Bluetooth adapter found "
+            "(BleakBluetoothNotAvailableError: No Bluetooth adapters found.)",
+        ),
+        (
+            BleakBluetoothNotAvailableError(
+                "No powered Bluetooth adapters found. Turn on Bluetooth and try again.",
+                NOT_AVAILABLE.POWERED_OFF,
+            ),
+            "the Bluetooth adapter is off: switch it on (bluetoothctl power on)",
+        ),
+        (
+            BleakDBusError(
+                "org.freedesktop.DBus.Error.ServiceUnknown",
+                ["The name org.bluez was not provided by any .service files"],
+            ),
+            "bluetoothd is not running (no org.bluez on the D-Bus system bus)",
+        ),
+        (BleakDBusError("org.bluez.Error.NotReady", ["Resource Not Ready"]), "not ready"),
+        (
+            FileNotFoundError(2, "No such file or directory"),
+            "no D-Bus system bus, which BlueZ needs",
+        ),
+        (BleakError("No Bluetooth adapters found."), "no Bluetooth adapter found"),  # bleak < 2
+        (BleakError("something else"), "scan failed (BleakError: something else)"),
+    ],
+)
+def test_no_bluetooth_is_one_line_at_once(
+    fake: FakeDiscover, error: BaseException, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fake.error = error
+    t0 = time.monotonic()
+    assert main(["scan", "--timeout", "30"]) == 2
+    assert time.monotonic() - t0 < 1.0
+    err = capsys.readouterr().err
+    assert message in err
+    assert err.startswith("error: ") and err.count("\n") == 1
+
+
+def test_without_bleak_it_says_how_to_install(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "bleak", None)  # import bleak -> ImportError
+    assert main(["scan"]) == 2
+    assert capsys.readouterr().err == (
+        "error: softwear scan needs the bleak package: install with pip install -e .[ble]\n"
+    )
+
+
+# --- the real bleak, on this machine's (missing) Bluetooth ---------------------------
+
+
+def _real_scan_error(monkeypatch: pytest.MonkeyPatch, address: str) -> tuple[str, float]:
+    monkeypatch.setenv("DBUS_SYSTEM_BUS_ADDRESS", address)
+    t0 = time.monotonic()
+    with pytest.raises(UserError) as info:
+        scan(30.0)
+    return str(info.value), time.monotonic() - t0
+
+
+def test_real_bleak_without_a_system_bus(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    message, took = _real_scan_error(monkeypatch, f"unix:path={tmp_path / 'no-bus'}")
+    assert took < 1.0
+    assert message.startswith("Bluetooth is unavailable: no D-Bus system bus")
+    assert "FileNotFoundError" in message
+
+
+BUS_CONFIG = """<!DOCTYPE busconfig PUBLIC "-//freedesktop//DTD D-Bus Bus Configuration 1.0//EN"
+ "http://www.freedesktop.org/standards/dbus/1.0/busconfig.dtd">
+<busconfig>
+  <type>system</type>
+  <listen>unix:path={socket}</listen>
+  <auth>EXTERNAL</auth>
+  <policy context="default">
+    <allow send_destination="*" eavesdrop="true"/>
+    <allow eavesdrop="true"/>
+    <allow own="*"/>
+  </policy>
+</busconfig>
+"""
+
+
+@pytest.fixture()
+def system_bus(tmp_path: Path) -> Iterator[str]:
+    """A private D-Bus 'system' bus with nothing on it (no bluetoothd)."""
+    daemon = shutil.which("dbus-daemon")
+    if daemon is None:
+        pytest.skip("dbus-daemon is not installed")
+    socket = tmp_path / "bus"
+    conf = tmp_path / "bus.conf"
+    conf.write_text(BUS_CONFIG.format(socket=socket))
+    proc = subprocess.Popen(
+        [daemon, f"--config-file={conf}", "--nofork", "--print-address"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        proc.stdout.readline()  # the address: the bus is listening
+        yield f"unix:path={socket}"
+    finally:
+        proc.terminate()
+        proc.wait(5)
+
+
+def test_real_bleak_without_bluetoothd(monkeypatch: pytest.MonkeyPatch, system_bus: str) -> None:
+    message, took = _real_scan_error(monkeypatch, system_bus)
+    assert took < 1.0
+    assert message.startswith("Bluetooth is unavailable: bluetoothd is not running")
+    assert "org.freedesktop.DBus.Error.ServiceUnknown" in message
+
+
+def test_real_bleak_with_no_adapter(monkeypatch: pytest.MonkeyPatch, system_bus: str) -> None:
+    """A BlueZ that owns org.bluez but has no adapter object: what a machine without one has."""
+    from dbus_fast import BusType
+    from dbus_fast.aio import MessageBus
+
+    monkeypatch.setenv("DBUS_SYSTEM_BUS_ADDRESS", system_bus)
+    loop = asyncio.new_event_loop()
+
+    async def own_bluez() -> MessageBus:
+        bus = await MessageBus(bus_type=BusType.SYSTEM).connect()
+        await bus.request_name("org.bluez")  # dbus_fast answers GetManagedObjects: none
+        return bus
+
+    bus = loop.run_until_complete(own_bluez())
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    try:
+        message, took = _real_scan_error(monkeypatch, system_bus)
+    finally:
+        loop.call_soon_threadsafe(bus.disconnect)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5)
+    assert took < 1.0
+    assert message == (
+        "Bluetooth is unavailable: no Bluetooth adapter found "
+        "(BleakBluetoothNotAvailableError: No Bluetooth adapters found.)"
+    )
+
+
+# --- --write-rig ----------------------------------------------------------------------
+
+
+@pytest.fixture()
+def rig_file(tmp_path: Path) -> Path:
+    p = tmp_path / "my-rig.toml"
+    p.write_text(DEFAULT_RIG.read_text(encoding="utf-8"), encoding="utf-8")
+    return p
+
+
+def test_write_rig_stores_both_addresses_keeping_the_rest(
+    fake: FakeDiscover, rig_file: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    before = rig_file.read_text().splitlines()
+    argv = ["scan", "--write-rig", str(rig_file), "--upper-arm", UPPER.lower(), "--forearm", FORE]
+    assert main(argv) == 0
+    rig = load_rig(rig_file)
+    assert (rig.imu.upper_arm_mac, rig.imu.forearm_mac) == (UPPER, FORE)
+    # `metawear:` alone now takes them.
+    assert parse_macs("", rig) == (UPPER, FORE)
+    after = rig_file.read_text().splitlines()
+    changed = [(a, b) for a, b in zip(before, after, strict=True) if a != b]
+    assert changed == [
+        ('upper_arm_mac = "00:00:00:00:00:01"', f'upper_arm_mac = "{UPPER}"'),
+        ('forearm_mac = "00:00:00:00:00:02"', f'forearm_mac = "{FORE}"'),
+    ]
+    assert f"wrote [imu] upper_arm_mac = {UPPER}, forearm_mac = {FORE}" in capsys.readouterr().err
+    assert [p.name for p in rig_file.parent.iterdir()] == [rig_file.name]  # no temporary left
+
+
+@pytest.mark.parametrize(
+    ("options", "message", "scans"),
+    [
+        (["--forearm", FORE], "--write-rig needs both --upper-arm ADDR and --forearm ADDR", False),
+        ([], "a scan cannot tell which sensor is on which segment", False),
+        (["--upper-arm", "00:00:00:00:00:01", "--forearm", FORE], "a placeholder", False),
+        (["--upper-arm", FORE, "--forearm", FORE.lower()], "are the same sensor", False),
+        (["--upper-arm", "C4:7A", "--forearm", FORE], "expected a MAC address", False),
+        (["--upper-arm", UPPER, "--forearm", HEART], f"--forearm {HEART}: not heard", True),
+        (["--upper-arm", BOOT, "--forearm", FORE], "in bootloader mode (MetaBoot)", True),
+    ],
+)
+def test_write_rig_never_guesses(
+    fake: FakeDiscover,
+    rig_file: Path,
+    options: list[str],
+    message: str,
+    scans: bool,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    before = rig_file.read_bytes()
+    assert main(["scan", "--write-rig", str(rig_file), *options]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert rig_file.read_bytes() == before
+    assert bool(fake.calls) == scans  # a wrong command line is refused before listening
+
+
+def test_addresses_without_write_rig_are_refused(
+    fake: FakeDiscover, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["scan", "--upper-arm", UPPER]) == 2
+    assert "--upper-arm only go with --write-rig FILE" in capsys.readouterr().err
+    assert not fake.calls
+
+
+def test_bad_timeout(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["scan", "--timeout", "0"])
+    assert "must be above 0" in capsys.readouterr().err
+
+
+# --- the placeholders the paper rig ships --------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("imu", "where"),
+    [
+        ("metawear:", "paper-rig.toml: [imu] upper_arm_mac: 00:00:00:00:00:01 is a placeholder"),
+        (f"metawear:{UPPER},00:00:00:00:00:02", "00:00:00:00:00:02 is a placeholder"),
+        (f"metawear:FF:FF:FF:FF:FF:FF,{UPPER}", "FF:FF:FF:FF:FF:FF is a placeholder"),
+    ],
+)
+def test_placeholder_addresses_fail_at_once(
+    imu: str, where: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    t0 = time.monotonic()
+    rc = main(["run", "--port", "/dev/no-such-port", "--target", "P5", "--imu", imu])
+    took = time.monotonic() - t0
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert where in err and "run 'softwear scan'" in err and err.count("\n") == 1
+    assert took < 1.0
+
+
+def test_live_feed_without_bluetooth_fails_at_once() -> None:
+    """A real address on a machine without Bluetooth: said at once, not after 20 s."""
+    rig = load_rig()
+
+    def factory(address: str, on_disconnect: Any) -> Any:
+        raise FileNotFoundError(2, "No such file or directory")  # bleak: no system bus
+
+    src = open_metawear_source(f"{UPPER},{FORE}", rig, client_factory=factory)
+    t0 = time.monotonic()
+    with pytest.raises(UserError) as info:
+        src.start()
+    assert time.monotonic() - t0 < 1.0
+    assert str(info.value).startswith(
+        f"MetaWear upper arm sensor {UPPER}: Bluetooth is unavailable: no D-Bus system bus"
+    )
