@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import json
-import shutil
-import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -29,6 +26,7 @@ from host.imu import scan as scan_module
 from host.imu.ble import open_metawear_source, parse_macs
 from host.imu.scan import FOUND_KEYS, METABOOT_SERVICE_UUID, scan
 from host.rig import DEFAULT_RIG, load_rig
+from tests.fake_bluez import Advertiser, FakeBlueZ, have_dbus_daemon, private_system_bus
 
 bleak = pytest.importorskip("bleak")  # the optional extra; installed in the dev environment
 from bleak.backends.device import BLEDevice  # noqa: E402
@@ -219,45 +217,18 @@ def test_real_bleak_without_a_system_bus(monkeypatch: pytest.MonkeyPatch, tmp_pa
     assert "FileNotFoundError" in message
 
 
-BUS_CONFIG = """<!DOCTYPE busconfig PUBLIC "-//freedesktop//DTD D-Bus Bus Configuration 1.0//EN"
- "http://www.freedesktop.org/standards/dbus/1.0/busconfig.dtd">
-<busconfig>
-  <type>system</type>
-  <listen>unix:path={socket}</listen>
-  <auth>EXTERNAL</auth>
-  <policy context="default">
-    <allow send_destination="*" eavesdrop="true"/>
-    <allow eavesdrop="true"/>
-    <allow own="*"/>
-  </policy>
-</busconfig>
-"""
+needs_dbus = pytest.mark.skipif(not have_dbus_daemon(), reason="dbus-daemon is not installed")
 
 
 @pytest.fixture()
-def system_bus(tmp_path: Path) -> Iterator[str]:
-    """A private D-Bus 'system' bus with nothing on it (no bluetoothd)."""
-    daemon = shutil.which("dbus-daemon")
-    if daemon is None:
-        pytest.skip("dbus-daemon is not installed")
-    socket = tmp_path / "bus"
-    conf = tmp_path / "bus.conf"
-    conf.write_text(BUS_CONFIG.format(socket=socket))
-    proc = subprocess.Popen(
-        [daemon, f"--config-file={conf}", "--nofork", "--print-address"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        proc.stdout.readline()  # the address: the bus is listening
-        yield f"unix:path={socket}"
-    finally:
-        proc.terminate()
-        proc.wait(5)
+def system_bus(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
+    """A private D-Bus system bus with nothing on it (no bluetoothd), for bleak to use."""
+    with private_system_bus(tmp_path) as address:
+        monkeypatch.setenv("DBUS_SYSTEM_BUS_ADDRESS", address)
+        yield address
 
 
+@needs_dbus
 def test_real_bleak_without_bluetoothd(monkeypatch: pytest.MonkeyPatch, system_bus: str) -> None:
     message, took = _real_scan_error(monkeypatch, system_bus)
     assert took < 1.0
@@ -265,33 +236,59 @@ def test_real_bleak_without_bluetoothd(monkeypatch: pytest.MonkeyPatch, system_b
     assert "org.freedesktop.DBus.Error.ServiceUnknown" in message
 
 
-def test_real_bleak_with_no_adapter(monkeypatch: pytest.MonkeyPatch, system_bus: str) -> None:
-    """A BlueZ that owns org.bluez but has no adapter object: what a machine without one has."""
-    from dbus_fast import BusType
-    from dbus_fast.aio import MessageBus
-
-    monkeypatch.setenv("DBUS_SYSTEM_BUS_ADDRESS", system_bus)
-    loop = asyncio.new_event_loop()
-
-    async def own_bluez() -> MessageBus:
-        bus = await MessageBus(bus_type=BusType.SYSTEM).connect()
-        await bus.request_name("org.bluez")  # dbus_fast answers GetManagedObjects: none
-        return bus
-
-    bus = loop.run_until_complete(own_bluez())
-    thread = threading.Thread(target=loop.run_forever, daemon=True)
-    thread.start()
-    try:
-        message, took = _real_scan_error(monkeypatch, system_bus)
-    finally:
-        loop.call_soon_threadsafe(bus.disconnect)
-        loop.call_soon_threadsafe(loop.stop)
-        thread.join(5)
+@needs_dbus
+@pytest.mark.parametrize(
+    ("adapter", "powered", "message"),
+    [
+        (
+            False,
+            True,
+            "Bluetooth is unavailable: no Bluetooth adapter found "
+            "(BleakBluetoothNotAvailableError: No Bluetooth adapters found.)",
+        ),
+        (
+            True,
+            False,
+            "Bluetooth is unavailable: the Bluetooth adapter is off: switch it on "
+            "(bluetoothctl power on) (BleakBluetoothNotAvailableError: No powered Bluetooth "
+            "adapters found. Turn on Bluetooth and try again.)",
+        ),
+    ],
+)
+def test_real_bleak_with_no_usable_adapter(
+    monkeypatch: pytest.MonkeyPatch, system_bus: str, adapter: bool, powered: bool, message: str
+) -> None:
+    with FakeBlueZ(system_bus, adapter=adapter, powered=powered):
+        got, took = _real_scan_error(monkeypatch, system_bus)
     assert took < 1.0
-    assert message == (
-        "Bluetooth is unavailable: no Bluetooth adapter found "
-        "(BleakBluetoothNotAvailableError: No Bluetooth adapters found.)"
-    )
+    assert got == message
+
+
+@needs_dbus
+def test_real_bleak_scan_through_bluez(
+    system_bus: str, rig_file: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """bleak's own scanner, through a BlueZ with three advertisers in range."""
+    room = [
+        Advertiser(UPPER, "MetaWear", [mw.METAWEAR_SERVICE_UUID], -71),
+        Advertiser(FORE, "MetaWear", [mw.METAWEAR_SERVICE_UUID], -48),
+        Advertiser(HEART, "Polar H10", [HEART_RATE_UUID], -30),
+    ]
+    with FakeBlueZ(system_bus, room) as bluez:
+        rc = main(
+            ["scan", "--json", "--timeout", "0.3", "--write-rig", str(rig_file)]
+            + ["--upper-arm", UPPER, "--forearm", FORE]
+        )
+    assert rc == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows == [
+        {"name": "MetaWear", "address": FORE, "rssi_dbm": -48, "mode": "metawear"},
+        {"name": "MetaWear", "address": UPPER, "rssi_dbm": -71, "mode": "metawear"},
+    ]
+    # The service filter reached BlueZ, as bleak passes service_uuids on.
+    assert bluez.filters[0]["UUIDs"] == [mw.METAWEAR_SERVICE_UUID, METABOOT_SERVICE_UUID]
+    rig = load_rig(rig_file)
+    assert (rig.imu.upper_arm_mac, rig.imu.forearm_mac) == (UPPER, FORE)
 
 
 # --- --write-rig ----------------------------------------------------------------------
