@@ -25,8 +25,8 @@ from host.rig import load_rig
 
 TELL_APART = (
     "a scan cannot tell which sensor is on which segment: to tell them apart, scan with "
-    "one sensor held next to this computer (it comes first, strongest signal) or with "
-    "the other one switched off"
+    "one sensor held next to this computer (it is listed first, strongest signal) or "
+    "with only one of them in range"
 )
 
 
@@ -122,7 +122,7 @@ def register(subparsers: Any) -> None:
         ),
         epilog=(
             "A scan cannot tell which sensor is on which segment: hold one next to the "
-            "computer (it is listed first) or switch the other off, then "
+            "computer (it is listed first) or keep the other out of range, then "
             "'softwear scan --write-rig my-rig.toml --upper-arm ADDR --forearm ADDR'. "
             "Exit status 1 when no sensor was heard."
         ),
