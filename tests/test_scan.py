@@ -119,7 +119,9 @@ def test_table_and_json_have_the_same_keys(
     fake: FakeDiscover, capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert main(["scan", "--timeout", "1.5"]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    out, err = capsys.readouterr()
+    lines = out.splitlines()
+    assert err == "which is which? 'softwear scan --blink ADDR' blinks one sensor's LED\n"
     assert lines[0].split() == list(FOUND_KEYS) == ["name", "address", "rssi_dbm", "mode"]
     assert [ln.split()[1] for ln in lines[1:]] == [FORE, BOOT, UPPER, THIRD]
     assert lines[4].split() == ["-", THIRD, "-90", "metawear"]
@@ -401,3 +403,112 @@ def test_live_feed_without_bluetooth_fails_at_once() -> None:
     assert str(info.value).startswith(
         f"MetaWear upper arm sensor {UPPER}: Bluetooth is unavailable: no D-Bus system bus"
     )
+
+
+# --- --blink: which sensor is which ----------------------------------------------------
+
+
+def test_blink_bytes_are_the_sdks_blink_preset() -> None:
+    # led.cpp: mbl_mw_led_stop_and_clear = {LED (2), STOP (2), 1}; mbl_mw_led_write_pattern =
+    # {LED, CONFIG (3), colour (BLUE = 2), 2} + the 13 bytes of MblMwLedPattern (led.h), here
+    # MBL_MW_LED_PRESET_BLINK: intensities 31/0, rise 0, high 50, fall 0, pulse 500 ms,
+    # delay 0, repeat 10 (uint16 little-endian); mbl_mw_led_play = {LED, PLAY (1), 1}.
+    assert mw.led_blink_sequence("blue", 10) == [
+        bytes.fromhex("020201"),
+        bytes.fromhex("02030202" + "1f00" + "0000" + "3200" + "0000" + "f401" + "0000" + "0a"),
+        bytes.fromhex("020101"),
+    ]
+    assert mw.led_blink_sequence("green", 1)[1][2] == 0
+    with pytest.raises(mw.MetaWearError, match="expected 1..254"):
+        mw.led_blink_sequence("blue", 255)  # would be MBL_MW_LED_REPEAT_INDEFINITELY
+
+
+class FakeLedClient:
+    """A sensor's GATT link as far as blinking goes; records what happened, in order."""
+
+    def __init__(self, log: list[Any], fail: BaseException | None = None) -> None:
+        self.log = log
+        self.fail = fail
+
+    async def connect(self) -> bool:
+        if self.fail is not None:
+            raise self.fail
+        self.log.append(("connect", time.monotonic()))
+        return True
+
+    async def disconnect(self) -> bool:
+        self.log.append(("disconnect", time.monotonic()))
+        return True
+
+    async def start_notify(self, char: str, callback: Any) -> None:
+        raise AssertionError("blinking needs no notifications")
+
+    async def write_gatt_char(self, char: str, data: bytes, response: bool | None = None) -> None:
+        assert char == mw.COMMAND_CHAR_UUID and response is False
+        self.log.append((bytes(data), time.monotonic()))
+
+
+def _factory(log: list[Any], fail: BaseException | None = None) -> Any:
+    def make(address: str, _on_disconnect: Any) -> FakeLedClient:
+        log.append(("address", address))
+        return FakeLedClient(log, fail)
+
+    return make
+
+
+def test_blink_connects_blinks_clears_and_disconnects(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import host.cli.scan as cli_scan
+    from host.cli import build_parser
+
+    monkeypatch.setattr(cli_scan, "BLINK_S", 1.0)
+    log: list[Any] = []
+    args = build_parser().parse_args(["scan", "--blink", UPPER.lower()])
+    assert cli_scan.cmd_scan(args, client_factory=_factory(log)) == 0
+    steps = [step for step, _t in log]
+    assert steps == [
+        "address",
+        "connect",
+        *mw.led_blink_sequence("blue", 2),
+        mw.led_off_command(),
+        "disconnect",
+    ]
+    assert log[0] == ("address", UPPER)
+    # The LED is cleared after the pattern has played: 2 pulses of 0.5 s.
+    t_play, t_off = log[4][1], log[5][1]
+    assert t_off - t_play == pytest.approx(1.0, abs=0.2)
+    err = capsys.readouterr().err
+    assert f"{UPPER}: connected, its LED blinks blue for 1 s" in err
+
+
+@pytest.mark.parametrize(
+    ("fail", "message"),
+    [
+        (FileNotFoundError(2, "No such file or directory"), "Bluetooth is unavailable: no D-Bus"),
+        (
+            bleak.exc.BleakDeviceNotFoundError(
+                UPPER, f"Device with address {UPPER} was not found."
+            ),
+            f"{UPPER}: cannot blink its LED (BleakDeviceNotFoundError: Device with address",
+        ),
+    ],
+)
+def test_blink_failures_are_one_line(
+    monkeypatch: pytest.MonkeyPatch,
+    fail: BaseException,
+    message: str,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    log: list[Any] = []
+    monkeypatch.setattr(scan_module, "_bleak_factory", lambda _timeout: _factory(log, fail))
+    t0 = time.monotonic()
+    assert main(["scan", "--blink", UPPER]) == 2
+    assert time.monotonic() - t0 < 1.0
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_blink_does_not_mix_with_writing(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["scan", "--blink", UPPER, "--write-rig", "x.toml", "--json"]) == 2
+    assert "--blink does not scan: leave out --write-rig and --json" in capsys.readouterr().err

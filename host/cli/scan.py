@@ -2,6 +2,7 @@
 
     softwear scan                                   # table, strongest signal first
     softwear scan --json --timeout 10
+    softwear scan --blink C4:7A:61:0D:7E:01          # which one is it? its LED blinks
     softwear scan --write-rig my-rig.toml --upper-arm C4:7A:61:0D:7E:01 --forearm D2:11:9A:5B:33:02
 
 A scan cannot tell which sensor sits on which segment, so ``--write-rig``
@@ -19,14 +20,14 @@ from typing import Any
 
 from host.errors import UserError
 from host.experiment.rigwrite import write_rig_values
-from host.imu.ble import check_address, is_placeholder
-from host.imu.scan import Discover, Found, scan, table
+from host.imu.ble import ClientFactory, check_address, is_placeholder
+from host.imu.scan import BLINK_PERIOD_S, Discover, Found, blink, scan, table
 from host.rig import load_rig
 
 TELL_APART = (
-    "a scan cannot tell which sensor is on which segment: to tell them apart, scan with "
-    "one sensor held next to this computer (it is listed first, strongest signal) or "
-    "with only one of them in range"
+    "a scan cannot tell which sensor is on which segment: to tell them apart, blink one "
+    "(softwear scan --blink ADDR), or scan with one held next to this computer (it is "
+    "listed first, strongest signal)"
 )
 
 
@@ -73,13 +74,37 @@ def _check_heard(found: list[Found], addresses: tuple[str, str], timeout_s: floa
             )
 
 
-def cmd_scan(args: argparse.Namespace, discover: Discover | None = None) -> int:
+BLINK_S = 5.0
+
+
+def cmd_scan(
+    args: argparse.Namespace,
+    discover: Discover | None = None,
+    client_factory: ClientFactory | None = None,
+) -> int:
+    if args.blink is not None:
+        others = [o for o, v in (("--write-rig", args.write_rig), ("--json", args.json)) if v]
+        if others:
+            raise UserError(f"--blink does not scan: leave out {' and '.join(others)}")
+        mac = check_address(args.blink)
+
+        def connected() -> None:
+            print(f"{mac}: connected, its LED blinks blue for {BLINK_S:g} s", file=sys.stderr)
+
+        blink(mac, BLINK_S, client_factory, on_connected=connected)
+        print(f"{mac}: blinked {round(BLINK_S / BLINK_PERIOD_S)} times", file=sys.stderr)
+        return 0
     assignment = _assignment(args)
     found = scan(args.timeout, discover)
     if args.json:
         print(json.dumps([f.as_dict() for f in found], indent=2))
     elif found:
         print(table(found))
+        if assignment is None and sum(f.mode == "metawear" for f in found) >= 2:
+            print(
+                "which is which? 'softwear scan --blink ADDR' blinks one sensor's LED",
+                file=sys.stderr,
+            )
     if not found:
         print(
             f"no MetaWear sensor heard in {args.timeout:g} s: is it charged and awake (press "
@@ -121,8 +146,8 @@ def register(subparsers: Any) -> None:
             "a scan does not connect, so it is not shown. Needs bleak (pip install -e .[ble])."
         ),
         epilog=(
-            "A scan cannot tell which sensor is on which segment: hold one next to the "
-            "computer (it is listed first) or keep the other out of range, then "
+            "A scan cannot tell which sensor is on which segment: blink one (--blink ADDR) "
+            "or hold it next to the computer (it is listed first), then "
             "'softwear scan --write-rig my-rig.toml --upper-arm ADDR --forearm ADDR'. "
             "Exit status 1 when no sensor was heard."
         ),
@@ -139,6 +164,11 @@ def register(subparsers: Any) -> None:
         "--write-rig",
         metavar="FILE",
         help="write the two addresses into this rig file's [imu] (needs both options below)",
+    )
+    p.add_argument(
+        "--blink",
+        metavar="ADDR",
+        help=f"instead of scanning, connect to ADDR and blink its LED blue for {BLINK_S:g} s",
     )
     p.add_argument("--upper-arm", metavar="ADDR", help="the upper-arm sensor's address")
     p.add_argument("--forearm", metavar="ADDR", help="the forearm sensor's address")

@@ -249,6 +249,38 @@ def close_sequence() -> list[bytes]:
     return [*stop_sequence(), unsubscribe_quaternion()]
 
 
+# --- LED (peripheral/led.h, peripheral/cpp/led.cpp) -----------------------------
+
+LED_MODULE = 0x02  # MBL_MW_MODULE_LED
+LED_PLAY_REGISTER = 0x01
+LED_STOP_REGISTER = 0x02
+LED_CONFIG_REGISTER = 0x03
+LED_COLORS = {"green": 0, "red": 1, "blue": 2}  # MblMwLedColor
+# MblMwLedPattern's 13 bytes as mbl_mw_led_write_pattern copies them: high and low
+# intensity, rise, high, fall, pulse duration and delay (ms), repeat count.
+_LED_PATTERN = struct.Struct("<BBHHHHHB")
+
+
+def led_blink_sequence(color: str = "blue", repeat: int = 10) -> list[bytes]:
+    """Clear the LED, then the SDK's BLINK preset (full intensity 50 ms in every 500 ms)
+    ``repeat`` times in ``color``, played at once: how a person finds one sensor."""
+    if color not in LED_COLORS:
+        raise MetaWearError(f"LED colour {color!r}: expected one of {', '.join(LED_COLORS)}")
+    if not 1 <= repeat <= 254:  # 255 is MBL_MW_LED_REPEAT_INDEFINITELY: never asked for
+        raise MetaWearError(f"LED repeat {repeat}: expected 1..254")
+    pattern = _LED_PATTERN.pack(31, 0, 0, 50, 0, 500, 0, repeat)
+    return [
+        led_off_command(),
+        _cmd(LED_MODULE, LED_CONFIG_REGISTER, LED_COLORS[color], 2) + pattern,
+        _cmd(LED_MODULE, LED_PLAY_REGISTER, 1),
+    ]
+
+
+def led_off_command() -> bytes:
+    """mbl_mw_led_stop_and_clear: the LED dark and its patterns forgotten."""
+    return _cmd(LED_MODULE, LED_STOP_REGISTER, 1)
+
+
 # --- notifications -------------------------------------------------------------
 
 

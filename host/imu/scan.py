@@ -14,6 +14,11 @@ the GATT battery service (0x180F) after connecting, so a scan, which never
 connects, does not show it.
 
     found = scan(timeout_s=5.0)            # [Found(name='MetaWear', address='C4:...', ...)]
+    blink("C4:7A:61:0D:7E:01")             # its LED blinks blue for 5 s: which one is it?
+
+Two sensors look the same in a scan; :func:`blink` connects to one and blinks
+its LED (the SDK's BLINK preset), so a person can see which is which before
+naming them in a rig file.
 
 ``discover`` is the seam for tests: any coroutine function taking
 ``(timeout_s, service_uuids)`` and returning what bleak's
@@ -30,7 +35,14 @@ from typing import Any, Literal
 
 from host.errors import UserError
 from host.imu import metawear
-from host.imu.ble import BLE_INSTALL_HINT, bluetooth_unavailable
+from host.imu.ble import (
+    BLE_INSTALL_HINT,
+    BleClient,
+    ClientFactory,
+    _bleak_factory,
+    bluetooth_unavailable,
+    check_address,
+)
 
 # The DFU service a MetaWear advertises in bootloader mode instead of its own
 # (METABOOT_DFU_SERVICE_UUID in lib/metawear.js, metaWearDfuService in CBUUID.swift).
@@ -130,13 +142,65 @@ def table(found: list[Found]) -> str:
     return "\n".join(lines)
 
 
+BLINK_PERIOD_S = 0.5  # the BLINK preset's pulse duration
+
+
+def blink(
+    address: str,
+    seconds: float = 5.0,
+    factory: ClientFactory | None = None,
+    *,
+    connect_timeout_s: float = 10.0,
+    on_connected: Callable[[], None] | None = None,
+) -> None:
+    """Blink the LED of the sensor at ``address`` blue for about ``seconds``, then clear it.
+
+    Nothing else on the sensor changes. UserError, in one line, when it cannot
+    be reached or the machine has no Bluetooth.
+    """
+    mac = check_address(address)
+    repeat = max(1, min(254, round(seconds / BLINK_PERIOD_S)))
+    make = factory if factory is not None else _bleak_factory(connect_timeout_s)
+
+    async def write(client: BleClient, command: bytes) -> None:
+        # The SDK writes every non-macro command without response.
+        await client.write_gatt_char(metawear.COMMAND_CHAR_UUID, command, response=False)
+
+    async def run() -> None:
+        client = make(mac, lambda _client: None)
+        await asyncio.wait_for(client.connect(), connect_timeout_s)
+        if on_connected is not None:
+            on_connected()
+        try:
+            for command in metawear.led_blink_sequence("blue", repeat):
+                await write(client, command)
+            await asyncio.sleep(repeat * BLINK_PERIOD_S)
+            await write(client, metawear.led_off_command())
+        finally:
+            await asyncio.wait_for(client.disconnect(), 5.0)
+
+    try:
+        asyncio.run(run())
+    except Exception as exc:
+        why = bluetooth_unavailable(exc)
+        if why is None:
+            detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            why = (
+                f"{mac}: cannot blink its LED ({detail}); is it awake, in range and not "
+                "connected to another program?"
+            )
+        raise UserError(why) from None
+
+
 __all__ = [
+    "BLINK_PERIOD_S",
     "FOUND_KEYS",
     "METABOOT_SERVICE_UUID",
     "SCAN_SERVICE_UUIDS",
     "Discover",
     "Found",
     "bleak_discover",
+    "blink",
     "scan",
     "table",
 ]
