@@ -12,6 +12,7 @@ from matplotlib.patches import Rectangle
 from host.cli import main
 from host.imu.plot import angles_figure, invalid_spans
 from host.imu.replay import angles_from_recordings, load_metabase
+from host.rig import DEFAULT_RIG
 from tests.rigs import start_calibrated_rig
 from tests.test_replay import _synthesise, _write_android
 
@@ -87,7 +88,7 @@ def test_cli_writes_the_png(
 ) -> None:
     upper, forearm, t = recording
     rig = tmp_path / "rig.toml"
-    text = (Path(__file__).resolve().parent.parent / "config" / "paper-rig.toml").read_text()
+    text = DEFAULT_RIG.read_text(encoding="utf-8")
     rig.write_text(
         text.replace('calibration_pose = "rest"', 'calibration_pose = "start"').replace(
             "calibration_samples = 10", "calibration_samples = 1"
