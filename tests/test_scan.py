@@ -72,6 +72,7 @@ ROOM = _heard(
     (THIRD, None, [mw.METAWEAR_SERVICE_UUID], -90),
     (BOOT, "MetaBoot", [METABOOT_SERVICE_UUID], -60),
     (HEART, "Polar H10", [HEART_RATE_UUID], -30),  # not a MetaWear: filtered out
+    ("C0:FF:EE:00:00:06", "MetaWear", [mw.METAWEAR_SERVICE_UUID], -127),  # remembered, not heard
 )
 
 
@@ -512,3 +513,5 @@ def test_blink_failures_are_one_line(
 def test_blink_does_not_mix_with_writing(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["scan", "--blink", UPPER, "--write-rig", "x.toml", "--json"]) == 2
     assert "--blink does not scan: leave out --write-rig and --json" in capsys.readouterr().err
+    assert main(["scan", "--blink", UPPER, "--forearm", FORE]) == 2
+    assert "leave out --forearm" in capsys.readouterr().err

@@ -83,7 +83,13 @@ def cmd_scan(
     client_factory: ClientFactory | None = None,
 ) -> int:
     if args.blink is not None:
-        others = [o for o, v in (("--write-rig", args.write_rig), ("--json", args.json)) if v]
+        mixed = (
+            ("--write-rig", args.write_rig),
+            ("--upper-arm", args.upper_arm),
+            ("--forearm", args.forearm),
+            ("--json", args.json),
+        )
+        others = [option for option, value in mixed if value]
         if others:
             raise UserError(f"--blink does not scan: leave out {' and '.join(others)}")
         mac = check_address(args.blink)

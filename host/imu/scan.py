@@ -49,6 +49,9 @@ from host.imu.ble import (
 METABOOT_SERVICE_UUID = "00001530-1212-efde-1523-785feabcd123"
 SCAN_SERVICE_UUIDS = (metawear.METAWEAR_SERVICE_UUID, METABOOT_SERVICE_UUID)
 
+# bleak's RSSI for a device BlueZ remembers without having heard it now.
+NO_RSSI_DBM = -127
+
 Discover = Callable[[float, list[str]], Awaitable[Mapping[str, tuple[Any, Any]]]]
 
 
@@ -97,7 +100,8 @@ def scan(timeout_s: float = 5.0, discover: Discover | None = None) -> list[Found
     """The MetaWear sensors heard within ``timeout_s``, strongest signal first.
 
     The service filter is asked of the scanner and checked again here: a
-    backend may report devices it had already cached, whatever they advertise.
+    backend may report devices it had already cached, whatever they advertise;
+    a device without a signal strength was remembered, not heard, and is left out.
     A machine that cannot do Bluetooth at all (no adapter, no bluetoothd, no
     D-Bus) is a UserError as soon as the scanner says so.
     """
@@ -116,7 +120,7 @@ def scan(timeout_s: float = 5.0, discover: Discover | None = None) -> list[Found
     found = []
     for device, adv in heard.values():
         mode = _mode(list(adv.service_uuids or ()))
-        if mode is None:
+        if mode is None or adv.rssi <= NO_RSSI_DBM:
             continue
         name = adv.local_name or getattr(device, "name", None) or ""
         found.append(Found(str(name), str(device.address).upper(), int(adv.rssi), mode))
