@@ -8,7 +8,10 @@ subscribe, start), timestamps each quaternion with the host's monotonic clock
 on arrival, and reconnects with backoff when the stream stalls for longer than
 the rig's ``[imu] stall_timeout_s``. Nothing raises out of the thread: errors
 are recorded and shown in :attr:`MetaWearFeed.status`. :func:`open_metawear_source`
-pairs two feeds into an :class:`~host.imu.source.AngleSource`.
+pairs two feeds into an :class:`~host.imu.source.AngleSource`. Two things are
+refused at once instead of retried until a timeout: a placeholder address (the
+paper rig ships ``00:00:00:00:00:01/02``; ``softwear scan`` finds the real
+ones) and a machine without usable Bluetooth (:func:`bluetooth_unavailable`).
 
     src = open_metawear_source("C4:7A:61:0D:7E:01,D2:11:9A:5B:33:02", rig)
     src.start()                      # connects both, waits for data, calibrates

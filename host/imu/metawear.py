@@ -1,10 +1,10 @@
-"""MetaWear (MbientLab MetaMotionRL) wire bytes: sensor-fusion commands and notifications.
+"""MetaWear (MbientLab MetaMotionRL) wire bytes: sensor-fusion commands, notifications, LED.
 
 Every MetaWear message is ``module id, register id, payload``. Commands are
 written (without response) to the command characteristic, data arrives as
 notifications on the notify characteristic. The byte layouts here follow
 MbientLab's C++ SDK (``mbientlab/MetaWear-SDK-Cpp``: ``sensor_fusion.cpp``,
-``settings.cpp``, ``datasignal.cpp`` and the register headers); the
+``settings.cpp``, ``datasignal.cpp``, ``led.cpp`` and the register headers); the
 ``metawear`` PyPI package is not used because it does not build. The board is
 a MetaMotionRL: BMI160 accelerometer and gyroscope, BMM150 magnetometer.
 

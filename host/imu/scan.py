@@ -6,7 +6,8 @@ devices that advertise the MetaWear service or, in bootloader mode, the
 MetaBoot firmware-update service: the two services MbientLab's own scanners
 filter on (``MetaWear.SCAN_UUIDS`` in mbientlab/MetaWear-SDK-JavaScript
 ``lib/metawear.js``; ``MetaWearScanner.startScan`` and ``CBUUID.swift`` in
-mbientlab/MetaWear-SDK-iOS-macOS-tvOS). Each is reported with its name,
+mbientlab/MetaWear-SDK-iOS-macOS-tvOS; ``has_service_uuid`` in the scanner page
+of mbientlab/MetaWear-SDK-Python's docs). Each is reported with its name,
 address and signal strength, strongest first.
 
 The battery level is not in a MetaWear advertisement: the SDKs read it from
