@@ -1,12 +1,18 @@
-"""Flashing a board: the files of ``device/manifest.py``, copied with ``mpremote``.
+"""Flashing a board: exactly the files of ``device/manifest.py``, copied with ``mpremote``.
 
-pairs = flash_files(mpy=False, build=Path("build/flash"))
-copy_with_mpremote("/dev/ttyACM0", pairs)       # then resets the board
+The manifest owns the board's top-level ``.py`` and ``.mpy`` files (``main.py``,
+a stray ``boot.py``) and everything inside its folders (``protocol/``,
+``device/``): whatever of those it does not list is removed, so a ``.py`` left
+from a plain flash cannot shadow the ``.mpy`` of a ``--mpy`` one (MicroPython
+imports ``X.py`` before ``X.mpy``) and a module that left the manifest leaves
+the board. Other files and folders (a user's ``data/`` or ``lib/``) stay.
+
+    pairs = flash_files(compiled=False, build=Path("build/flash"))
+    removed = copy_with_mpremote("/dev/ttyACM0", pairs)    # then resets the board
 """
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 import time
@@ -14,18 +20,46 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from device import manifest
+from host import mpy
 from host.errors import UserError
 
 REPO = Path(__file__).resolve().parents[2]
 
+# Run on the board by ``mpremote exec``: make the manifest's folders, remove what it does
+# not list (top-level .py/.mpy, anything in its folders), print each removal.
+_PREPARE = """\
+import os
+K = %r
+F = %r
+def rm(p):
+    if os.stat(p)[0] & 0x4000:
+        for e in os.ilistdir(p):
+            rm(p + '/' + e[0])
+        if p not in F:
+            os.rmdir(p)
+            print('removed', p + '/')
+    elif p not in K:
+        os.remove(p)
+        print('removed', p)
+for e in os.ilistdir('/'):
+    n = e[0]
+    if n in F or (not e[1] & 0x4000 and (n[-3:] == '.py' or n[-4:] == '.mpy')):
+        rm(n)
+for d in F:
+    try:
+        os.mkdir(d)
+    except OSError:
+        pass
+"""
 
-def flash_files(mpy: bool, build: Path, repo: Path = REPO) -> list[tuple[Path, str]]:
+
+def flash_files(compiled: bool, build: Path, repo: Path = REPO) -> list[tuple[Path, str]]:
     """(local file, board path) pairs that make up a flashed board, from the manifest.
 
-    With ``mpy`` every module but ``main.py`` is compiled with ``mpy-cross`` into
+    With ``compiled`` every module but ``main.py`` is compiled with ``mpy-cross`` into
     ``build`` first (MicroPython runs ``main.py`` only as source).
     """
-    if mpy and importlib.util.find_spec("mpy_cross") is None:
+    if compiled and not mpy.available():
         raise UserError(
             "flash --mpy compiles with mpy-cross, which is not installed: "
             "pip install mpy-cross (or make setup), or flash without --mpy"
@@ -33,13 +67,13 @@ def flash_files(mpy: bool, build: Path, repo: Path = REPO) -> list[tuple[Path, s
     pairs: list[tuple[Path, str]] = []
     for rel, remote in manifest.board_files():
         src = repo / rel
-        if mpy and Path(remote).name != "main.py":
+        if compiled and Path(remote).name != "main.py":
             out = build / Path(rel).with_suffix(".mpy")
-            out.parent.mkdir(parents=True, exist_ok=True)
-            subprocess.run(
-                [sys.executable, "-m", "mpy_cross", "-march=armv6m", "-o", str(out), str(src)],
-                check=True,
-            )
+            try:
+                mpy.compile_mpy(src, out, remote)
+            except subprocess.CalledProcessError as exc:
+                last = (exc.stderr or "").strip().splitlines()[-1:] or ["no output"]
+                raise UserError(f"mpy-cross could not compile {rel}: {last[0]}") from None
             pairs.append((out, ":" + str(Path(remote).with_suffix(".mpy"))))
         else:
             pairs.append((src, ":" + remote))
@@ -58,20 +92,37 @@ def wait_for_port(port: str, timeout: float) -> None:
     raise UserError(f"the port {port} did not come back after the reset")
 
 
-def copy_with_mpremote(port: str, pairs: Sequence[tuple[Path, str]]) -> None:
-    """Make the manifest's folders, copy every pair in one mpremote session, reset."""
+def prepare_script(pairs: Sequence[tuple[Path, str]]) -> str:
+    """The MicroPython script that leaves on the board only what ``pairs`` will fill."""
+    keep = sorted(remote.removeprefix(":") for _local, remote in pairs)
+    return _PREPARE % (keep, tuple(manifest.FOLDERS))
+
+
+def _mpremote_failed(port: str, what: str, res: subprocess.CompletedProcess[str]) -> UserError:
+    said = (res.stderr or res.stdout or "").strip().splitlines()[-1:] or ["no output"]
+    return UserError(
+        f"mpremote could not {what} {port} (exit {res.returncode}: {said[0]}); if the "
+        "firmware is running, press Ctrl-C twice in a terminal on the port, or hold the REPL "
+        "pin low while resetting, then try again"
+    )
+
+
+def copy_with_mpremote(port: str, pairs: Sequence[tuple[Path, str]]) -> list[str]:
+    """Remove what the manifest does not list, copy every pair, reset; the paths removed."""
     base = [sys.executable, "-m", "mpremote", "connect", port]
-    for folder in manifest.FOLDERS:
-        # fails harmlessly (EEXIST) when the folder is there already
-        subprocess.run(base + ["fs", "mkdir", ":" + folder], capture_output=True, timeout=60)
+    res = subprocess.run(
+        base + ["exec", prepare_script(pairs)], capture_output=True, text=True, timeout=120
+    )
+    if res.returncode != 0:
+        raise _mpremote_failed(port, "prepare", res)
+    removed = [
+        line.split(" ", 1)[1] for line in res.stdout.splitlines() if line.startswith("removed ")
+    ]
     copy = list(base)
     for local, remote in pairs:
         copy += ["fs", "cp", str(local), remote, "+"]
     copy += ["reset"]
-    res = subprocess.run(copy, timeout=180)
+    res = subprocess.run(copy, capture_output=True, text=True, timeout=180)
     if res.returncode != 0:
-        raise UserError(
-            f"mpremote could not flash {port} (exit {res.returncode}); if the firmware "
-            "is running, press Ctrl-C twice in a terminal on the port, or hold the REPL pin "
-            "low while resetting, then try again"
-        )
+        raise _mpremote_failed(port, "flash", res)
+    return removed

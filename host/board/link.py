@@ -17,6 +17,8 @@ is handed over by :meth:`Link.pump`, which every wait calls.
 from __future__ import annotations
 
 import collections
+import errno
+import os
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -55,7 +57,20 @@ def open_serial(port: str, baudrate: int = 115200) -> serial.SerialBase:
             raise UserError(
                 f"the port {port} is in use {who}; stop it first (one program per port)"
             ) from None
-        raise UserError(f"cannot open port {port}: {exc}") from None
+        raise UserError(f"cannot open port {port}: {_why(exc)}; {_PORTS}") from None
+
+
+_PORTS = "softwear ports lists the serial ports"
+
+
+def _why(exc: Exception) -> str:
+    """The reason once: pyserial repeats the port and the errno inside its own message."""
+    code = getattr(exc, "errno", None)
+    if isinstance(code, int):
+        if code == errno.ENOENT:
+            return "no such device"
+        return os.strerror(code)
+    return str(exc)
 
 
 def describe_error(frame: codec.Frame) -> str:
@@ -329,12 +344,12 @@ class Link:
             raise BoardError(
                 f"protocol mismatch: the board on {self.port} speaks protocol version "
                 f"{self.peer_version}, this host speaks version {table.PROTOCOL_VERSION}; "
-                "re-flash the board with this checkout: make flash PORT=..."
+                f"re-flash the board with this checkout: softwear flash --port {self.port}"
             )
         raise BoardError(
             f"no answer to {name} from the board on {self.port} within {timeout:.1f} s "
-            "(is the firmware on it? python -m host ports lists the boards, "
-            "make flash PORT=... installs it)"
+            f"(is the firmware on it? softwear ports lists the boards, "
+            f"softwear flash --port {self.port} installs it)"
         )
 
     def _host_ms(self) -> int:

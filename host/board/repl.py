@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import time
 
-from host.board.link import Link
+import serial
+
+from host.board.link import Link, open_serial
 from host.errors import LinkLost
 from protocol import table
 
@@ -38,3 +40,28 @@ def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
                 time.sleep(0.02)
             return "none"
     return "firmware"
+
+
+SOFT_REBOOT = b"MPY: soft reboot"
+
+
+def boot_output(port: str, baud: int = 115200, timeout: float = 4.0) -> str | None:
+    """What ``main.py`` prints on a soft reset at the REPL (a traceback, say); None if no
+    REPL answered. For a board that should run the firmware and does not."""
+    ser = open_serial(port, baud)
+    try:
+        ser.write(ESCAPE + b"\x03\r\x04")  # a clean line at the REPL, then Ctrl-D
+        got = b""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            got += ser.read(4096)
+            start = got.rfind(SOFT_REBOOT)
+            if start >= 0 and b">>> " in got[start:]:
+                text = got[start + len(SOFT_REBOOT) :].decode("utf-8", "replace")
+                # the boot's own output ends where the REPL's banner starts
+                return text.split("MicroPython v", 1)[0].replace("\r", "").strip()
+    except (serial.SerialException, OSError):
+        return None
+    finally:
+        ser.close()
+    return None

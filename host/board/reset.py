@@ -15,10 +15,11 @@ import time
 
 from host.board.flash import wait_for_port
 from host.board.link import Link
+from host.board.repl import boot_output
 from host.board.session import BoardInfo, Session
 from host.errors import BoardError, UserError
 from host.rig import Rig
-from protocol import table
+from protocol import codec, table
 
 SOFT_RESET = b"\r\x04"  # at the friendly REPL: an empty line, then Ctrl-D
 
@@ -51,5 +52,45 @@ def reset_board(
             last = exc
     raise BoardError(
         f"the board on {port} did not come back with a new boot within {timeout_s:.0f} s "
-        f"({last}); unplug it and plug it in again, then: python -m host status --port {port}"
+        f"({last}); unplug it and plug it in again, then: softwear status --port {port}"
     )
+
+
+def await_firmware(port: str, rig: Rig, baud: int = 115200, timeout_s: float = 15.0) -> BoardInfo:
+    """Wait for the firmware a reset started to answer HELLO with this host's protocol.
+
+    BoardError, in one line, when it does not: the hash it speaks instead, or (no answer)
+    the last line ``main.py`` printed, read back over the REPL -- a traceback's, say.
+    """
+    deadline = time.monotonic() + timeout_s
+    last: Exception | None = None
+    while time.monotonic() < deadline:
+        try:
+            wait_for_port(port, max(0.1, deadline - time.monotonic()))
+            with Link(port, baud) as link:
+                info = Session(link, rig).hello(check=False)
+            break
+        except UserError as exc:  # the port not back yet, no answer yet
+            last = exc
+            time.sleep(0.3)
+    else:
+        said = boot_output(port, baud)
+        if said:
+            lines = [line for line in said.splitlines() if line.strip()]
+            why = f"at the REPL, main.py said: {lines[-1].strip()}"
+        elif said is None:
+            why = f"nothing answered ({last})"
+        else:
+            why = "at the REPL, main.py printed nothing"
+        raise BoardError(
+            f"the firmware on {port} did not answer HELLO within {timeout_s:.0f} s after the "
+            f"reset: {why}; see it all with: mpremote connect {port} soft-reset repl"
+        )
+    host = codec.protocol_hash()
+    if info.proto_hash != host:
+        raise BoardError(
+            f"the board on {port} runs protocol hash 0x{info.proto_hash:08x} (firmware "
+            f"{info.fw_version}), this host 0x{host:08x}: were these files flashed from this "
+            "checkout? flash again"
+        )
+    return info

@@ -121,7 +121,7 @@ class Session:
                 f"protocol mismatch: the board speaks protocol version {info.proto_version} "
                 f"hash 0x{info.proto_hash:08x} (firmware {info.fw_version}), this host speaks "
                 f"version {table.PROTOCOL_VERSION} hash 0x{codec.protocol_hash():08x}; "
-                "re-flash the board with this checkout: make flash PORT=..."
+                f"re-flash the board with this checkout: softwear flash --port {self.link.port}"
             )
         self.info = info
         return info

@@ -19,7 +19,7 @@ from host.board.faults import describe, sort_faults
 from host.board.flash import REPO, copy_with_mpremote, flash_files, wait_for_port
 from host.board.link import Link
 from host.board.repl import escape_to_repl
-from host.board.reset import reset_board
+from host.board.reset import await_firmware, reset_board
 from host.board.session import Session
 from host.cli.argtypes import seconds
 from host.errors import BoardError, UserError
@@ -73,7 +73,11 @@ def register(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object")
     p.set_defaults(func=cmd_status)
 
-    p = sub.add_parser("disarm", help="send DISARM and wait for the board's confirmation")
+    p = sub.add_parser(
+        "disarm",
+        help="send DISARM and wait for the board's confirmation (a board at the REPL: "
+        "its firmware is started first)",
+    )
     _add_port(p)
     p.set_defaults(func=cmd_disarm)
 
@@ -88,6 +92,9 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_reset)
 
     p = sub.add_parser("ports", help="list serial ports, marking likely MicroPython boards")
+    p.add_argument(
+        "--json", action="store_true", help="a JSON list: device, usb_id, description, likely"
+    )
     p.set_defaults(func=cmd_ports)
 
     p = sub.add_parser("repl", help="make the firmware leave for the MicroPython REPL")
@@ -95,10 +102,21 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_repl)
 
     p = sub.add_parser(
-        "flash", help="copy device/manifest.py's files to a board with mpremote, reset"
+        "flash",
+        help="make the board hold exactly device/manifest.py's files (mpremote), reset, "
+        "and wait for the firmware's HELLO",
+        description="Copy device/manifest.py's files to the board with mpremote and remove "
+        "what the manifest does not list: it owns the top-level .py and .mpy files and "
+        "everything in its folders (protocol/, device/); other files and folders (a data/ "
+        "or lib/ of yours) stay. Then reset the board and wait until the firmware answers "
+        "HELLO with this host's protocol hash.",
     )
     _add_port(p)
-    p.add_argument("--mpy", action="store_true", help="compile to .mpy with mpy-cross (less RAM)")
+    p.add_argument(
+        "--mpy",
+        action="store_true",
+        help="compile every module but main.py to .mpy with mpy-cross (less RAM); the .py files go",
+    )
     p.set_defaults(func=cmd_flash)
 
 
@@ -152,7 +170,10 @@ def cmd_status(args: argparse.Namespace) -> int:
         report["host_proto_hash"] = f"0x{codec.protocol_hash():08x}"
         report["protocol_match"] = info.proto_hash == codec.protocol_hash()
         report["state"] = codec.STATE_NAMES.get(tel["state"], tel["state"])
-        report["faults"] = codec.fault_names(tel["faults"])
+        plan = sort_faults(codec.fault_names(tel["faults"]))
+        # informational flags (how the board last booted) are not faults
+        report["faults"] = list(plan.stale + plan.hardware)
+        report["last_reset"] = _last_reset(plan.informational)
         report["counters"] = {
             k: tel[k] for k in ("rx_frames", "rx_bad", "rx_refused", "overruns", "tick_us")
         }
@@ -168,12 +189,14 @@ def cmd_status(args: argparse.Namespace) -> int:
         f"protocol v{report['proto_version']} hash {report['proto_hash']} ({match} "
         f"{report['host_proto_hash']})"
     )
-    print(f"state {report['state']}; faults: {describe(report['faults']) or 'none'}")
-    plan = sort_faults(report["faults"])
+    last = f"; last reset: {report['last_reset']}" if report["last_reset"] else ""
+    print(f"state {report['state']}; faults: {describe(report['faults']) or 'none'}{last}")
     if plan.hardware:
-        print(f"to restart the firmware: python -m host reset --port {args.port}")
+        print(f"to restart the firmware: softwear reset --port {args.port}")
     elif plan.stale:
-        print(f"to clear them: python -m host clear-faults --port {args.port}")
+        print(f"to clear them: softwear clear-faults --port {args.port}")
+    elif report["state"] == "FAULT":
+        print(f"ARM waits for: softwear clear-faults --port {args.port}")
     print("capabilities: " + (", ".join(report["capabilities"]) or "none"))
     c = report["counters"]
     print(
@@ -188,6 +211,19 @@ def cmd_status(args: argparse.Namespace) -> int:
 def cmd_disarm(args: argparse.Namespace) -> int:
     link, s = _open(args)
     with link:
+        # HELLO first, with its retries: at the REPL the first frame's leading 0x04 is
+        # Ctrl-D, a soft reset into main.py, and the firmware answers the next one
+        try:
+            s.hello(check=False)
+        except BoardError:
+            if b">>> " in link.tail or b"raw REPL" in link.tail:
+                raise BoardError(
+                    f"the board on {args.port} is at the MicroPython REPL and its firmware "
+                    "did not start (no firmware drives the outputs; the REPL may): "
+                    f"softwear reset --port {args.port} starts it, softwear flash --port "
+                    f"{args.port} installs it"
+                ) from None
+            raise
         if not s.disarm(timeout=1.0):
             raise BoardError(f"the board on {args.port} did not confirm DISARM")
         tel = s.status().fields
@@ -226,15 +262,26 @@ def cmd_reset(args: argparse.Namespace) -> int:
 def cmd_ports(args: argparse.Namespace) -> int:
     from serial.tools import list_ports
 
-    ports = sorted(list_ports.comports(), key=lambda p: p.device)
-    if not ports:
+    rows = [
+        {
+            "device": p.device,
+            "usb_id": f"{p.vid:04x}:{p.pid:04x}"
+            if p.vid is not None and p.pid is not None
+            else None,
+            "description": p.description or "",
+            "likely": _MICROPYTHON_VIDS.get(p.vid or -1),  # likely MicroPython: whose chip
+        }
+        for p in sorted(list_ports.comports(), key=lambda p: p.device)
+    ]
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    if not rows:
         print("no serial ports found")
         return 0
-    for p in ports:
-        ids = f"{p.vid:04x}:{p.pid:04x}" if p.vid is not None and p.pid is not None else "-"
-        mark = _MICROPYTHON_VIDS.get(p.vid or -1)
-        tag = f"  <- likely MicroPython ({mark})" if mark else ""
-        print(f"{p.device:24s} {ids:10s} {p.description or ''}{tag}")
+    for r in rows:
+        tag = f"  <- likely MicroPython ({r['likely']})" if r["likely"] else ""
+        print(f"{r['device']:24s} {r['usb_id'] or '-':10s} {r['description']}{tag}")
     return 0
 
 
@@ -247,7 +294,7 @@ def cmd_repl(args: argparse.Namespace) -> int:
     else:
         raise BoardError(
             f"neither the firmware nor a MicroPython REPL answered on {args.port} "
-            "(is it the board? python -m host ports lists them)"
+            "(is it the board? softwear ports lists them)"
         )
     return 0
 
@@ -259,6 +306,19 @@ def cmd_flash(args: argparse.Namespace) -> int:
         time.sleep(1.0)  # an armed board resets into the REPL (and re-enumerates on USB)
         wait_for_port(args.port, 10.0)
     pairs = flash_files(args.mpy, REPO / "build" / "flash")
-    copy_with_mpremote(args.port, pairs)
-    print(f"flashed {len(pairs)} files to {args.port} and reset the board")
+    removed = copy_with_mpremote(args.port, pairs)
+    kind = ".mpy and main.py" if args.mpy else ".py"
+    gone = f"; removed {len(removed)} not in it: {', '.join(removed)}" if removed else ""
+    print(f"flashed the manifest's {len(pairs)} files ({kind}) to {args.port}{gone}")
+    print("reset the board; waiting for the firmware's HELLO")
+    info = await_firmware(args.port, load_rig(None), args.baud)
+    print(
+        f"the firmware {info.fw_version} answers: protocol hash 0x{info.proto_hash:08x} "
+        f"(this host's), boot 0x{info.boot_id:08x}, state {info.state}"
+    )
     return 0
+
+
+def _last_reset(informational: tuple[str, ...]) -> str | None:
+    """'watchdog' when the board says it booted from one (the only cause it reports)."""
+    return "watchdog" if "WATCHDOG_RESET" in informational else None

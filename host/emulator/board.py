@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from host.emulator import rp2, stubs
+from host.emulator.mpy import mpy_source
 from host.emulator.pty_port import PtyPort
 from host.emulator.repl import FORCED_EXIT, Repl, format_exception
 from host.emulator.trace import FrameSniffer, Trace
@@ -488,7 +489,6 @@ class _Namespace:
                 raise ImportError("no module named '%s'" % fullname)
         leaf = fullname.rpartition(".")[2]
         vfs = self.board.vfs
-        mpy_seen = None
         for directory in search:
             if directory is None:
                 continue
@@ -496,15 +496,10 @@ class _Namespace:
             host = vfs.host_path(base)
             if host.is_dir():
                 return self._exec_module(fullname, base, package=True)
-            if vfs.host_path(base + ".py").is_file():
-                return self._exec_module(fullname, base + ".py", package=False)
-            if vfs.host_path(base + ".mpy").is_file():
-                mpy_seen = base + ".mpy"
-        if mpy_seen is not None:
-            raise ImportError(
-                "no module named '%s': only %s on the flash, and .mpy files cannot run in the "
-                "emulator (copy the .py source instead)" % (fullname, mpy_seen)
-            )
+            # as py/builtinimport.c's stat_file_py_or_mpy: X.py first, then X.mpy
+            for ext in (".py", ".mpy"):
+                if vfs.host_path(base + ext).is_file():
+                    return self._exec_module(fullname, base + ext, package=False)
         raise ImportError("no module named '%s'" % fullname)
 
     def _path_dir(self, entry: str) -> str | None:
@@ -519,8 +514,8 @@ class _Namespace:
         if package:
             mod.__path__ = [path]  # type: ignore[attr-defined]
             mod.__package__ = fullname
-            init = path + "/__init__.py"
-            source_path = init if vfs.host_path(init).is_file() else None
+            inits = (path + "/__init__.py", path + "/__init__.mpy")
+            source_path = next((i for i in inits if vfs.host_path(i).is_file()), None)
         else:
             mod.__package__ = fullname.rpartition(".")[0]
             source_path = path
@@ -531,6 +526,9 @@ class _Namespace:
         mod.__file__ = display
         try:
             source = vfs.host_path(source_path).read_bytes()
+            if source_path.endswith(".mpy"):
+                # its source, once proven to be what the .mpy was built from
+                source, display = mpy_source(source_path, source)
             code = self.board.compile(source, display, "exec")
             exec(code, mod.__dict__)
         except BaseException:

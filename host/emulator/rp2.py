@@ -14,6 +14,16 @@ MP_VERSION_STR = "1.24.1"
 MP_BUILD = "v1.24.1 on 2024-11-29"
 MACHINE_NAME = "Raspberry Pi Pico (emulated) with RP2040"
 
+# The .mpy files this build loads (py/persistentcode.h): format version 6, sub-version 3
+# (v1.23 on), native code for armv6m (the RP2040's Cortex-M0+: index 4 of the arch
+# names), small ints of 31 bits; sys.implementation._mpy packs the first three.
+MPY_VERSION = 6
+MPY_SUB_VERSION = 3
+MPY_ARCH_ARMV6M = 4
+MPY_ARCH_NAMES = (None, "x86", "x64", "armv6", "armv6m", "armv7m", "armv7em", "armv7emsp")
+SMALL_INT_BITS = 31
+SYS_MPY = MPY_VERSION | MPY_SUB_VERSION << 8 | MPY_ARCH_ARMV6M << 10
+
 TICKS_PERIOD = 1 << 30
 TICKS_MAX = TICKS_PERIOD - 1
 TICKS_HALF = TICKS_PERIOD >> 1

@@ -30,6 +30,7 @@ from host.emulator.rp2 import (
     MP_VERSION,
     MP_VERSION_STR,
     PWRON_RESET,
+    SYS_MPY,
     TICKS_HALF,
     TICKS_MAX,
     TICKS_PERIOD,
@@ -772,7 +773,7 @@ def _sys(board: Board, modules: dict[str, Any]) -> types.ModuleType:
     stdout = StdoutText(board)
     stdin = StdinText(board)
     impl = types.SimpleNamespace(
-        name="micropython", version=MP_VERSION, _machine=MACHINE_NAME, _mpy=0x1706
+        name="micropython", version=MP_VERSION, _machine=MACHINE_NAME, _mpy=SYS_MPY
     )
 
     def exit(code: Any = None) -> None:
