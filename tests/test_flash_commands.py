@@ -20,6 +20,20 @@ def test_disarm_on_a_board_left_at_the_repl_starts_the_firmware_and_confirms(tmp
         assert "disarmed: state IDLE, outputs safe" in capsys.readouterr().out
 
 
+def test_disarm_on_a_board_left_at_the_raw_repl_starts_the_firmware(tmp_path, capsys):
+    from tests.emulator_fixtures import RawRepl
+
+    with start_emulator(tmp_path) as emu:
+        assert main(["repl", "--port", emu.port]) == 0
+        repl = RawRepl(emu.port)
+        try:
+            repl.enter(soft_reset=True)  # as an mpremote killed mid-command leaves it
+        finally:
+            repl.close()
+        assert main(["disarm", "--port", emu.port]) == 0
+        assert "disarmed: state IDLE, outputs safe" in capsys.readouterr().out
+
+
 def test_disarm_on_a_board_without_firmware_says_it_is_at_the_repl(tmp_path, capsys):
     with start_emulator(tmp_path, extra_args=["--blank"]) as emu:
         assert main(["disarm", "--port", emu.port]) == 3

@@ -107,12 +107,20 @@ def _mpremote_failed(port: str, what: str, res: subprocess.CompletedProcess[str]
     )
 
 
+def _mpremote(port: str, argv: list[str], timeout_s: float) -> subprocess.CompletedProcess[str]:
+    try:
+        return subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        raise UserError(
+            f"mpremote got no answer from a MicroPython REPL on {port} within {timeout_s:.0f} s "
+            "(is it the board? softwear ports lists the serial ports)"
+        ) from None
+
+
 def copy_with_mpremote(port: str, pairs: Sequence[tuple[Path, str]]) -> list[str]:
     """Remove what the manifest does not list, copy every pair, reset; the paths removed."""
     base = [sys.executable, "-m", "mpremote", "connect", port]
-    res = subprocess.run(
-        base + ["exec", prepare_script(pairs)], capture_output=True, text=True, timeout=120
-    )
+    res = _mpremote(port, base + ["exec", prepare_script(pairs)], 30.0)
     if res.returncode != 0:
         raise _mpremote_failed(port, "prepare", res)
     removed = [
@@ -122,7 +130,7 @@ def copy_with_mpremote(port: str, pairs: Sequence[tuple[Path, str]]) -> list[str
     for local, remote in pairs:
         copy += ["fs", "cp", str(local), remote, "+"]
     copy += ["reset"]
-    res = subprocess.run(copy, capture_output=True, text=True, timeout=180)
+    res = _mpremote(port, copy, 180.0)
     if res.returncode != 0:
         raise _mpremote_failed(port, "flash", res)
     return removed

@@ -43,6 +43,20 @@ def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
 
 
 SOFT_REBOOT = b"MPY: soft reboot"
+# Ctrl-C twice (stop whatever runs), Ctrl-B (raw REPL -> friendly; a banner at the friendly
+# one), then Ctrl-D on an empty line: a soft reset that runs main.py.
+START_MAIN = b"\r\x03\x03\x02\r\x04"
+
+
+def at_repl(tail: bytes | bytearray) -> bool:
+    """Whether what a board sent looks like MicroPython's REPL, friendly or raw."""
+    return b">>> " in tail or b"raw REPL" in tail or b"\x04>" in tail
+
+
+def start_main(link: Link) -> None:
+    """From either REPL, soft-reset into ``main.py`` (the firmware) on an open link."""
+    link.tail.clear()
+    link.write_raw(START_MAIN)
 
 
 def boot_output(port: str, baud: int = 115200, timeout: float = 4.0) -> str | None:

@@ -84,7 +84,7 @@ def await_firmware(port: str, rig: Rig, baud: int = 115200, timeout_s: float = 1
             why = "at the REPL, main.py printed nothing"
         raise BoardError(
             f"the firmware on {port} did not answer HELLO within {timeout_s:.0f} s after the "
-            f"reset: {why}; see it all with: mpremote connect {port} soft-reset repl"
+            f"reset: {why}; see it all with: mpremote connect {port} repl, then Ctrl-D"
         )
     host = codec.protocol_hash()
     if info.proto_hash != host:

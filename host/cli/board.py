@@ -18,7 +18,7 @@ from typing import Any
 from host.board.faults import describe, sort_faults
 from host.board.flash import REPO, copy_with_mpremote, flash_files, wait_for_port
 from host.board.link import Link
-from host.board.repl import escape_to_repl
+from host.board.repl import at_repl, escape_to_repl, start_main
 from host.board.reset import await_firmware, reset_board
 from host.board.session import Session
 from host.cli.argtypes import seconds
@@ -106,10 +106,10 @@ def register(sub: Any) -> None:
         help="make the board hold exactly device/manifest.py's files (mpremote), reset, "
         "and wait for the firmware's HELLO",
         description="Copy device/manifest.py's files to the board with mpremote and remove "
-        "what the manifest does not list: it owns the top-level .py and .mpy files and "
-        "everything in its folders (protocol/, device/); other files and folders (a data/ "
-        "or lib/ of yours) stay. Then reset the board and wait until the firmware answers "
-        "HELLO with this host's protocol hash.",
+        "what the manifest does not list: it owns the top-level .py and .mpy files (a "
+        "boot.py too) and everything in its folders (protocol/, device/); other files and "
+        "folders (a data/ or lib/ of yours) stay. Then reset the board and wait until the "
+        "firmware answers HELLO with this host's protocol hash.",
     )
     _add_port(p)
     p.add_argument(
@@ -216,14 +216,18 @@ def cmd_disarm(args: argparse.Namespace) -> int:
         try:
             s.hello(check=False)
         except BoardError:
-            if b">>> " in link.tail or b"raw REPL" in link.tail:
+            if not at_repl(link.tail):
+                raise
+            start_main(link)  # the raw REPL (an mpremote killed mid-command) runs no main.py
+            try:
+                s.hello(check=False)
+            except BoardError:
                 raise BoardError(
-                    f"the board on {args.port} is at the MicroPython REPL and its firmware "
-                    "did not start (no firmware drives the outputs; the REPL may): "
-                    f"softwear reset --port {args.port} starts it, softwear flash --port "
-                    f"{args.port} installs it"
+                    f"the board on {args.port} is at the MicroPython REPL and main.py did not "
+                    "start the firmware (none drives the outputs; code typed at the REPL may): "
+                    f"mpremote connect {args.port} repl, then Ctrl-D, shows why; softwear "
+                    f"flash --port {args.port} installs it"
                 ) from None
-            raise
         if not s.disarm(timeout=1.0):
             raise BoardError(f"the board on {args.port} did not confirm DISARM")
         tel = s.status().fields
@@ -250,8 +254,9 @@ def cmd_reset(args: argparse.Namespace) -> int:
     old, info = reset_board(args.port, load_rig(None), args.baud)
     was = f"0x{old:08x}" if old is not None else "unknown"
     plan = sort_faults(info.faults)
-    note = f" ({', '.join(plan.informational)}: informational)" if plan.informational else ""
-    faults = ", ".join(n for n in info.faults if n not in plan.informational) or "none"
+    last = _last_reset(plan.informational)
+    note = f", last reset: {last}" if last else ""
+    faults = ", ".join(plan.stale + plan.hardware) or "none"
     print(
         f"the board on {args.port} restarted: boot 0x{info.boot_id:08x} (was {was}), "
         f"state {info.state}, faults {faults}{note}"
