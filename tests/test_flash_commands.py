@@ -61,7 +61,7 @@ def test_a_watchdog_reset_is_shown_as_the_last_reset_not_as_a_fault(tmp_path, ca
         assert main(["status", "--port", emu.port]) == 0
         text = capsys.readouterr().out
         assert "faults: none; last reset: watchdog" in text and "WATCHDOG_RESET" not in text
-        assert f"ARM waits for: softwear clear-faults --port {emu.port}" in text
+        assert f"ARM waits for: python -m host clear-faults --port {emu.port}" in text
         assert main(["clear-faults", "--port", emu.port]) == 0
         capsys.readouterr()
         assert main(["status", "--port", emu.port, "--json"]) == 0

@@ -192,11 +192,11 @@ def cmd_status(args: argparse.Namespace) -> int:
     last = f"; last reset: {report['last_reset']}" if report["last_reset"] else ""
     print(f"state {report['state']}; faults: {describe(report['faults']) or 'none'}{last}")
     if plan.hardware:
-        print(f"to restart the firmware: softwear reset --port {args.port}")
+        print(f"to restart the firmware: python -m host reset --port {args.port}")
     elif plan.stale:
-        print(f"to clear them: softwear clear-faults --port {args.port}")
+        print(f"to clear them: python -m host clear-faults --port {args.port}")
     elif report["state"] == "FAULT":
-        print(f"ARM waits for: softwear clear-faults --port {args.port}")
+        print(f"ARM waits for: python -m host clear-faults --port {args.port}")
     print("capabilities: " + (", ".join(report["capabilities"]) or "none"))
     c = report["counters"]
     print(
