@@ -13,6 +13,10 @@ watchdog and the GPIO levels, turns PWM off, and runs ``boot.py`` -- and
 ``machine.reset_cause()`` is ``WDT_RESET``, as on the rp2 (it resets through
 the watchdog).
 
+Imports search as ``py/builtinimport.c`` does: a folder (package), then ``X.py``,
+then ``X.mpy``, which runs only as the source it is proven built from
+(:mod:`host.emulator.mpy`).
+
     board = Board(Path("/tmp/flash"), plant=TrivialPlant())
     board.start()
     print(board.port_path)          # open it with pyserial or mpremote
