@@ -39,7 +39,7 @@ def test_disarm_on_a_board_without_firmware_says_it_is_at_the_repl(tmp_path, cap
         assert main(["disarm", "--port", emu.port]) == 3
     err = capsys.readouterr().err
     assert "is at the MicroPython REPL" in err and err.count("\n") == 1
-    assert f"softwear flash --port {emu.port}" in err
+    assert f"python -m host flash --port {emu.port}" in err  # as pytest's argv[0] names it
 
 
 def test_a_watchdog_reset_is_shown_as_the_last_reset_not_as_a_fault(tmp_path, capsys):
@@ -69,13 +69,19 @@ def test_a_watchdog_reset_is_shown_as_the_last_reset_not_as_a_fault(tmp_path, ca
         assert (report["state"], report["faults"], report["last_reset"]) == ("IDLE", [], None)
 
 
-def test_a_missing_port_is_one_line_naming_it_and_ports(capsys):
+def test_a_missing_port_is_one_line_naming_it_and_ports(capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/softwear"])  # hints name what the user ran
     for cmd in ("status", "disarm", "flash", "repl", "reset"):
         assert main([cmd, "--port", "/dev/ttyNOPE9"]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "/dev/ttyNOPE9" in err, (cmd, err)
         assert "softwear ports lists the serial ports" in err, (cmd, err)
         assert err.count("Errno") <= 1 and err.count("/dev/ttyNOPE9") == 1, (cmd, err)
+    monkeypatch.setattr(sys, "argv", ["/repo/host/__main__.py"])
+    assert main(["status", "--port", "/dev/ttyNOPE9"]) == 2
+    assert "; python -m host ports lists the serial ports" in capsys.readouterr().err
 
 
 def _port(device, vid, pid, description):

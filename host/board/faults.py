@@ -22,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from host.errors import BoardError
+from host.errors import BoardError, command_hint
 from protocol import codec, table
 
 STALE = ("STALE_MEASUREMENT", "STALE_SETPOINT")
@@ -60,14 +60,14 @@ class FaultPlan:
         return (
             f"the board on {port} reports {describe(self.hardware)}: the hardware or firmware "
             "misbehaved, which clearing a flag does not undo; check the rig, then restart "
-            f"the firmware: python -m host reset --port {port}"
+            f"the firmware: {command_hint('reset')} --port {port}"
         )
 
     def clear_refusal(self, port: str) -> str:
         return (
             f"the board on {port} is in FAULT: {describe(self.stale)} (a host killed or "
             "frozen mid-run, a stalled sensor?); once you know why, clear it: "
-            f"python -m host clear-faults --port {port} (or run --clear-faults)"
+            f"{command_hint('clear-faults')} --port {port} (or run --clear-faults)"
         )
 
 

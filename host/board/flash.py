@@ -21,7 +21,7 @@ from pathlib import Path
 
 from device import manifest
 from host import mpy
-from host.errors import UserError
+from host.errors import UserError, command_hint
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -113,7 +113,7 @@ def _mpremote(port: str, argv: list[str], timeout_s: float) -> subprocess.Comple
     except subprocess.TimeoutExpired:
         raise UserError(
             f"mpremote got no answer from a MicroPython REPL on {port} within {timeout_s:.0f} s "
-            "(is it the board? softwear ports lists the serial ports)"
+            f"(is it the board? {command_hint('ports')} lists the serial ports)"
         ) from None
 
 

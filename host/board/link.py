@@ -35,7 +35,7 @@ import serial
 from host.board import fastcodec
 from host.board.clock import REAL_CLOCK, Clock
 from host.board.transport import SerialTransport, Transport, port_holder
-from host.errors import BoardError, LinkLost, UserError
+from host.errors import BoardError, LinkLost, UserError, command_hint
 from protocol import codec, table
 from protocol.dump import error_target
 
@@ -62,10 +62,11 @@ def open_serial(port: str, baudrate: int = 115200) -> serial.SerialBase:
             raise UserError(
                 f"the port {port} is in use {who}; stop it first (one program per port)"
             ) from None
-        raise UserError(f"cannot open port {port}: {_why(exc)}; {_PORTS}") from None
+        raise UserError(f"cannot open port {port}: {_why(exc)}; {_ports()}") from None
 
 
-_PORTS = "softwear ports lists the serial ports"
+def _ports() -> str:
+    return f"{command_hint('ports')} lists the serial ports"
 
 
 def _why(exc: Exception) -> str:
@@ -360,12 +361,12 @@ class Link:
             raise BoardError(
                 f"protocol mismatch: the board on {self.port} speaks protocol version "
                 f"{self.peer_version}, this host speaks version {table.PROTOCOL_VERSION}; "
-                f"re-flash the board with this checkout: softwear flash --port {self.port}"
+                f"re-flash the board with this checkout: {command_hint('flash')} --port {self.port}"
             )
         raise BoardError(
             f"no answer to {name} from the board on {self.port} within {timeout:.1f} s "
-            f"(is the firmware on it? softwear ports lists the boards, "
-            f"softwear flash --port {self.port} installs it)"
+            f"(is the firmware on it? {command_hint('ports')} lists the boards, "
+            f"{command_hint('flash')} --port {self.port} installs it)"
         )
 
     def _host_ms(self) -> int:

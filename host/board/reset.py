@@ -17,7 +17,7 @@ from host.board.flash import wait_for_port
 from host.board.link import Link
 from host.board.repl import boot_output
 from host.board.session import BoardInfo, Session
-from host.errors import BoardError, UserError
+from host.errors import BoardError, UserError, command_hint
 from host.rig import Rig
 from protocol import codec, table
 
@@ -52,7 +52,7 @@ def reset_board(
             last = exc
     raise BoardError(
         f"the board on {port} did not come back with a new boot within {timeout_s:.0f} s "
-        f"({last}); unplug it and plug it in again, then: softwear status --port {port}"
+        f"({last}); unplug it and plug it in again, then: {command_hint('status')} --port {port}"
     )
 
 

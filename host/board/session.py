@@ -23,7 +23,7 @@ from typing import Any
 
 from host.board.configure import check_readback, config_fields
 from host.board.link import Link, Received
-from host.errors import BoardError
+from host.errors import BoardError, command_hint
 from host.rig import Rig
 from protocol import codec, table
 
@@ -121,7 +121,8 @@ class Session:
                 f"protocol mismatch: the board speaks protocol version {info.proto_version} "
                 f"hash 0x{info.proto_hash:08x} (firmware {info.fw_version}), this host speaks "
                 f"version {table.PROTOCOL_VERSION} hash 0x{codec.protocol_hash():08x}; "
-                f"re-flash the board with this checkout: softwear flash --port {self.link.port}"
+                "re-flash the board with this checkout: "
+                f"{command_hint('flash')} --port {self.link.port}"
             )
         self.info = info
         return info

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from host.board.link import describe_error
 from host.board.session import Session
-from host.errors import BoardError
+from host.errors import BoardError, command_hint
 from protocol import codec
 
 HEALTHY = "healthy"
@@ -93,7 +93,7 @@ class BoardWatch:
                 port = self.session.link.port
                 why += (
                     "; it reports WATCHDOG_RESET: its loop hung, or it reset itself while "
-                    f"armed; check the firmware, then: python -m host reset --port {port}"
+                    f"armed; check the firmware, then: {command_hint('reset')} --port {port}"
                 )
             return Verdict(REBOOTED, why)
         return Verdict(SILENT, f"the board stopped sending TELEMETRY for {quiet:.2f} s")

@@ -22,7 +22,7 @@ from host.board.repl import at_repl, escape_to_repl, start_main
 from host.board.reset import await_firmware, reset_board
 from host.board.session import Session
 from host.cli.argtypes import seconds
-from host.errors import BoardError, UserError
+from host.errors import BoardError, UserError, command_hint
 from host.experiment.run import RunOptions, print_summary, run, summary_json
 from host.rig import load_rig
 from protocol import codec
@@ -198,11 +198,11 @@ def cmd_status(args: argparse.Namespace) -> int:
     last = f"; last reset: {report['last_reset']}" if report["last_reset"] else ""
     print(f"state {report['state']}; faults: {describe(report['faults']) or 'none'}{last}")
     if plan.hardware:
-        print(f"to restart the firmware: python -m host reset --port {args.port}")
+        print(f"to restart the firmware: {command_hint('reset')} --port {args.port}")
     elif plan.stale:
-        print(f"to clear them: python -m host clear-faults --port {args.port}")
+        print(f"to clear them: {command_hint('clear-faults')} --port {args.port}")
     elif report["state"] == "FAULT":
-        print(f"ARM waits for: python -m host clear-faults --port {args.port}")
+        print(f"ARM waits for: {command_hint('clear-faults')} --port {args.port}")
     print("capabilities: " + (", ".join(report["capabilities"]) or "none"))
     c = report["counters"]
     print(
@@ -231,8 +231,8 @@ def cmd_disarm(args: argparse.Namespace) -> int:
                 raise BoardError(
                     f"the board on {args.port} is at the MicroPython REPL and main.py did not "
                     "start the firmware (none drives the outputs; code typed at the REPL may): "
-                    f"mpremote connect {args.port} repl, then Ctrl-D, shows why; softwear "
-                    f"flash --port {args.port} installs it"
+                    f"mpremote connect {args.port} repl, then Ctrl-D, shows why; "
+                    f"{command_hint('flash')} --port {args.port} installs it"
                 ) from None
         if not s.disarm(timeout=1.0):
             raise BoardError(f"the board on {args.port} did not confirm DISARM")
@@ -305,7 +305,7 @@ def cmd_repl(args: argparse.Namespace) -> int:
     else:
         raise BoardError(
             f"neither the firmware nor a MicroPython REPL answered on {args.port} "
-            "(is it the board? softwear ports lists them)"
+            f"(is it the board? {command_hint('ports')} lists them)"
         )
     return 0
 
