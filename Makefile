@@ -29,8 +29,10 @@ typecheck: $(STAMP)
 check-device: $(STAMP)
 	$(VPY) tools/check_device.py all
 
+# CPU-bound tests on several processes, then the wall-clock ones alone (tests/conftest.py)
 test: $(STAMP) lint typecheck check-device
-	$(VPY) -m pytest -q
+	$(VPY) -m pytest -q -n auto --maxprocesses 4 -m 'not realtime'
+	$(VPY) -m pytest -q -p no:xdist -m realtime
 
 demo: $(STAMP)
 	$(VPY) -m host demo

@@ -87,7 +87,7 @@ def test_an_unknown_option_is_reported_by_its_own_command(capsys):
 def test_a_missing_third_party_module_is_one_line(monkeypatch, capsys):
     import host.cli as cli
 
-    def missing():
+    def missing(*args, **kwargs):
         raise ModuleNotFoundError("No module named 'serial'", name="serial")
 
     monkeypatch.setattr(cli, "build_parser", missing)
@@ -108,3 +108,34 @@ def test_flash_mpy_without_mpy_cross_is_one_line(monkeypatch, tmp_path):
     )
     with pytest.raises(UserError, match="pip install mpy-cross"):
         flash.flash_files(True, tmp_path)
+
+
+def test_the_command_table_is_what_each_module_registers():
+    import argparse
+    import importlib
+
+    from host.cli import COMMANDS
+
+    for module, names in COMMANDS.items():
+        sub = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(module).register(sub)
+        assert tuple(sub.choices) == names, module
+
+
+def test_one_command_imports_only_its_own_module():
+    import ast
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from host.cli import build_parser; "
+        "build_parser(['emulate', '--trace', 'x.csv'], every=False); "
+        "print(sorted(m for m in sys.modules if m.startswith('host.cli.')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "['host.cli.emulate']"
+    code = code.replace("['emulate', '--trace', 'x.csv']", "['--help']")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    from host.cli import COMMANDS
+
+    assert set(COMMANDS) <= set(ast.literal_eval(out.stdout))  # help lists every command

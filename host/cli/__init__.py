@@ -20,28 +20,51 @@ from host.errors import UserError, program_name
 from host.rig import RigError
 from protocol.codec import ProtocolError
 
-COMMAND_MODULES = (
-    "host.cli.geometry",
-    "host.cli.imu",
-    "host.cli.scan",
-    "host.cli.emulate",
-    "host.cli.board",
-    "host.cli.campaign",
-    "host.cli.rig",
-    "host.cli.sysid",
-    "host.cli.faults",
-    "host.cli.plot",
-)
+# Each module and the commands it registers. A command line naming one command imports
+# only its module (``emulate`` starts in a fifth of the time of importing them all);
+# tests/test_cli_errors.py checks this table against what each module registers.
+COMMANDS = {
+    "host.cli.geometry": ("points", "workspace", "singularities", "trajectory"),
+    "host.cli.imu": ("angles",),
+    "host.cli.scan": ("scan",),
+    "host.cli.emulate": ("emulate",),
+    "host.cli.board": (
+        "run",
+        "status",
+        "disarm",
+        "clear-faults",
+        "reset",
+        "ports",
+        "repl",
+        "flash",
+    ),
+    "host.cli.campaign": ("campaign", "demo"),
+    "host.cli.rig": ("rig-keys", "rig-init"),
+    "host.cli.sysid": ("sysid", "tune"),
+    "host.cli.faults": ("faults",),
+    "host.cli.plot": ("plot", "export"),
+}
+COMMAND_MODULES = tuple(COMMANDS)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _modules_for(argv: Sequence[str] | None) -> tuple[str, ...]:
+    """The one module a command line needs, or all (help, a typo: argparse lists them)."""
+    words = list(sys.argv[1:] if argv is None else argv)
+    first = next((w for w in words if not w.startswith("-")), None)
+    for module, names in COMMANDS.items():
+        if first in names:
+            return (module,)
+    return COMMAND_MODULES
+
+
+def build_parser(argv: Sequence[str] | None = None, every: bool = True) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=program_name(),
         description="Closed-loop control of a pneumatic soft wearable: host supervisor and tools.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    for name in COMMAND_MODULES if every else _modules_for(argv):
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -61,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        parser = build_parser()  # imports numpy, scipy...: Ctrl-C may come already
+        parser = build_parser(argv, every=False)  # imports numpy...: Ctrl-C may come already
         args, extra = parser.parse_known_args(argv)
         if extra:  # said by the command's own parser, with its own usage
             sub = getattr(args, "parser", parser)

@@ -34,7 +34,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.optimize
 
 ArrayLike = Any  # float or numpy array of angles / coordinates
 
@@ -231,6 +230,8 @@ def find_singularities(
     Lines along which two determinants vanish together (tangent zero curves)
     are not points and are not reported. Results are sorted by (theta_e, theta_s).
     """
+    import scipy.optimize  # here, not at import: most commands never search
+
     scale = forearm_m * (upper_arm_m + forearm_m)
     lo = np.array([shoulder_range_rad[0], elbow_range_rad[0]], dtype=float)
     hi = np.array([shoulder_range_rad[1], elbow_range_rad[1]], dtype=float)

@@ -22,8 +22,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.integrate
-import scipy.optimize
 
 from host.errors import UserError
 from host.geometry.kinematics import forward, position_jacobian
@@ -133,6 +131,9 @@ def _unit_profile(
     q0: np.ndarray, q1: np.ndarray, upper_arm_m: float, forearm_m: float
 ) -> tuple[float, float]:
     """(peak wrist speed, path length) of the motion done in 1 s: speed scales as 1/T."""
+    import scipy.integrate  # here: scipy.integrate costs 0.4 s, and most commands never plan
+    import scipy.optimize
+
     unit = QuinticTrajectory(q0, q1, 1.0)
     tau = np.linspace(0.0, 1.0, _PROFILE_SAMPLES)
     speed = wrist_speed(unit, tau, upper_arm_m, forearm_m)
