@@ -186,3 +186,11 @@ def test_a_bad_target_or_folder_is_one_line(campaign, tmp_path, capsys):
         ["export", str(tmp_path), "--mat", str(tmp_path / "x.mat")]
     )
     assert not (tmp_path / "x.mat").exists()
+
+
+def test_each_run_records_the_law_that_ran_not_the_rig_files(campaign):
+    for law in ("paper", "improved"):
+        for meta_path in (campaign / "runs" / law).glob("*/rep*/run.json"):
+            meta = json.loads(meta_path.read_text())
+            assert meta["controller"] == ("improved" if law == "improved" else "pd"), meta_path
+            assert meta["rig"]["control"].get("controller", "pd") == "pd"  # the file's text

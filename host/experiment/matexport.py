@@ -164,6 +164,7 @@ def _meta(rec: RunRecord) -> dict[str, Any]:
     m = rec.meta
     keep = (
         "target",
+        "controller",
         "exit_reason",
         "start_time",
         "end_time",

@@ -161,6 +161,7 @@ def run(
         _check_stop(stop)
         meta = {
             "target": label,
+            "controller": rig.control.controller,  # the law that ran (rig may be a campaign's)
             "trajectory_duration_s": trajectory.duration_s,
             "port": opts.port,
             "imu": opts.imu,

@@ -105,9 +105,11 @@ def _phases(meta: dict[str, object]) -> list[tuple[float, str]]:
 
 def _title(rec: RunRecord) -> str:
     m = rec.meta
-    # not the rig's control.controller: run.json keeps the rig file's text, which names the
-    # file's law even when a campaign ran another (its folder, runs/<controller>/..., says)
+    # run.json's "controller" is the law that ran; its "rig" is the file's text, which names
+    # the file's law even when a campaign ran another (older logs have only that)
     head = [f"target {m.get('target', '?')}"]
+    if m.get("controller"):
+        head.append(f"controller {m['controller']}")
     if m.get("port"):
         head.append(f"port {m['port']}")
     reason = str(m.get("exit_reason", "running"))
