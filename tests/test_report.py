@@ -91,3 +91,27 @@ def test_report_from_two_controllers(tmp_path):
     p.close()
     assert p.tables == 2
     assert len(p.imgs) == 6 and all(src.startswith("data:image/png;base64,") for src in p.imgs)
+
+
+def test_a_run_stopped_before_its_trajectory_is_left_out_of_the_figures(tmp_path):
+    from dataclasses import replace
+
+    from host.experiment.figures import joint_error, wrist_paths
+
+    rig = load_rig()
+    whole = synthetic_run("P1", 0.1, 0)
+    early = whole.t_s < 0.5  # stopped while settling: no judged sample
+    cut = replace(
+        whole,
+        t_s=whole.t_s[early],
+        setpoint_rad=whole.setpoint_rad[early],
+        estimate_rad=whole.estimate_rad[early],
+        truth_rad=whole.truth_rad[early],
+        pump_pct=whole.pump_pct[early],
+        vent_pct=whole.vent_pct[early],
+        t_end_s=0.49,
+    )
+    runs = {"paper": {"P1": [cut, whole], "P2": [cut]}}
+    fig9 = wrist_paths(runs, rig, tmp_path / "fig9.png")
+    fig10 = joint_error(runs, tmp_path / "fig10.png")
+    assert fig9.stat().st_size > 0 and fig10.stat().st_size > 0

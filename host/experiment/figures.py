@@ -55,11 +55,15 @@ def wrist_paths(runs: Runs, rig: Rig, path: Path) -> Path:
         ax = fig.add_subplot(1, len(ctrls), k + 1, projection="3d")
         for i, name in enumerate(targets):
             color = _COLORS[i % len(_COLORS)]
-            for r, s in enumerate(runs[ctrl].get(name, ())):
+            labelled = False
+            for s in runs[ctrl].get(name, ()):
                 w = s.window()
                 want = wrist_path(s.setpoint_rad[w], rig) * 1000
                 got = wrist_path(_achieved(s)[w], rig) * 1000
-                if r == 0:
+                if len(want) == 0:  # a run stopped before its trajectory: nothing to draw
+                    continue
+                if not labelled:
+                    labelled = True
                     ax.plot(*want.T, "--", color=color, lw=1.4)
                     ax.text(*want[-1], f" {name}", color=color, fontsize=8)
                 ax.plot(*got.T, "-", color=color, lw=0.8, alpha=0.6)
@@ -90,7 +94,8 @@ def joint_error(runs: Runs, path: Path) -> Path:
     axes = fig.subplots(2, len(ctrls), squeeze=False, sharex=True, sharey="row")
     for k, ctrl in enumerate(ctrls):
         for i, name in enumerate(targets):
-            group = runs[ctrl].get(name, ())
+            # a run stopped before its trajectory has no error curve to add
+            group = [s for s in runs[ctrl].get(name, ()) if s.t_end_s > s.t_traj_s and len(s.t_s)]
             if not group:
                 continue
             end = min(s.t_end_s - s.t_traj_s for s in group)
