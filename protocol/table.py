@@ -60,8 +60,10 @@ FAULTS = (
     (
         0x0010,
         "WATCHDOG_RESET",
-        "the board booted from a watchdog reset (informational: it boots safe, ARM is "
-        "allowed; on rp2 machine.reset() also reports it)",
+        "the board booted from a watchdog reset it did not ask for (its loop hung while "
+        "the watchdog ran); informational by itself, as every boot is safe, but such a "
+        "boot comes up in FAULT, so ARM waits for CLEAR_FAULTS; a reset the firmware or "
+        "the REPL asked for (rp2's machine.reset()) is not reported",
     ),
     (
         0x0020,
