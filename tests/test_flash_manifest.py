@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from device import manifest
+from host.board import flash as flash_module
 from host.board.reset import await_firmware
 from host.cli import main
 from host.emulator import start_emulator
@@ -85,7 +86,10 @@ def test_flash_mpy_then_plain_flash_leaves_no_mpy(tmp_path, capsys):
         assert emu.flash is not None
         flash(emu.port, capsys, "--mpy")
         assert code_files(emu.flash) == expected_files(True)
+        # a leftover skip-the-firmware-once flag would keep the flashed board at the REPL
+        (emu.flash / flash_module.SKIP_FLAG).write_text("")
         out = flash(emu.port, capsys)
+        assert flash_module.SKIP_FLAG in out and not (emu.flash / flash_module.SKIP_FLAG).exists()
         assert code_files(emu.flash) == expected_files(False)
         assert not list(emu.flash.rglob("*.mpy")) and "protocol/codec.mpy" in out
         assert imported_from(emu.port, "device.pd") == "device/pd.py"
@@ -147,3 +151,15 @@ def test_flash_names_a_board_of_another_protocol(tmp_path):
     mine = "0x%08x" % codec.protocol_hash()
     assert f"this host {mine}: " in text and "flash again" in text
     assert text.count("hash 0x") == 1 and "runs protocol hash 0x" in text
+
+
+def test_the_skip_flag_flash_removes_is_the_one_main_py_reads():
+    import ast
+
+    tree = ast.parse(Path("device/main.py").read_text())
+    flag = next(
+        n.value.value
+        for n in tree.body
+        if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "REPL_FLAG"
+    )
+    assert flag == "/" + flash_module.SKIP_FLAG

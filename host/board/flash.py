@@ -25,12 +25,17 @@ from host.errors import UserError, command_hint
 
 REPO = Path(__file__).resolve().parents[2]
 
+# device/main.py's REPL_FLAG: a file that makes the next boot skip the firmware once.
+SKIP_FLAG = "repl_next_boot"
+
 # Run on the board by ``mpremote exec``: make the manifest's folders, remove what it does
-# not list (top-level .py/.mpy, anything in its folders), print each removal.
+# not list (top-level .py/.mpy, anything in its folders) and a leftover SKIP_FLAG (the
+# boot after a flash must run the firmware), print each removal.
 _PREPARE = """\
 import os
 K = %r
 F = %r
+S = %r
 def rm(p):
     if os.stat(p)[0] & 0x4000:
         for e in os.ilistdir(p):
@@ -43,7 +48,7 @@ def rm(p):
         print('removed', p)
 for e in os.ilistdir('/'):
     n = e[0]
-    if n in F or (not e[1] & 0x4000 and (n[-3:] == '.py' or n[-4:] == '.mpy')):
+    if n in F or (not e[1] & 0x4000 and (n[-3:] == '.py' or n[-4:] == '.mpy' or n == S)):
         rm(n)
 for d in F:
     try:
@@ -95,7 +100,7 @@ def wait_for_port(port: str, timeout: float) -> None:
 def prepare_script(pairs: Sequence[tuple[Path, str]]) -> str:
     """The MicroPython script that leaves on the board only what ``pairs`` will fill."""
     keep = sorted(remote.removeprefix(":") for _local, remote in pairs)
-    return _PREPARE % (keep, tuple(manifest.FOLDERS))
+    return _PREPARE % (keep, tuple(manifest.FOLDERS), SKIP_FLAG)
 
 
 def _mpremote_failed(port: str, what: str, res: subprocess.CompletedProcess[str]) -> UserError:
