@@ -54,6 +54,7 @@ bench: $(STAMP)
 	$(VPY) bench/latency_sweep.py
 	$(VPY) bench/bench_lockstep.py
 	$(VPY) bench/bench_runlog.py
+	$(VPY) bench/bench_startup.py
 
 # the fault suite, long form: 5 repetitions, 1,000,000 fuzzed frames (build/faults/reliability.md)
 soak: $(STAMP)
