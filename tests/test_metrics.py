@@ -136,3 +136,20 @@ def test_aggregate_mean_and_spread():
 def test_rms_ignores_nan_and_is_nan_for_nothing():
     assert rms(np.array([3.0, math.nan, -3.0])) == pytest.approx(3.0)
     assert math.isnan(rms(np.array([math.nan])))
+
+
+def test_a_last_row_cut_by_a_killed_host_is_not_read_as_data(tmp_path):
+    from host.experiment.lockstep import run_lockstep
+    from host.experiment.metrics import load_series
+
+    res = run_lockstep("P4", seed=3, log_folder=tmp_path / "run", settle_s=0.3, hold_s=0.3)
+    assert res.run.exit_code == 0
+    log = tmp_path / "run" / "telemetry.csv"
+    whole = load_series(tmp_path / "run")
+    text = log.read_text()
+    last = text.rstrip("\n").rsplit("\n", 1)[1]
+    for keep in (len(last) // 2, len(last) - 1):  # cells missing; the last number cut short
+        log.write_text(text[: len(text) - len(last) - 1 + keep])
+        cut = load_series(tmp_path / "run")
+        assert np.array_equal(cut.t_s, whole.t_s[:-1]), keep
+        assert np.array_equal(cut.pump_pct, whole.pump_pct[:-1], equal_nan=True), keep

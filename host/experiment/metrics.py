@@ -36,6 +36,7 @@ Definitions (the README's metrics table says the same):
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from dataclasses import dataclass
@@ -88,7 +89,11 @@ def load_series(
     try:
         meta = json.loads((folder / "run.json").read_text())
         with open(folder / "telemetry.csv", newline="") as f:
-            rows = list(csv.DictReader(f))
+            text = f.read()
+        rows = list(csv.DictReader(io.StringIO(text)))
+        # a host killed mid-write leaves its last row cut: a number cut short is wrong
+        if rows and (not text.endswith("\n") or None in rows[-1].values()):
+            rows.pop()
     except (OSError, ValueError) as exc:
         raise UserError(f"{folder}: not a readable run log ({exc})") from None
     if not rows or "trajectory_start_s" not in meta:
