@@ -83,10 +83,11 @@ def cmd_angles(args: argparse.Namespace) -> int:
     if args.out is not None:
         write_angles_csv(args.out, t_s, theta, valid)
     if args.plot is not None:
-        from host.imu.plot import angles_figure, save_angles_plot
+        from host.figure import save_figure
+        from host.imu.plot import angles_figure
 
         title = f"{Path(upper_path).name} (upper arm) + {Path(forearm_path).name} (forearm)"
-        save_angles_plot(angles_figure(t_s, theta, valid, rig, title), args.plot)
+        save_figure(angles_figure(t_s, theta, valid, rig, title), args.plot)
     n = t_s.shape[0]
     written = " and ".join(str(f) for f in (args.out, args.plot) if f is not None)
     print(

@@ -17,10 +17,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from host.experiment.metrics import RunSeries, wrist_path
+from host.figure import save_figure
 from host.rig import JOINT_NAMES, Rig
 
 Runs = Mapping[str, Mapping[str, Sequence[RunSeries]]]
@@ -29,9 +29,7 @@ _COLORS = ("C0", "C1", "C2", "C3", "C4", "C5", "C6", "C7", "C8", "C9")
 
 def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=110)
-    return path
+    return save_figure(fig, path, 110)
 
 
 def _achieved(s: RunSeries) -> np.ndarray:

@@ -29,13 +29,12 @@ from typing import TypeVar
 
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter
 
-from host.errors import UserError
 from host.experiment.runread import RunRecord
+from host.figure import save_figure
 from host.rig import JOINT_NAMES, N_CHANNELS
 from protocol import codec
 
@@ -331,16 +330,7 @@ def exit_faults(rec: RunRecord) -> list[str]:
 
 def save_run_plot(rec: RunRecord, path: str | Path, dpi: int = 110) -> Path:
     """Write the run's figure; a path that cannot be written is a :class:`UserError`."""
-    p = Path(path)
-    fig = run_figure(rec)
-    FigureCanvasAgg(fig)
-    try:
-        fig.savefig(p, dpi=dpi)
-    except OSError as exc:
-        raise UserError(f"cannot write plot {p}: {exc.strerror or exc}") from None
-    except ValueError as exc:  # an extension matplotlib has no writer for
-        raise UserError(f"cannot write plot {p}: {exc}") from None
-    return p
+    return save_figure(run_figure(rec), path, dpi)
 
 
 def fault_summary(rec: RunRecord) -> list[str]:

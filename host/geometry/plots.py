@@ -14,28 +14,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from host.errors import UserError
+from host.figure import save_figure
 from host.geometry.kinematics import Singularity, sub_determinants
 from host.geometry.targets import TargetCheck
 from host.geometry.trajectory import INFANT_AVERAGE_WRIST_SPEED_M_S, Plan
 from host.geometry.workspace import Workspace
 
 _MM = 1e3
-
-
-def _save(fig: Figure, path: str | Path) -> Path:
-    p = Path(path)
-    FigureCanvasAgg(fig)
-    try:
-        fig.savefig(p, dpi=120)
-    except OSError as exc:
-        raise UserError(f"cannot write plot {p}: {exc.strerror or exc}") from None
-    except ValueError as exc:  # an extension matplotlib has no writer for
-        raise UserError(f"cannot write plot {p}: {exc}") from None
-    return p
 
 
 def save_workspace(ws: Workspace, checks: Sequence[TargetCheck], path: str | Path) -> Path:
@@ -79,7 +66,7 @@ def save_workspace(ws: Workspace, checks: Sequence[TargetCheck], path: str | Pat
             ha="center",
             fontsize=8,
         )
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 _CONFIG_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
@@ -118,7 +105,7 @@ def save_singularities(
         upper_arm_m, forearm_m, shoulder_range_rad, elbow_range_rad, singularities,
         samples_per_axis,
     )  # fmt: skip
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def singularities_figure(
@@ -232,4 +219,4 @@ def save_trajectory(p: Plan, path: str | Path, samples: int = 400) -> Path:
         f"Trajectory to {p.target}: T = {p.duration_s:.3f} s ({p.duration_limited_by})", fontsize=10
     )
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -8,19 +8,16 @@ so an angle outside it (a sensor slipped or mounted the wrong way) stands out.
 Drawn on matplotlib's Agg canvas (no pyplot), as the other figures are.
 
     fig = angles_figure(t_s, theta_rad, valid, rig, title="upper.csv + forearm.csv")
-    save_angles_plot(fig, "angles.png")
+    save_figure(fig, "angles.png")        # host.figure
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from host.errors import UserError
 from host.rig import Rig
 
 JOINTS = ("shoulder", "elbow")
@@ -78,15 +75,3 @@ def angles_figure(
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
-
-
-def save_angles_plot(fig: Figure, path: str | Path) -> Path:
-    p = Path(path)
-    FigureCanvasAgg(fig)
-    try:
-        fig.savefig(p, dpi=120)
-    except OSError as exc:
-        raise UserError(f"cannot write plot {p}: {exc.strerror or exc}") from None
-    except ValueError as exc:  # an extension matplotlib has no writer for
-        raise UserError(f"cannot write plot {p}: {exc}") from None
-    return p
