@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from collections.abc import Callable
+from pathlib import Path
+
+from host.errors import UserError
 
 MAX_SECONDS = 3600.0  # settle/hold times: an hour is far beyond any session with a child
 MAX_RATE_HZ = 10_000.0  # sample rates of files written from a trajectory or recording
@@ -45,3 +49,34 @@ def integer(lo: int, hi: int) -> Callable:
 seconds = number(0.0, MAX_SECONDS, what="seconds")
 rate_hz = number(0.0, MAX_RATE_HZ, lo_open=True, what="a rate in Hz")
 positive = number(0.0, 1e9, lo_open=True, what="a positive number")
+
+
+def check_output(
+    path: str | Path | None, option: str, image: bool = False, suffix: str | None = None
+) -> None:
+    """Refuse an output file that cannot be written, before doing the work it would hold.
+
+    ``image``: its extension must be one matplotlib writes; ``suffix``: exactly that one.
+    No path (an option not given) passes.
+    """
+    if path is None or path == "":
+        return
+    p = Path(path)
+    parent = p.expanduser().resolve().parent
+    if p.is_dir():
+        raise UserError(f"{option} {p}: is a folder; give a file name")
+    if suffix is not None and p.suffix.lower() != suffix:
+        raise UserError(f"{option} {p}: expected a file name ending in {suffix}")
+    if not parent.is_dir():
+        raise UserError(f"{option} {p}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UserError(f"{option} {p}: the folder {parent} is not writable")
+    if image:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        ext = p.suffix.lower().lstrip(".")
+        kinds = FigureCanvasAgg.get_supported_filetypes()
+        if ext not in kinds:
+            raise UserError(
+                f"{option} {p}: unknown image type {ext!r} (use one of {', '.join(sorted(kinds))})"
+            )

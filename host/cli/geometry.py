@@ -12,13 +12,11 @@ import argparse
 import csv
 import json
 import math
-import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from host.cli.argtypes import integer, positive, rate_hz
+from host.cli.argtypes import check_output, integer, positive, rate_hz
 from host.errors import UserError
 from host.geometry.kinematics import find_singularities, forward, manipulability
 from host.geometry.targets import P0_NOTE, TABLE_LINKS_M, TARGETS, check_all
@@ -44,29 +42,6 @@ def _links(rig: Rig) -> tuple[float, float]:
 
 def _xyz(p: Any) -> str:
     return "(" + ", ".join(f"{v:+.4f}" for v in p) + ")"
-
-
-def _check_output(path: str | None, what: str) -> None:
-    """Refuse an output path that cannot be written before doing the work."""
-    if not path:
-        return
-    parent = Path(path).expanduser().resolve().parent
-    if not parent.is_dir():
-        raise UserError(f"cannot write {what} {path}: directory {parent} does not exist")
-    if Path(path).is_dir():
-        raise UserError(f"cannot write {what} {path}: it is a directory")
-    if not os.access(parent, os.W_OK):
-        raise UserError(f"cannot write {what} {path}: directory {parent} is not writable")
-    if what == "plot":
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-        ext = Path(path).suffix.lower().lstrip(".")
-        kinds = FigureCanvasAgg.get_supported_filetypes()
-        if ext not in kinds:
-            raise UserError(
-                f"cannot write plot {path}: unknown image type {ext!r} "
-                f"(use one of {', '.join(sorted(kinds))})"
-            )
 
 
 def _note_for(name: str, consistent: bool) -> str | None:
@@ -126,7 +101,7 @@ def cmd_points(args: argparse.Namespace) -> int:
 
 
 def cmd_workspace(args: argparse.Namespace) -> int:
-    _check_output(args.plot, "plot")
+    check_output(args.plot, "--plot", image=True)
     rig = load_rig(args.rig)
     ws = Workspace.from_rig(rig, samples_per_axis=args.samples)
     lo, hi = ws.points_m.min(axis=0), ws.points_m.max(axis=0)
@@ -195,7 +170,7 @@ def cmd_workspace(args: argparse.Namespace) -> int:
 
 
 def cmd_singularities(args: argparse.Namespace) -> int:
-    _check_output(args.plot, "plot")
+    check_output(args.plot, "--plot", image=True)
     rig = load_rig(args.rig)
     upper, fore = _links(rig)
     sr, er = _ranges(rig)
@@ -289,8 +264,8 @@ def _duration(text: str) -> str | float:
 def cmd_trajectory(args: argparse.Namespace) -> int:
     if (args.target is None) == (args.xyz is None):
         raise UserError("give a target name (P1..P8) or --xyz X Y Z, not both and not neither")
-    _check_output(args.plot, "plot")
-    _check_output(args.csv, "CSV")
+    check_output(args.plot, "--plot", image=True)
+    check_output(args.csv, "--csv")
     rig = load_rig(args.rig)
     target: Any = args.target if args.target is not None else tuple(args.xyz)
     p = plan(

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from host.cli.argtypes import rate_hz
+from host.cli.argtypes import check_output, rate_hz
 from host.errors import UserError
 from host.experiment.sources import split_spec
 from host.imu.replay import angles_from_recordings, load_metabase, split_replay_paths
@@ -75,7 +75,7 @@ def cmd_angles(args: argparse.Namespace) -> int:
     if args.out is None and args.plot is None:
         raise UserError("angles: give --out FILE.csv, --plot FILE.png, or both")
     if args.plot is not None:
-        _check_plot_path(args.plot)
+        check_output(args.plot, "--plot", image=True)
     upper_path, forearm_path = split_replay_paths(rest)
     rig = load_rig(args.rig)
     upper, forearm = load_metabase(upper_path), load_metabase(forearm_path)
@@ -95,22 +95,6 @@ def cmd_angles(args: argparse.Namespace) -> int:
         f"{100.0 * valid[:, 0].mean():.1f} %, elbow {100.0 * valid[:, 1].mean():.1f} %"
     )
     return 0
-
-
-def _check_plot_path(path: str) -> None:
-    """Refuse a plot that cannot be written before reading the recordings."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    p = Path(path)
-    folder = p.parent if str(p.parent) else Path(".")
-    if not folder.is_dir():
-        raise UserError(f"--plot {p}: folder {folder} does not exist")
-    ext = p.suffix.lower().lstrip(".")
-    kinds = FigureCanvasAgg.get_supported_filetypes()
-    if ext not in kinds:
-        raise UserError(
-            f"--plot {p}: unknown image type {ext!r} (use one of {', '.join(sorted(kinds))})"
-        )
 
 
 def register(subparsers: Any) -> None:

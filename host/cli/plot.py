@@ -10,23 +10,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 from pathlib import Path
 from typing import Any
 
+from host.cli.argtypes import check_output
 from host.errors import UserError
-
-
-def _check_png(path: Path) -> None:
-    if path.is_dir():
-        raise UserError(f"--out {path}: is a folder; give a file name ending in .png")
-    if path.suffix.lower() != ".png":
-        raise UserError(f"--out {path}: expected a file name ending in .png")
-    parent = path.expanduser().resolve().parent
-    if not parent.is_dir():
-        raise UserError(f"--out {path}: the folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise UserError(f"--out {path}: the folder {parent} is not writable")
 
 
 def _with_trace(rec: Any, trace: str | None) -> Any:
@@ -57,7 +45,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     rec = _with_trace(read_run(args.run_dir), args.trace)
     out = Path(args.out) if args.out else Path(args.run_dir) / "run.png"
-    _check_png(out)
+    check_output(out, "--out", suffix=".png")
     save_run_plot(rec, out)
     t = rec.t_s
     source = args.trace or "truth.csv"
