@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 from host.board.faults import describe, sort_faults
-from host.board.flash import REPO, copy_with_mpremote, flash_files, wait_for_port
+from host.board.flash import copy_with_mpremote, flash_files, wait_for_port
 from host.board.link import Link
 from host.board.repl import at_repl, escape_to_repl, start_main
 from host.board.reset import await_firmware, reset_board
@@ -316,8 +318,10 @@ def cmd_flash(args: argparse.Namespace) -> int:
         print("firmware stopped; waiting for the REPL")
         time.sleep(1.0)  # an armed board resets into the REPL (and re-enumerates on USB)
         wait_for_port(args.port, 10.0)
-    pairs = flash_files(args.mpy, REPO / "build" / "flash")
-    removed = copy_with_mpremote(args.port, pairs)
+    # compiled aside: an installed package's own folder may not be writable
+    with tempfile.TemporaryDirectory(prefix="softwear-flash-") as build:
+        pairs = flash_files(args.mpy, Path(build))
+        removed = copy_with_mpremote(args.port, pairs)
     kind = ".mpy and main.py" if args.mpy else ".py"
     gone = f"; removed {len(removed)} not in it: {', '.join(removed)}" if removed else ""
     print(f"flashed the manifest's {len(pairs)} files ({kind}) to {args.port}{gone}")
