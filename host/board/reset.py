@@ -24,6 +24,15 @@ from protocol import codec, table
 SOFT_RESET = b"\r\x04"  # at the friendly REPL: an empty line, then Ctrl-D
 
 
+def _hello_once(port: str, rig: Rig, baud: int, deadline: float, first: bytes = b"") -> BoardInfo:
+    """One HELLO on a port that may be coming back from a reset; UserError if none yet."""
+    wait_for_port(port, max(0.1, deadline - time.monotonic()))
+    with Link(port, baud) as link:
+        if first:
+            link.write_raw(first)
+        return Session(link, rig).hello(check=False)
+
+
 def reset_board(
     port: str, rig: Rig, baud: int = 115200, timeout_s: float = 15.0
 ) -> tuple[int | None, BoardInfo]:
@@ -40,11 +49,8 @@ def reset_board(
     while time.monotonic() < deadline:
         time.sleep(0.3)  # an armed board resets (and a USB one re-enumerates)
         try:
-            wait_for_port(port, max(0.1, deadline - time.monotonic()))
-            with Link(port, baud) as link:
-                # at the REPL a soft reset into main.py; to running firmware, noise it drops
-                link.write_raw(SOFT_RESET)
-                info = Session(link, rig).hello(check=False)
+            # at the REPL a soft reset into main.py; to running firmware, noise it drops
+            info = _hello_once(port, rig, baud, deadline, SOFT_RESET)
             if info.boot_id != old:
                 return old, info
             last = BoardError("the boot id did not change")
@@ -66,9 +72,7 @@ def await_firmware(port: str, rig: Rig, baud: int = 115200, timeout_s: float = 1
     last: Exception | None = None
     while time.monotonic() < deadline:
         try:
-            wait_for_port(port, max(0.1, deadline - time.monotonic()))
-            with Link(port, baud) as link:
-                info = Session(link, rig).hello(check=False)
+            info = _hello_once(port, rig, baud, deadline)
             break
         except UserError as exc:  # the port not back yet, no answer yet
             last = exc
