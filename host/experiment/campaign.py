@@ -58,6 +58,7 @@ from host.experiment.metrics import (
 )
 from host.experiment.report import write_report
 from host.experiment.runlog import git_commit
+from host.experiment.runread import TRUTH_COLUMNS, read_truth
 from host.geometry.targets import get_target
 from host.rig import Rig, load_rig
 
@@ -129,22 +130,14 @@ def _write_truth(folder: Path, t: np.ndarray, q: np.ndarray) -> None:
     """The true joint angles on the run log's clock (``t_host_s``)."""
     with open(folder / "truth.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["t_host_s", "theta_s_rad", "theta_e_rad"])
+        w.writerow(TRUTH_COLUMNS)
         for ti, (a, b) in zip(t, q, strict=True):
             w.writerow([f"{ti:.6f}", f"{a:.7f}", f"{b:.7f}"])
 
 
-def _read_truth(folder: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    path = folder / "truth.csv"
-    if not path.exists():
-        return None
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    return data[:, 0], data[:, 1:3]
-
-
 def _judge(key: RunKey, folder: Path, rig: Rig, reason: str, code: int) -> RunOutcome:
     try:
-        series = load_series(folder, truth=_read_truth(folder))
+        series = load_series(folder, truth=read_truth(folder))
     except UserError:
         return RunOutcome(key, reason, code or 1)
     m = run_metrics(series, rig, reachable_ranges(rig))
@@ -413,7 +406,7 @@ def load_runs(out: Path, metrics: dict[str, Any]) -> dict[str, dict[str, list[Ru
             group = []
             for r in agg["reps"]:
                 folder = RunKey(c, t, r["rep"]).folder(out)
-                group.append(load_series(folder, truth=_read_truth(folder)))
+                group.append(load_series(folder, truth=read_truth(folder)))
             runs[c][t] = group
     return runs
 
