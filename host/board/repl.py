@@ -64,7 +64,15 @@ def boot_output(port: str, baud: int = 115200, timeout: float = 4.0) -> str | No
     REPL answered. For a board that should run the firmware and does not."""
     ser = open_serial(port, baud)
     try:
-        ser.write(ESCAPE + b"\x03\r\x04")  # a clean line at the REPL, then Ctrl-D
+        # Ctrl-C, and wait for a quiet line: frames the host sent before (each 0x04 in
+        # them a soft reset at the REPL) may still be restarting main.py
+        ser.write(ESCAPE + b"\x03")
+        give_up = time.monotonic() + timeout
+        heard = time.monotonic()
+        while time.monotonic() - heard < 0.3 and time.monotonic() < give_up:
+            if ser.read(4096):
+                heard = time.monotonic()
+        ser.write(b"\r\x04")  # a clean line at the REPL, then Ctrl-D
         got = b""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
