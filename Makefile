@@ -14,7 +14,13 @@ $(STAMP): pyproject.toml
 	$(VPY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-setup: $(STAMP)
+# rp2040js for the emulated chip (host/chip), as tools/rp2040/package-lock.json pins it
+RP2040  := tools/rp2040/node_modules/.installed
+$(RP2040): tools/rp2040/package-lock.json
+	npm ci --prefix tools/rp2040 --no-audit --no-fund --loglevel=error
+	touch $(RP2040)
+
+setup: $(STAMP) $(RP2040)
 	$(VPY) tools/check_device.py setup
 
 lint: $(STAMP)
@@ -30,7 +36,7 @@ check-device: $(STAMP)
 	$(VPY) tools/check_device.py all
 
 # CPU-bound tests on several processes, then the wall-clock ones alone (tests/conftest.py)
-test: $(STAMP) lint typecheck check-device
+test: $(STAMP) $(RP2040) lint typecheck check-device
 	$(VPY) -m pytest -q -n auto --maxprocesses 4 -m 'not realtime'
 	$(VPY) -m pytest -q -p no:xdist -m realtime
 
@@ -61,4 +67,4 @@ soak: $(STAMP)
 	$(VPY) -m host faults --out build/faults
 
 clean:
-	rm -rf $(VENV) build .pytest_cache .mypy_cache .ruff_cache tools/micropython/node_modules
+	rm -rf $(VENV) build .pytest_cache .mypy_cache .ruff_cache tools/micropython/node_modules tools/rp2040/node_modules
