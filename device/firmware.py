@@ -31,7 +31,7 @@ nothing. Nothing here raises out: the caller turns a stray exception into
 the INTERNAL fault.
 """
 
-from device import channels
+from device import channels, wire
 from device.channels import ChannelMap
 from device.control import Improved, PressureEstimate
 from device.pd import PD
@@ -130,6 +130,8 @@ _T_RX_BAD = _TO["rx_bad"]
 _T_RX_REFUSED = _TO["rx_refused"]
 _T_OVERRUNS = _TO["overruns"]
 _T_TICK_US = _TO["tick_us"]
+_TEL_SIZE = TEL.size
+_VERSION = table.PROTOCOL_VERSION
 
 _RX_IDLE_MS = const(100)  # a partial frame older than this is dropped
 _SENSOR_DEBOUNCE = const(3)  # implausible pressure readings in a row that fault
@@ -329,6 +331,43 @@ class Firmware:
         self.rx_n = n + 1
         return 0
 
+    def rx_bytes(self, src, k, now):
+        """Feed ``src[:k]`` at once; as ``rx_byte`` for each byte, at a fraction of the cost.
+
+        A frame's first two bytes (the REPL escape is decided there), a pending escape, an
+        overflowing frame and each 0x00 go through ``rx_byte``; the bytes between are
+        copied into the frame buffer in one call. Returns as ``rx_byte`` at the first
+        byte that asked for the REPL or ended a frame that did (the rest is not read).
+        """
+        i = 0
+        rx = self.rx
+        while i < k:
+            if self.rx_n < 2 or self.esc_pending or self.rx_overflow:
+                r = self.rx_byte(src[i], now)
+                i += 1
+                if r:
+                    return r
+                continue
+            z = wire.find_zero(src, i, k)
+            m = z - i
+            if m:
+                n = self.rx_n
+                self.rx_last = now
+                self.rx_ms = now
+                if n + m > len(rx):
+                    self.rx_overflow = True  # dropping until the next 0x00, as byte by byte
+                    self.rx_n = 0
+                else:
+                    wire.copy(rx, n, src, i, m)
+                    self.rx_n = n + m
+            i = z
+            if i < k:
+                r = self.rx_byte(0, now)
+                i += 1
+                if r:
+                    return r
+        return 0
+
     def _active(self):
         st = self.state
         return st == ARMED or st == STREAMING or st == OPEN_LOOP
@@ -350,12 +389,12 @@ class Firmware:
             self.rx_synced = True  # a silence: the next byte starts a frame
 
     def _frame(self, n, now):
-        m = cobs.decode_into(self.rx, n, self.dec)
+        m = wire.cobs_decode(self.rx, n, self.dec)
         if m < 0:
             self._bad(E["TOO_LONG"] if m == cobs.ERR_OVERFLOW else E["BAD_COBS"], now)
             return
         buf = self.dec
-        code = codec.frame_error(buf, m)
+        code = codec.frame_error(buf, m, wire.crc16)
         if code:
             ref_type = 0
             ref_seq = 0
@@ -975,43 +1014,90 @@ class Firmware:
             self._telemetry(now)
 
     def _telemetry(self, now):
+        # byte stores inline, not codec.put_*: this runs every tick (a call costs more)
         b = self.tel
-        codec.put_header(b, T_TELEMETRY, (self.seq + 1) & 0xFFFF, now)
-        self.seq = (self.seq + 1) & 0xFFFF
-        codec.put_u16(b, _T_LAST_SEQ, self.last_seq)
+        seq = (self.seq + 1) & 0xFFFF
+        self.seq = seq
+        b[0] = _VERSION
+        b[1] = T_TELEMETRY
+        b[2] = seq & 0xFF
+        b[3] = seq >> 8
+        b[4] = now & 0xFF
+        b[5] = (now >> 8) & 0xFF
+        b[6] = (now >> 16) & 0xFF
+        b[7] = (now >> 24) & 0xFF
+        v = self.last_seq
+        b[_T_LAST_SEQ] = v & 0xFF
+        b[_T_LAST_SEQ + 1] = v >> 8
         b[_T_STATE] = self.state
-        codec.put_u16(b, _T_FAULTS, self.faults)
+        v = self.faults
+        b[_T_FAULTS] = v & 0xFF
+        b[_T_FAULTS + 1] = v >> 8
         b[_T_ARMED] = self.armed
+        pump = self.pump
+        vent = self.vent
+        hw = self.hw
+        known = self.p_known
         for ch in range(NC):
-            codec.put_u16(b, _T_PUMP + 2 * ch, self.pump[ch])
-            codec.put_u16(b, _T_VENT + 2 * ch, self.vent[ch])
-            p = self.hw.pressure(ch)
-            if p < 0:
-                p = 0 if self.p_known[ch] else _PRESSURE_NONE
-            codec.put_u16(b, _T_PRESSURE + 2 * ch, _sat16(p))
-        for j in range(NJ):
-            codec.put_i16(b, _T_U + 2 * j, self.u[j])
-            e = self.err[j]
-            codec.put_i16(
-                b, _T_ERROR + 2 * j, 32767 if e > 32767 else (-32768 if e < -32768 else e)
-            )
-            codec.put_u16(
-                b, _T_MEAS_AGE + 2 * j, _sat16(ticks_diff(now, self.meas_ms[j]) & 0x3FFFFFFF)
-            )
+            o = _T_PUMP + 2 * ch
+            v = pump[ch]
+            b[o] = v & 0xFF
+            b[o + 1] = v >> 8
+            o = _T_VENT + 2 * ch
+            v = vent[ch]
+            b[o] = v & 0xFF
+            b[o + 1] = v >> 8
+            v = hw.pressure(ch)
+            if v < 0:
+                v = 0 if known[ch] else _PRESSURE_NONE
+            elif v > _SAT16:
+                v = _SAT16
+            o = _T_PRESSURE + 2 * ch
+            b[o] = v & 0xFF
+            b[o + 1] = v >> 8
         sp_age = 0  # the oldest of the joints' freshest setpoints
         for j in range(NJ):
-            a = ticks_diff(now, self.sp_ms[j]) & 0x3FFFFFFF
-            if a > sp_age:
-                sp_age = a
-        codec.put_u16(b, _T_SP_AGE, _sat16(sp_age))
-        codec.put_u16(b, _T_RX_FRAMES, self.rx_frames)
-        codec.put_u16(b, _T_RX_BAD, self.rx_bad)
-        codec.put_u16(b, _T_RX_REFUSED, self.rx_refused)
-        codec.put_u16(b, _T_OVERRUNS, self.overruns & 0xFFFF)
-        codec.put_u16(b, _T_TICK_US, _sat16(self.tick_us))
+            v = self.u[j] & 0xFFFF
+            o = _T_U + 2 * j
+            b[o] = v & 0xFF
+            b[o + 1] = v >> 8
+            v = self.err[j]
+            v = (32767 if v > 32767 else (-32768 if v < -32768 else v)) & 0xFFFF
+            o = _T_ERROR + 2 * j
+            b[o] = v & 0xFF
+            b[o + 1] = v >> 8
+            v = ticks_diff(now, self.meas_ms[j]) & _M30
+            v = v if v < _SAT16 else _SAT16
+            o = _T_MEAS_AGE + 2 * j
+            b[o] = v & 0xFF
+            b[o + 1] = v >> 8
+            v = ticks_diff(now, self.sp_ms[j]) & _M30
+            if v > sp_age:
+                sp_age = v
+        v = sp_age if sp_age < _SAT16 else _SAT16
+        b[_T_SP_AGE] = v & 0xFF
+        b[_T_SP_AGE + 1] = v >> 8
+        v = self.rx_frames
+        b[_T_RX_FRAMES] = v & 0xFF
+        b[_T_RX_FRAMES + 1] = v >> 8
+        v = self.rx_bad
+        b[_T_RX_BAD] = v & 0xFF
+        b[_T_RX_BAD + 1] = v >> 8
+        v = self.rx_refused
+        b[_T_RX_REFUSED] = v & 0xFF
+        b[_T_RX_REFUSED + 1] = v >> 8
+        v = self.overruns & 0xFFFF
+        b[_T_OVERRUNS] = v & 0xFF
+        b[_T_OVERRUNS + 1] = v >> 8
+        v = self.tick_us
+        v = v if v < _SAT16 else _SAT16
+        b[_T_TICK_US] = v & 0xFF
+        b[_T_TICK_US + 1] = v >> 8
         self.tick_us = 0
-        codec.seal(b, TEL.size)
+        v = wire.crc16(b, _TEL_SIZE - 2)
+        b[_TEL_SIZE - 2] = v & 0xFF
+        b[_TEL_SIZE - 1] = v >> 8
         w = self.tel_wire
-        n = cobs.encode_into(b, TEL.size, w)
+        n = wire.cobs_encode(b, _TEL_SIZE, w)
         w[n] = 0
         self.send(w)

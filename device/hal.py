@@ -17,6 +17,8 @@ import sys
 
 import machine
 
+from device.wire import copy
+
 try:
     from micropython import const
 except ImportError:  # CPython tests of the link with a fake machine
@@ -79,35 +81,61 @@ class Hardware:
         self.write([0] * n, [_FULL] * n)
 
 
-# The transmit queue: a few frames (TELEMETRY is 64 bytes on the wire). A frame that
+# The transmit queue: a few frames (TELEMETRY is 66 bytes on the wire). A frame that
 # does not fit whole is dropped and counted, never cut.
 _TX_QUEUE = const(512)
 # Room kept for replies (ACK, ERROR, HELLO_REPLY): TELEMETRY may not use it.
 _TX_RESERVE = const(192)
+# One USB full-speed bulk packet, the unit of every write (see _Link).
+_PACKET = const(64)
 
 
 class _Link:
-    """The host line: byte reads with a timeout, and writes that never block.
+    """The host line: reads of what has arrived, and writes that never block.
 
-    On rp2 a USB CDC write waits up to 500 ms (MICROPY_HW_USB_CDC_TX_TIMEOUT)
-    for room when the host holds the port but does not read; a UART write
-    waits for its FIFO. Both report POLLOUT only while at least one byte fits
-    (``tud_cdc_write_available() > 0``), so ``pump`` writes one byte per
-    POLLOUT and never waits; ``write`` only queues.
+    On rp2 a USB CDC write of n bytes waits (up to 500 ms, MICROPY_HW_USB_CDC_TX_TIMEOUT)
+    until n bytes fit in TinyUSB's 256-byte TX FIFO, and POLLOUT only says that one byte
+    fits. So every write is one whole 64-byte packet, the tail zero-padded (0x00 is the
+    frame delimiter: padding reads as empty frames, which a receiver skips): the FIFO then
+    only ever holds whole packets, since TinyUSB moves min(64, held) bytes per transfer,
+    so one free byte means a free packet and a write never waits. A line whose host
+    drains nothing fills the FIFO to 256 and POLLOUT goes away; nothing blocks.
+
+    A read takes one byte per poll (stdin's readinto waits for as many bytes as asked),
+    up to the end of a frame, so the firmware sees at most one delimiter per read.
     """
 
     def __init__(self, rx, tx, rx_poller, tx_poller):
         self.rx = rx
         self.tx = tx
         self.one = bytearray(1)
-        self.one_tx = bytearray(1)
         self.poller = rx_poller  # registered for POLLIN on the receive stream
         self.tx_poller = tx_poller  # registered for POLLOUT on the transmit stream
         self.q = bytearray(_TX_QUEUE)
         self.q_head = 0
         self.q_n = 0
+        self.packet = bytearray(_PACKET)
         self.bulk = None  # the buffer whose frames yield to replies (the TELEMETRY frame)
         self.tx_dropped = 0  # frames dropped whole because the queue had no room
+
+    def read_into(self, buf, cap):
+        """Bytes that have arrived into ``buf[:cap]``, stopping after a 0x00; how many."""
+        poller = self.poller  # (a bound method taken out of a call would allocate)
+        rx = self.rx
+        one = self.one
+        n = 0
+        while n < cap:
+            got = False
+            for _ in poller.ipoll(0):  # ipoll reuses its result: no allocation
+                got = True
+            if not got or rx.readinto(one) != 1:
+                break
+            b = one[0]
+            buf[n] = b
+            n += 1
+            if b == 0:
+                break
+        return n
 
     def read_byte(self, timeout_ms):
         """One byte, waiting at most ``timeout_ms``; -1 if none came."""
@@ -116,6 +144,10 @@ class _Link:
         if self.rx.readinto(self.one) != 1:
             return -1
         return self.one[0]
+
+    def wait(self, timeout_ms):
+        """Wait at most ``timeout_ms`` for a byte to arrive; True if one has."""
+        return _ready(self.poller, timeout_ms)
 
     def write(self, buf):
         """Queue a whole frame, or drop it and count it; never waits for the port."""
@@ -128,25 +160,40 @@ class _Link:
             return
         q = self.q
         i = self.q_head + self.q_n
-        for k in range(n):
-            if i >= _TX_QUEUE:
-                i -= _TX_QUEUE
-            q[i] = buf[k]
-            i += 1
+        if i >= _TX_QUEUE:
+            i -= _TX_QUEUE
+        k = _TX_QUEUE - i  # bytes up to the end of the ring
+        if k > n:
+            k = n
+        copy(q, i, buf, 0, k)
+        if k < n:
+            copy(q, 0, buf, k, n - k)
         self.q_n += n
 
     def pump(self, budget):
-        """Write up to ``budget`` queued bytes, each only while the port reports room."""
-        one = self.one_tx
+        """Send queued bytes as whole packets while the port has room; what is left queued."""
+        pkt = self.packet
+        q = self.q
         while self.q_n and budget > 0 and _ready(self.tx_poller, 0):
-            one[0] = self.q[self.q_head]
-            self.tx.write(one)
-            self.q_head += 1
-            if self.q_head >= _TX_QUEUE:
-                self.q_head = 0
-            self.q_n -= 1
-            budget -= 1
+            n = self.q_n if self.q_n < _PACKET else _PACKET
+            h = self.q_head
+            k = _TX_QUEUE - h
+            if k > n:
+                k = n
+            copy(pkt, 0, q, h, k)
+            if k < n:
+                copy(pkt, k, q, 0, n - k)
+            if n < _PACKET:
+                copy(pkt, n, _ZEROS, 0, _PACKET - n)
+            self.tx.write(pkt)
+            h += n
+            self.q_head = h - _TX_QUEUE if h >= _TX_QUEUE else h
+            self.q_n -= n
+            budget -= _PACKET
         return self.q_n
+
+
+_ZEROS = bytes(_PACKET)
 
 
 def _ready(poller, timeout_ms):

@@ -45,14 +45,17 @@ _CARRY_WDT = 0x10000
 _CARRY_MASK = 0xFFFF
 
 # Bytes read per loop iteration even when the tick is late: the link is served
-# every period whatever the tick costs (one STREAM frame is 24 bytes).
+# every period whatever the tick costs (one STREAM frame is 25 bytes).
 RX_BUDGET = 64
-# Queued bytes written per iteration (one byte per POLLOUT).
+RX_CHUNK = 32  # one read gathers at most this much (a whole STREAM), up to a 0x00
+# Queued bytes written per iteration: two 64-byte packets (hal._Link.pump).
 TX_BUDGET = 128
-# This many consecutive ticks longer than the period while active is a fault: the
-# board does not hold the configured rate.
+# A tick that starts more than half a period after its deadline is late (the loop's work
+# did not fit in the period); each late tick adds 2 to a score and each punctual one takes
+# 1 away, and a score of 2 * OVERRUN_LIMIT while active is the OVERRUN fault: a loop that
+# loses a period every few ticks does not hold its rate, one GC pause or burst does not.
 OVERRUN_LIMIT = 5
-F_OVERRUN = codec.FAULT_BITS.get("OVERRUN", F_INTERNAL)
+F_OVERRUN = codec.FAULT_BITS["OVERRUN"]
 _ACTIVE = (
     codec.STATE_CODES["ARMED"],
     codec.STATE_CODES["STREAMING"],
@@ -100,17 +103,16 @@ def _boot_id():
         return ticks_us()
 
 
-def _receive(fw, link, board, wait_ms, budget):
-    """Feed up to ``budget`` bytes, waiting at most ``wait_ms`` for the first."""
+def _receive(fw, link, board, chunk, budget):
+    """Feed what has arrived, a frame (or RX_CHUNK bytes) at a time, up to ``budget`` bytes."""
     while budget > 0 and not fw.exit_requested:
-        b = link.read_byte(wait_ms)
-        if b < 0:
+        k = link.read_into(chunk, RX_CHUNK if budget > RX_CHUNK else budget)
+        if k == 0:
             return
-        wait_ms = 0
-        budget -= 1
+        budget -= k
         try:
-            fw.rx_byte(b, board.ticks_ms())
-        except Exception:  # noqa: PERF203 -- never leave the loop: fault safe, keep serving
+            fw.rx_bytes(chunk, k, board.ticks_ms())
+        except Exception:  # never leave the loop: fault safe, keep serving
             _internal(fw, board)
 
 
@@ -126,15 +128,17 @@ def loop(fw, link, board):
 
     Each iteration: a tick when due (its exceptions are the INTERNAL fault),
     then -- in a ``finally``, so a raising tick cannot skip them -- the next
-    deadline, the partial-frame check, the watchdog feed and the fault word
-    kept across a reset; then up to RX_BUDGET received bytes and TX_BUDGET
-    sent ones even when the tick ran late. Returns the watchdog if it was
-    started (at the first ARM), else None.
+    deadline, the lateness score, the watchdog feed and the fault word kept
+    across a reset; then up to RX_BUDGET received bytes and TX_BUDGET sent
+    ones even when the tick ran late, and, with time to spare, a wait for the
+    line until the next deadline. Returns the watchdog if it was started (at
+    the first ARM), else None.
     """
     wdt = None
+    chunk = bytearray(RX_CHUNK)
     period = fw.period_us
     next_t = ticks_add(board.ticks_us(), period)
-    late = 0
+    score = 0
     carried = -1
     running = 0
     while not fw.exit_requested:
@@ -144,8 +148,7 @@ def loop(fw, link, board):
             try:
                 period = fw.period_us
                 if -wait > period:
-                    fw.overruns += 1  # late by more than a period: skip, do not catch up
-                    next_t = now_us
+                    next_t = now_us  # a period lost: skip it, do not catch up
                 fw.tick(board.ticks_ms())
             except Exception:  # never leave the loop on an error: fault safe, keep serving
                 _internal(fw, board)
@@ -154,11 +157,13 @@ def loop(fw, link, board):
                     spent = ticks_diff(board.ticks_us(), now_us)
                     if spent > fw.tick_us:
                         fw.tick_us = spent
-                    # a tick whose own work outlasts the period, tick after tick: the
-                    # board cannot hold this rate (its wake-up jitter does not count)
-                    late = late + 1 if spent > period else 0
-                    if late >= OVERRUN_LIMIT and fw.state in _ACTIVE:
-                        fw.fault(F_OVERRUN, board.ticks_ms())
+                    if -wait > period >> 1:
+                        fw.overruns += 1
+                        score += 2
+                        if score >= 2 * OVERRUN_LIMIT and fw.state in _ACTIVE:
+                            fw.fault(F_OVERRUN, board.ticks_ms())
+                    elif score:
+                        score -= 1
                     fw.tx_dropped = link.tx_dropped  # frames the link could not take
                     next_t = ticks_add(next_t, period)
                     if wdt is not None:
@@ -172,11 +177,13 @@ def loop(fw, link, board):
                     fw.rx_idle(board.ticks_ms())
                 except Exception:
                     _internal(fw, board)
-            _receive(fw, link, board, 0, RX_BUDGET)
-        else:
-            _receive(fw, link, board, wait // 1000, RX_BUDGET)
+        _receive(fw, link, board, chunk, RX_BUDGET)
         try:
-            link.pump(TX_BUDGET)
+            if link.pump(TX_BUDGET) == 0:
+                # nothing left to send: sleep on the line until the deadline (or a byte)
+                wait = ticks_diff(next_t, board.ticks_us())
+                if wait > 1000:
+                    link.wait((wait - 500) // 1000)
         except Exception:
             _internal(fw, board)
     return wdt

@@ -28,6 +28,8 @@ FIRMWARE = (
     "device/main.py",
     "device/pd.py",
     "device/ticks.py",
+    "device/wire.py",
+    "device/wire_viper.py",
 )
 
 MAIN = "device/main.py"

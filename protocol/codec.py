@@ -427,12 +427,15 @@ def encode_frame(name_or_id, seq, t_ms, fields=None, raw=False, check=True):
     return _cobs.encode(encode_payload(name_or_id, seq, t_ms, fields, raw, check)) + b"\x00"
 
 
-def frame_error(buf, n):
-    """0 if ``buf[:n]`` (decoded) is a well-formed frame, else an ERRORS code. Allocates nothing."""
+def frame_error(buf, n, crc=crc16):
+    """0 if ``buf[:n]`` (decoded) is a well-formed frame, else an ERRORS code. Allocates nothing.
+
+    ``crc`` computes the checksum: the board passes its viper twin (``device.wire``).
+    """
     if n < OVERHEAD:
         return _E_TOO_SHORT
     c = buf[n - 2] | (buf[n - 1] << 8)
-    if crc16(buf, n - 2) != c:
+    if crc(buf, n - 2) != c:
         return _E_BAD_CHECKSUM
     if buf[0] != VERSION:
         return _E_BAD_VERSION
@@ -606,8 +609,8 @@ def put_header(buf, type_id, seq, t_ms):
     put_u32(buf, 4, t_ms)
 
 
-def seal(buf, n):
+def seal(buf, n, crc=crc16):
     """Write the checksum into the last two bytes of ``buf[:n]``."""
-    c = crc16(buf, n - 2)
+    c = crc(buf, n - 2)
     buf[n - 2] = c & 0xFF
     buf[n - 1] = c >> 8

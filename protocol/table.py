@@ -19,7 +19,7 @@ A field is ``(name, code, count, unit, scale, lo, hi, doc)`` (positions ``F_NAME
 This file is plain data in the Python subset MicroPython runs.
 """
 
-PROTOCOL_VERSION = 1  # never 3: frames starting 0x03 0x03 / 0x0D 0x03 are the REPL escape
+PROTOCOL_VERSION = 2  # never 3: frames starting 0x03 0x03 / 0x0D 0x03 are the REPL escape
 N_JOINTS = 2
 N_CHANNELS = 4
 MAX_FRAME = 160  # decoded bytes, header and checksum included (< 254: fixed COBS overhead)
@@ -76,6 +76,13 @@ FAULTS = (
         "PRESSURE_SENSOR",
         "a capped channel's pressure sensor read outside its plausible window (below its "
         "zero output: unplugged; or at full scale: railed) 3 ticks running while active",
+    ),
+    (
+        0x0080,
+        "OVERRUN",
+        "the loop did not hold its configured rate while active: ticks kept starting more "
+        "than half a period after their deadlines (each late tick scores 2, each punctual "
+        "one takes 1 off; the fault at 10)",
     ),
 )
 
@@ -502,7 +509,7 @@ MESSAGES = (
                 1,
                 None,
                 None,
-                "ticks started late by more than one period (wraps)",
+                "ticks started late by more than half a period (wraps)",
             ),
             ("tick_us", "H", 1, "us", 1, None, None, "longest tick since the last TELEMETRY"),
         ),

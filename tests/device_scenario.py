@@ -111,7 +111,7 @@ def pressure_window(now):
     cfg = dict(CONFIG)
     cfg["pressure_cap"] = (500, 500, 500, 0)
     feed(fw, codec.encode_frame("HELLO", 1, now, {"proto_hash": codec.protocol_hash(),
-                                                 "proto_version": 1}), now)  # fmt: skip
+                                                 "proto_version": codec.VERSION}), now)  # fmt: skip
     feed(fw, codec.encode_frame("CONFIG", 2, now, cfg, raw=True), now)
     feed(fw, codec.encode_frame("ARM", 3, now, {"joint_mask": 3}), now)
     frames = []
@@ -149,7 +149,10 @@ def main():
     feed(
         fw,
         codec.encode_frame(
-            "HELLO", 1, _host_t(-3), {"proto_hash": codec.protocol_hash(), "proto_version": 1}
+            "HELLO",
+            1,
+            _host_t(-3),
+            {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION},
         ),
         now,
     )

@@ -82,7 +82,9 @@ class Bench:
         self.advance(self.fw.period_us // 1000)
 
     def hello(self):
-        return self.send("HELLO", {"proto_hash": codec.protocol_hash(), "proto_version": 1})
+        return self.send(
+            "HELLO", {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
+        )
 
     def configure(self, rig=None, **over):
         fields = config_fields(rig or load_rig())

@@ -8,7 +8,8 @@ TOP + 1 = 64516 in the slice's registers (MicroPython: ``cc = duty * (top + 1) /
 TOP 64515 and DIV 1 + 15/16 are 1 kHz from 125 MHz); ``time.ticks_us()`` is the chip time
 at which its bytes left; a second chip fed the same bytes at the same chip times sends the
 same bytes at the same nanoseconds; an mpy-cross ``@viper`` function runs; ``os.listdir()``
-is the image's; a watchdog left unfed resets the chip and ``machine.reset_cause()`` says so.
+is the image's; a watchdog left unfed resets the chip, ``machine.reset_cause()`` says so and
+``os.urandom`` draws other bytes than before.
 """
 
 from __future__ import annotations
@@ -165,7 +166,7 @@ def test_pwm_duty_reads_back_from_the_slice_registers(booted: Booted) -> None:
     assert gp2.function == 4 and gp2.pwm is not None
     assert gp2.pwm.slice == 1 and gp2.pwm.channel == "A" and gp2.pwm.enabled
     assert gp2.pwm.top + 1 == 64516
-    assert abs(gp2.pwm.level - 0.5 * (gp2.pwm.top + 1)) <= 1
+    assert abs(gp2.pwm.compare - 0.5 * (gp2.pwm.top + 1)) <= 1
     assert gp2.pwm.frequency_hz == pytest.approx(1000.0, rel=1e-3)
     assert gp2.duty == pytest.approx(0.5, abs=1 / 64516)
     assert (gp3.duty, gp4.duty) == (0, 0)  # GP3 shares the slice, channel B never driven
@@ -253,17 +254,20 @@ def test_watchdog_scratch_registers_read_through_mem32(booted: Booted) -> None:
 def test_an_unfed_watchdog_resets_the_chip(booted: Booted) -> None:
     chip, repl = booted.chip, booted.repl
     chip.events()
-    repl.exec("import machine\nw = machine.WDT(timeout=100)")
-    fired_from = chip.now_ns
-    chip.run_us(150_000)
+    drawn = repl.exec("import machine, os\nprint(os.urandom(8))\nw = machine.WDT(timeout=100)")
+    fired_from = chip.now_ns  # the WDT() was made at most one REPL poll (2 ms) before
+    run = chip.run_us(150_000)
     kinds = [(e.kind, e.detail) for e in chip.events()]
     assert ("watchdog", "timer") in kinds and ("reset", "watchdog timer") in kinds
+    reset_ns = next(e.t_ns for e in run.events if e.kind == "reset")
+    assert 100_000_000 <= reset_ns - fired_from < 110_000_000  # timeout=100 ms, from the WDT()
+    assert (reset_ns, 2, 0) in [(c.t_ns, c.gpio, c.duty) for c in run.pwm]  # GP2 off with it
     assert chip.status()["resets"] == 1
     repl.enter()
     assert repl.exec("import machine\nprint(machine.reset_cause() == machine.WDT_RESET)") == (
         "True\r\n"
     )
-    assert chip.now_ns > fired_from
+    assert repl.exec("import os\nprint(os.urandom(8))") != drawn  # a new boot, other bytes
 
 
 # ---------------------------------------------------------------- errors

@@ -271,7 +271,7 @@ now = 1000  # (the tick wrap is the scenario test's; 2**30 is no small int here)
 def feed(data, now):
     for i in range(len(data)):
         fw.rx_byte(data[i], now)
-feed(codec.encode_frame("HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": 1}), now)
+feed(codec.encode_frame("HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}), now)
 feed(codec.encode_frame("CONFIG", 2, 0, CONFIG), now)
 feed(codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}), now)
 frames = []

@@ -81,7 +81,7 @@ def test_tx_write_waits_500_ms_every_time_the_host_does_not_read():
 
 def _hello() -> bytes:
     return codec.encode_frame(
-        "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": 1}
+        "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
     )
 
 

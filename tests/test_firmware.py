@@ -37,7 +37,7 @@ def test_hello_reply_identifies_board_and_protocol():
 
 def test_mismatched_hash_is_reported_and_config_refused():
     b = Bench()
-    r = _one(b.send("HELLO", {"proto_hash": 0x1234, "proto_version": 1}), "HELLO_REPLY")
+    r = _one(b.send("HELLO", {"proto_hash": 0x1234, "proto_version": codec.VERSION}), "HELLO_REPLY")
     assert r.fields["hash_ok"] == 0
     err = _one(b.configure(), "ERROR")
     assert codec.ERROR_NAMES[err.fields["code"]] == "NO_HELLO"

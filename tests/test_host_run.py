@@ -82,7 +82,7 @@ def test_protocol_hash_mismatch_is_refused_naming_both_sides(tmp_path):
 def test_a_board_of_another_protocol_version_is_refused_naming_both(tmp_path):
     flash = make_flash(
         tmp_path / "flash",
-        {"protocol/table.py": ("PROTOCOL_VERSION = 1", "PROTOCOL_VERSION = 2")},
+        {"protocol/table.py": ("PROTOCOL_VERSION = 2", "PROTOCOL_VERSION = 4")},
     )
     with start_emulator(tmp_path, extra_args=["--flash", str(flash)]) as emu:
         result = run(_opts(emu, tmp_path))

@@ -21,7 +21,9 @@ STREAM = {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4), "ff": (0, 0)}
 
 
 def _start_streaming(env: LoopEnv, until_ms: float, every_ms: float = PERIOD_MS) -> None:
-    env.host_frame(0, "HELLO", {"proto_hash": codec.protocol_hash(), "proto_version": 1})
+    env.host_frame(
+        0, "HELLO", {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
+    )
     env.host_frame(1, "CONFIG", config_fields(load_rig()))
     env.host_frame(2, "ARM", {"joint_mask": 3})
     t = 5.0
@@ -90,7 +92,9 @@ def test_a_raising_tick_keeps_the_schedule_the_link_and_the_watchdog(monkeypatch
     _BrokenTick.calls = []
     env = LoopEnv(monkeypatch, firmware_cls=_BrokenTick)
     _start_streaming(env, until_ms=300)
-    env.host_frame(1500, "HELLO", {"proto_hash": codec.protocol_hash(), "proto_version": 1})
+    env.host_frame(
+        1500, "HELLO", {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
+    )
     env.run(until_ms=2000)
     assert env.fw.raised and env.fw.faults & fwm.F_INTERNAL and env.fw.state == fwm.FAULT
     # ticks stay on the period (the old loop ran 1999 back to back in a second)

@@ -24,7 +24,7 @@ def _errors(frames: list) -> list:
 def test_board_drops_the_fragment_before_its_first_delimiter_uncounted() -> None:
     b = Bench(synced=False)
     hello = codec.encode_frame(
-        "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": 1}
+        "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
     )
     b.feed(hello[3:])  # the tail of a frame the reset cut, then its 0x00
     assert b.fw.rx_bad == 0 and _errors(b.frames()) == []
@@ -35,7 +35,7 @@ def test_board_drops_the_fragment_before_its_first_delimiter_uncounted() -> None
 def test_board_takes_a_whole_first_frame_even_without_a_leading_delimiter() -> None:
     b = Bench(synced=False)
     hello = codec.encode_frame(
-        "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": 1}
+        "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
     )
     b.feed(hello)
     assert [f.msg for f in b.frames()] == ["HELLO_REPLY"]

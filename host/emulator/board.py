@@ -359,6 +359,13 @@ class ChannelAdapter:
 # --- per-reset interpreter namespace ---------------------------------------------------
 
 
+def _pointer(fmt: str) -> Any:
+    def cast(obj: Any) -> memoryview:
+        return memoryview(obj).cast("B").cast(fmt)
+
+    return cast
+
+
 class _Namespace:
     """Everything that lives for one soft-reset lifetime: modules, builtins, ``__main__``."""
 
@@ -377,6 +384,11 @@ class _Namespace:
             __import__=self._import,
             help=self._help,
             _repl_display=self._display,
+            # viper's pointer casts (``@micropython.viper`` runs as Python here): the
+            # buffer's bytes seen as 8-, 16- or 32-bit words, as on the chip
+            ptr8=_pointer("B"),
+            ptr16=_pointer("H"),
+            ptr32=_pointer("I"),
         )
         self.builtins = bi
         main = types.ModuleType("__main__")

@@ -6,7 +6,8 @@ A real board is never kinder than this model (sizes in :mod:`host.emulator.rp2`)
   ringbuffer: :class:`CdcRx` holds at most 768 bytes. When it is full the
   pty reader stops reading, so the host's writes block in the kernel, as
   USB NAKs block a real host. O(1) per byte (a ring, never ``del buf[0]``).
-- **Transmit.** A 256-byte TX FIFO drained to the pty as the client reads.
+- **Transmit.** A 256-byte TX FIFO drained to the pty as the client reads, one
+  USB packet (at most 64 bytes, freed once the client has taken all of it) at a time.
   :meth:`CdcTx.write` is ``mp_usbd_cdc_tx_strn``: per 64-byte chunk it waits
   up to 500 ms for room, then writes what fits, and drops the rest once
   nothing fits. :meth:`CdcTx.writable` is what ``select.poll`` reports for
@@ -162,23 +163,29 @@ class CdcTx:
         return i
 
     def _drain(self) -> None:
-        # USB full speed moves bulk packets in 1 ms frames: gather for a frame, then send
+        # TinyUSB sends min(64, held) bytes per transfer and the host takes a packet whole;
+        # the packet's room is freed here only once the pty has taken all of it (a real
+        # board frees it as the transfer starts: this is the stricter case). USB full
+        # speed runs transfers in 1 ms frames: a short packet waits for the next frame.
         while not self._closed:
             with self._cond:
                 while not self._fifo and not self._closed:
                     self._cond.wait(0.1)
-            time.sleep(0.001)
+                short = len(self._fifo) < rp2.CDC_EP_SIZE
+            if short:
+                time.sleep(0.001)
             with self._cond:
-                chunk = bytes(self._fifo)
-            if not chunk:
-                continue
-            n = self._try_write(chunk)
-            if n:
-                with self._cond:
-                    del self._fifo[:n]  # at most 256 bytes: cheap
-                    self._cond.notify_all()  # a writer waiting for room
-            else:
-                self._wait_writable(0.02)
+                packet = bytes(self._fifo[: rp2.CDC_EP_SIZE])
+            sent = 0
+            while sent < len(packet) and not self._closed:
+                n = self._try_write(packet[sent:])
+                if n:
+                    sent += n
+                else:
+                    self._wait_writable(0.02)
+            with self._cond:
+                del self._fifo[:sent]
+                self._cond.notify_all()  # a writer waiting for room
 
     def close(self) -> None:
         with self._cond:
