@@ -56,7 +56,7 @@ def feed(data, now):
 def stream(t):
     # stamped with the host's clock (here the board's: the data is fresh when it arrives)
     return codec.encode_frame("STREAM", 4, t, {"meas": (15000, 3000), "valid": 3, "setpoint": (15500, 3500), "ff": (0, 0)}, raw=True)
-feed(codec.encode_frame("HELLO", 1, now, {"proto_hash": codec.protocol_hash(), "proto_version": 1}), now)
+feed(codec.encode_frame("HELLO", 1, now, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}), now)
 feed(codec.encode_frame("CONFIG", 2, now, CONFIG, raw=True), now)
 feed(codec.encode_frame("ARM", 3, now, {"joint_mask": 3}), now)
 frame = stream(now)

@@ -36,8 +36,8 @@ _CRC = _table()
 @micropython.viper
 def crc16(buf, n: int) -> int:
     """CRC-16/CCITT-FALSE of ``buf[:n]``."""
-    p = ptr8(buf)  # type: ignore[name-defined]  # noqa: F821 -- viper's pointer casts
-    t = ptr16(_CRC)  # type: ignore[name-defined]  # noqa: F821
+    p = ptr8(buf)  # noqa: F821 -- viper's pointer casts (builtins there)
+    t = ptr16(_CRC)  # noqa: F821
     crc = 0xFFFF
     i = 0
     while i < n:
@@ -49,8 +49,8 @@ def crc16(buf, n: int) -> int:
 @micropython.viper
 def cobs_decode(src, n: int, dst) -> int:
     """``protocol.cobs.decode_into``: decode ``src[:n]`` into ``dst``."""
-    s = ptr8(src)  # type: ignore[name-defined]  # noqa: F821
-    d = ptr8(dst)  # type: ignore[name-defined]  # noqa: F821
+    s = ptr8(src)  # noqa: F821
+    d = ptr8(dst)  # noqa: F821
     cap = int(len(dst))
     i = 0
     out = 0
@@ -85,8 +85,8 @@ def cobs_decode(src, n: int, dst) -> int:
 @micropython.viper
 def cobs_encode(src, n: int, dst) -> int:
     """``protocol.cobs.encode_into``: encode ``src[:n]`` into ``dst``; the encoded length."""
-    s = ptr8(src)  # type: ignore[name-defined]  # noqa: F821
-    d = ptr8(dst)  # type: ignore[name-defined]  # noqa: F821
+    s = ptr8(src)  # noqa: F821
+    d = ptr8(dst)  # noqa: F821
     code_i = 0
     out = 1
     code = 1
@@ -120,7 +120,7 @@ def cobs_encode(src, n: int, dst) -> int:
 @micropython.viper
 def find_zero(buf, i: int, n: int) -> int:
     """The index of the first 0x00 in ``buf[i:n]``, or ``n``."""
-    p = ptr8(buf)  # type: ignore[name-defined]  # noqa: F821
+    p = ptr8(buf)  # noqa: F821
     while i < n:
         if p[i] == 0:
             return i
@@ -131,8 +131,8 @@ def find_zero(buf, i: int, n: int) -> int:
 @micropython.viper
 def copy(dst, d0: int, src, s0: int, k: int):
     """``dst[d0:d0 + k] = src[s0:s0 + k]`` without a slice (no allocation)."""
-    d = ptr8(dst)  # type: ignore[name-defined]  # noqa: F821
-    s = ptr8(src)  # type: ignore[name-defined]  # noqa: F821
+    d = ptr8(dst)  # noqa: F821
+    s = ptr8(src)  # noqa: F821
     i = 0
     while i < k:
         d[d0 + i] = s[s0 + i]

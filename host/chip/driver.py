@@ -98,7 +98,7 @@ class PwmState:
     div: int
     cc: int
     top: int
-    level: int  # this channel's half of CC
+    compare: int  # this channel's half of CC: high while the counter is below it
 
     @property
     def frequency_hz(self) -> float:
@@ -148,7 +148,9 @@ class Chip:
 
     ``inputs`` are the input pins driven before boot (default GP15 high); ``watchdog``
     ``"reset"`` restarts the chip when its watchdog fires (scratch registers and the
-    reason kept, as on silicon), ``"report"`` only reports it as an event.
+    reason kept, as on silicon), ``"report"`` only reports it as an event. ``seed``
+    drives the ring oscillator's random bit (``os.urandom``, ``random``): each boot draws
+    other bytes, and the same seed draws them again.
     """
 
     def __init__(
@@ -157,10 +159,12 @@ class Chip:
         uf2: Path = DEFAULT_UF2,
         inputs: Mapping[int, bool] = DEFAULT_INPUTS,
         watchdog: Literal["reset", "report"] = "reset",
+        seed: int = 1,
     ) -> None:
         check_setup(uf2)
         self._tmp = tempfile.TemporaryDirectory(prefix="chip-")
         args = ["node", str(CHIP_SCRIPT), "--uf2", str(uf2), "--watchdog", watchdog]
+        args += ["--seed", str(seed)]
         if fs_image is not None:
             if isinstance(fs_image, bytes):
                 path = Path(self._tmp.name) / "fs.img"

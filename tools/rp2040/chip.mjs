@@ -1,7 +1,7 @@
 // An emulated RP2040 (rp2040js) running a UF2 image, driven over stdin/stdout on its own clock.
 //
 //   node chip.mjs --uf2 firmware.uf2 [--fs littlefs.img] [--bootrom bootrom-b1.bin]
-//                 [--input 15=1 ...] [--watchdog reset|report]
+//                 [--input 15=1 ...] [--watchdog reset|report] [--seed N]
 //
 // Time only moves when a `run` command says so: the core is stepped here (cycles x 8 ns at
 // 125 MHz) and, while it sleeps (WFI/WFE), the clock jumps to the next alarm, so chip time is
@@ -41,11 +41,13 @@ const WATCHDOG_TIMER = 1; // REASON: the countdown expired (2: forced through CT
 // PADS_BANK0 GPIOn reset value (RP2040 datasheet 2.19.6.3): input enabled, pull-down,
 // Schmitt trigger, 4 mA. rp2040js starts without IE, so an unconfigured pin reads low.
 const PAD_RESET = 0x56;
+const ROSC_BASE = 0x40060;
+const ROSC_RANDOMBIT = 0x1c;
 const UF2_MAGIC = [0x0a324655, 0x9e5d5157, 0x0ab16f30];
 const UF2_NOT_MAIN_FLASH = 0x1;
 
 function parseArgs(argv) {
-  const opts = { uf2: null, fs: null, bootrom: null, inputs: {}, watchdog: 'reset' };
+  const opts = { uf2: null, fs: null, bootrom: null, inputs: {}, watchdog: 'reset', seed: 1 };
   for (let i = 0; i < argv.length; i++) {
     const flag = argv[i];
     const value = argv[++i];
@@ -56,6 +58,8 @@ function parseArgs(argv) {
     else if (flag === '--input') {
       const [pin, level] = value.split('=');
       opts.inputs[Number(pin)] = level === '1';
+    } else if (flag === '--seed') {
+      opts.seed = Number(value) >>> 0 || 1;
     } else if (flag === '--watchdog') {
       if (value !== 'reset' && value !== 'report') throw new Error(`--watchdog ${value}`);
       opts.watchdog = value;
@@ -113,9 +117,32 @@ let halted = false;
 let resets = 0;
 const inputLevels = { ...opts.inputs };
 const adcValues = [0, 0, 0, 0, 0];
-let lastDuty = new Float64Array(30);
+let lastDuty = new Float64Array(30); // as last reported (across resets)
+let lastLevel = new Uint8Array(30);
 
 const nowNs = () => epochNs + sim.clock.nanos;
+
+// ROSC.RANDOMBIT, where MicroPython's os.urandom and random seed come from: rp2040js leaves
+// ROSC unmodelled (every read 0xffffffff), so every boot would draw the same "random"
+// bytes. A xorshift32 seeded by --seed instead: other bytes on each boot, the same run again.
+let rngState = opts.seed;
+function randomBit() {
+  rngState ^= rngState << 13;
+  rngState ^= rngState >>> 17;
+  rngState ^= rngState << 5;
+  rngState >>>= 0;
+  return rngState & 1;
+}
+
+// rp2040js's warnings (unmodelled registers: flash programming, QSPI pads...) go to stderr,
+// each distinct message once: the driver's stderr tail is what a ChipError shows.
+const logged = new Set();
+function logOnce(name, message) {
+  const line = `${name}: ${message}`;
+  if (logged.has(line) || logged.size > 1000) return;
+  logged.add(line);
+  process.stderr.write(`rp2040js ${line} (at ${(nowNs() / 1e6).toFixed(3)} ms)\n`);
+}
 
 /** Fraction of time the pin is high: its PWM duty, or 0/1 as the output level. */
 function duty(gpio) {
@@ -133,9 +160,13 @@ function duty(gpio) {
   return pin.outputEnable && pin.outputValue ? 1 : 0;
 }
 
-function recordDuties() {
+const ALL_GPIOS = [...Array(30).keys()];
+// The GPIOs a PWM slice drives: 2n and 2n+1, and 2n+16, 2n+17 (slices 0-6).
+const SLICE_GPIOS = [...Array(8).keys()].map((n) => ALL_GPIOS.filter((g) => ((g >> 1) & 7) === n));
+
+function recordDuties(gpios = ALL_GPIOS) {
   const t = nowNs();
-  for (let g = 0; g < 30; g++) {
+  for (const g of gpios) {
     const d = duty(g);
     if (d !== lastDuty[g]) {
       lastDuty[g] = d;
@@ -163,7 +194,7 @@ function topUpUsb() {
 function boot() {
   sim = new Simulator();
   chip = sim.rp2040;
-  chip.logger = { debug() {}, info() {}, warn() {}, error() {} }; // stdout is the protocol
+  chip.logger = { debug() {}, info() {}, warn: logOnce, error: logOnce }; // stdout is the protocol
   chip.loadBootrom(new Uint32Array(bootrom.buffer, bootrom.byteOffset, bootrom.byteLength / 4));
   chip.flash.set(flashImage);
   for (const pin of chip.gpio) pin.padValue = PAD_RESET;
@@ -173,6 +204,10 @@ function boot() {
     halted = true;
     events.push([nowNs(), 'halt', `breakpoint ${code} at pc 0x${chip.core.PC.toString(16)}`]);
   };
+
+  const rosc = chip.peripherals[ROSC_BASE];
+  const roscRead = rosc.readUint32.bind(rosc);
+  rosc.readUint32 = (offset) => (offset === ROSC_RANDOMBIT ? randomBit() : roscRead(offset));
 
   const watchdog = chip.peripherals[WATCHDOG_BASE];
   watchdog.onWatchdogTrigger = () => {
@@ -196,9 +231,10 @@ function boot() {
   // CSR or a GPIO's function changes.
   for (const ch of chip.pwm.channels) {
     const latch = ch.updateDoubleBuffered.bind(ch);
+    const gpios = SLICE_GPIOS[ch.index];
     ch.updateDoubleBuffered = () => {
       latch();
-      recordDuties();
+      recordDuties(gpios);
     };
   }
   const pwmWrite = chip.pwm.writeUint32.bind(chip.pwm);
@@ -216,11 +252,12 @@ function boot() {
     pin.addListener(() => {
       if (pin.functionSelect !== FUNC_SIO) return;
       const level = pin.outputEnable && pin.outputValue ? 1 : 0;
+      if (level === lastLevel[g]) return;
+      lastLevel[g] = level;
       levelChanges.push([nowNs(), g, level]);
-      recordDuties();
+      recordDuties([g]);
     }),
   );
-  lastDuty = new Float64Array(30);
 
   cdc = new USBCDC(chip.usbCtrl);
   connected = false;
@@ -255,6 +292,11 @@ function resetChip() {
   halted = false;
   if (connected) events.push([epochNs, 'usb', 'disconnected']);
   boot();
+  // Every output of the new chip is off: report what changes from the old one's.
+  lastLevel.forEach((level, g) => {
+    if (level) levelChanges.push([epochNs, g, (lastLevel[g] = 0)]);
+  });
+  recordDuties();
   const watchdog = chip.peripherals[WATCHDOG_BASE];
   watchdog.scratchData.set(scratch);
   watchdog.reason = reason;
@@ -324,7 +366,7 @@ function pinInfo(g) {
             div: ch.div,
             cc: ch.cc,
             top: ch.top,
-            level: g & 1 ? ch.cc >>> 16 : ch.cc & 0xffff,
+            compare: g & 1 ? ch.cc >>> 16 : ch.cc & 0xffff,
           }
         : null,
   };
