@@ -255,12 +255,13 @@ def test_an_unfed_watchdog_resets_the_chip(booted: Booted) -> None:
     chip, repl = booted.chip, booted.repl
     chip.events()
     drawn = repl.exec("import machine, os\nprint(os.urandom(8))\nw = machine.WDT(timeout=100)")
-    fired_from = chip.now_ns  # the WDT() was made at most one REPL poll (2 ms) before
+    fired_from = chip.now_ns
     run = chip.run_us(150_000)
     kinds = [(e.kind, e.detail) for e in chip.events()]
     assert ("watchdog", "timer") in kinds and ("reset", "watchdog timer") in kinds
     reset_ns = next(e.t_ns for e in run.events if e.kind == "reset")
-    assert 100_000_000 <= reset_ns - fired_from < 110_000_000  # timeout=100 ms, from the WDT()
+    # timeout=100 ms from the WDT(), which came at most one REPL poll before fired_from
+    assert 100_000_000 - 2_100_000 <= reset_ns - fired_from <= 100_100_000
     assert (reset_ns, 2, 0) in [(c.t_ns, c.gpio, c.duty) for c in run.pwm]  # GP2 off with it
     assert chip.status()["resets"] == 1
     repl.enter()
