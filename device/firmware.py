@@ -31,6 +31,8 @@ nothing. Nothing here raises out: the caller turns a stray exception into
 the INTERNAL fault.
 """
 
+from array import array
+
 from device import channels, wire
 from device.channels import ChannelMap
 from device.control import Improved, PressureEstimate
@@ -131,7 +133,31 @@ _T_RX_REFUSED = _TO["rx_refused"]
 _T_OVERRUNS = _TO["overruns"]
 _T_TICK_US = _TO["tick_us"]
 _TEL_SIZE = TEL.size
+_STREAM_SIZE = codec.BY_NAME["STREAM"].size
 _VERSION = table.PROTOCOL_VERSION
+# wire.stream_in's layout and wire.pack_telemetry's (see there)
+_STREAM_LAYOUT = (_SM, _SV, _SS, _SF, _STREAM_SIZE, T_STREAM, _VERSION, ARMED, STREAMING)
+_TEL_LAYOUT = (
+    _T_LAST_SEQ,
+    _T_STATE,
+    _T_FAULTS,
+    _T_ARMED,
+    _T_PUMP,
+    _T_VENT,
+    _T_PRESSURE,
+    _T_U,
+    _T_ERROR,
+    _T_MEAS_AGE,
+    _T_SP_AGE,
+    _T_RX_FRAMES,
+    _T_RX_BAD,
+    _T_RX_REFUSED,
+    _T_OVERRUNS,
+    _T_TICK_US,
+    _TEL_SIZE,
+    _VERSION,
+    T_TELEMETRY,
+)
 
 _RX_IDLE_MS = const(100)  # a partial frame older than this is dropped
 _SENSOR_DEBOUNCE = const(3)  # implausible pressure readings in a row that fault
@@ -139,7 +165,6 @@ _ESC_QUIET_MS = const(50)  # the REPL escape needs this much silence before and 
 _LINGER_MS = const(1000)  # keep sending TELEMETRY this long after leaving an active state
 _ERRORS_PER_S = const(20)  # ERROR replies are rate-limited so noise cannot flood the link
 ESCAPE = const(1)  # rx_byte result: the host line asked for the REPL
-_SAT16 = const(65535)
 # The host clock's offset is the least (arrival - host t_ms) over _CLK_BUCKETS buckets of
 # _CLK_BUCKET_MS each (about 65 s): a backlog shorter than that cannot hide its delay,
 # and a host clock drifting by r ppm skews an age by at most r * 65 s (6.5 ms at 100 ppm).
@@ -148,8 +173,15 @@ _CLK_BUCKET_MS = const(4096)
 _M30 = const(0x3FFFFFFF)
 
 
-def _sat16(v):
-    return v if v < _SAT16 else _SAT16
+def _joint_limits(amin, amax, margin, timeout):
+    # wire.take_stream's limits: per joint, then the wire ranges of meas, setpoint, ff
+    lims = list(amin) + list(amax) + list(margin) + list(timeout)
+    return array("i", lims + list(_MEAS_LIMITS) + list(_SP_LIMITS) + list(_FF_LIMITS))
+
+
+def _ints(n, v=0):
+    # an int array: the viper code (device.wire, device.kernel) reads it as 32-bit words
+    return array("i", [v] * n)
 
 
 class Firmware:
@@ -196,6 +228,11 @@ class Firmware:
         self.dec = bytearray(codec.MAX_FRAME)
         self.tel = bytearray(TEL.size)
         self.tel_wire = bytearray(TEL.size + 2)  # exactly size + 1 after COBS, then 0x00
+        self.tel_lay = array("i", _TEL_LAYOUT)
+        self.pres = _ints(NC, _PRESSURE_NONE)  # TELEMETRY's pressures, as sent
+        self.has_pressure = getattr(hw, "has_pressure", True)  # False: never a reading
+        self.sv = _ints(5 + 3 * NJ)  # a STREAM's fields (wire.parse_stream, take_stream)
+        self.stream_lay = array("i", _STREAM_LAYOUT)
         # configuration (wire units) and derived controller state
         self.config = None
         self.period_us = 10000
@@ -206,7 +243,8 @@ class Firmware:
         self.margin = [0] * NJ
         self.timeout = [200] * NJ
         self.period_ms = 10
-        self.stale_after = [190] * NJ  # timeout - one period: see tick
+        self.stale_after = array("i", [190] * NJ)  # timeout - one period: see tick
+        self.jl = _joint_limits(self.amin, self.amax, self.margin, self.timeout)
         self.cap = [0] * NC
         # pressure sensors' plausible windows (see the module doc)
         self.p_known = [False] * NC
@@ -224,7 +262,7 @@ class Firmware:
         self.pd = [PD() for _ in range(NJ)]
         self.ctl = [Improved() for _ in range(NJ)]
         self.ctl_kind = [0] * NJ
-        self.ff = [0] * NJ
+        self.ff = _ints(NJ)
         self.pest = PressureEstimate(NC)
         self.uses_pest = False
         self.map = ChannelMap(NJ, NC)
@@ -232,15 +270,15 @@ class Firmware:
         self.armed = 0
         self.fresh = 0  # joints with a valid measurement since ARM
         self.sp_fresh = 0  # joints with a valid setpoint since ARM
-        self.sp = [0] * NJ
-        self.meas = [0] * NJ
-        self.meas_ms = [0] * NJ
-        self.sp_ms = [0] * NJ
+        self.sp = _ints(NJ)
+        self.meas = _ints(NJ)
+        self.meas_ms = _ints(NJ)
+        self.sp_ms = _ints(NJ)
         self.last_seq = 0
-        self.u = [0] * NJ
-        self.err = [0] * NJ
-        self.pump = [0] * NC
-        self.vent = [0] * NC
+        self.u = _ints(NJ)
+        self.err = _ints(NJ)
+        self.pump = _ints(NC)
+        self.vent = _ints(NC)
         self.ol_pump = [0] * NC
         self.ol_vent = [0] * NC
         self.ol_end = 0
@@ -259,18 +297,14 @@ class Firmware:
         # must not use up the budget that tells the host its ARM was refused
         self.err_budget = [_ERRORS_PER_S, _ERRORS_PER_S]
         self.err_window = [0, 0]
-        # the host clock's offset (see _host_delay)
-        self.clk_min = [0] * _CLK_BUCKETS
-        self.clk_i = 0
-        self.clk_t = 0
-        self.clk_off = 0
-        self.clk_ok = False
+        # the host clock's offset (see _host_delay): bucket minima, index, start, offset, flag
+        self.clk = _ints(wire.CLK_SIZE)
         self.rx_delay = 0  # excess delay of the frame being handled, ms
         # what was last handed to hw.write, and a scratch pair for the safe-ward half-step
-        self.out_pump = [0] * NC
-        self.out_vent = [0] * NC
-        self.mid_pump = [0] * NC
-        self.mid_vent = [0] * NC
+        self.out_pump = _ints(NC)
+        self.out_vent = _ints(NC)
+        self.mid_pump = _ints(NC)
+        self.mid_vent = _ints(NC)
         channels.safe(self.pump, self.vent)
         self._write()
 
@@ -339,8 +373,38 @@ class Firmware:
         copied into the frame buffer in one call. Returns as ``rx_byte`` at the first
         byte that asked for the REPL or ended a frame that did (the rest is not read).
         """
-        i = 0
+        r = wire.stream_in(self, src, k, now)
+        if r >= 0:  # the usual case, one whole STREAM taken: the rest of rx_byte's steps
+            self.rx_heard = True
+            self.rx_synced = True
+            self.rx_last = now
+            self.rx_ms = now
+            self.rx_frames = (self.rx_frames + 1) & 0xFFFF
+            self.rx_delay = self.sv[10]
+            self._stream_taken(r, now)
+            return 0
         rx = self.rx
+        if (
+            k > 2
+            and src[k - 1] == 0
+            and self.rx_n == 0
+            and not (self.esc_pending or self.rx_overflow)
+        ):
+            # the usual case, one whole frame: rx_byte's steps for it, at once
+            z = wire.find_zero(src, 0, k)
+            if z == k - 1 and z <= len(rx):
+                quiet = not self.rx_heard or ticks_diff(now, self.rx_last) >= _ESC_QUIET_MS
+                b0 = src[0]
+                if not (src[1] == 0x03 and quiet and (b0 == 0x03 or b0 == 0x0D)) or self._active():
+                    self.esc_quiet = quiet
+                    self.rx_heard = True
+                    self.rx_last = now
+                    self.rx_ms = now
+                    wire.copy(rx, 0, src, 0, z)
+                    self._frame(z, now)
+                    self.rx_synced = True
+                    return 1 if self.exit_requested else 0
+        i = 0
         while i < k:
             if self.rx_n < 2 or self.esc_pending or self.rx_overflow:
                 r = self.rx_byte(src[i], now)
@@ -394,7 +458,15 @@ class Firmware:
             self._bad(E["TOO_LONG"] if m == cobs.ERR_OVERFLOW else E["BAD_COBS"], now)
             return
         buf = self.dec
-        code = codec.frame_error(buf, m, wire.crc16)
+        if (
+            m == _STREAM_SIZE
+            and buf[1] == T_STREAM
+            and buf[0] == _VERSION
+            and wire.crc16(buf, m - 2) == buf[m - 2] | (buf[m - 1] << 8)
+        ):
+            code = 0  # the frame of every tick: frame_error's checks, without its lookups
+        else:
+            code = codec.frame_error(buf, m, wire.crc16)
         if code:
             ref_type = 0
             ref_seq = 0
@@ -406,7 +478,7 @@ class Firmware:
         self.rx_frames = (self.rx_frames + 1) & 0xFFFF
         t = buf[1]
         if t == T_HELLO:
-            self.clk_ok = False  # a new session, maybe a restarted host: a new clock
+            self.clk[wire.CLK_N + 3] = 0  # a new session, maybe a restarted host: a new clock
         if t < 0x80:  # host->board ids: the board's own frames echoed back carry its clock
             self.rx_delay = self._host_delay(buf, now)
         if t == T_STREAM:
@@ -460,44 +532,13 @@ class Firmware:
         """This frame's delay beyond the least seen recently, in ms; updates the estimate.
 
         d = arrival - host t_ms (mod 2**30; the host's 2**32 wrap is a multiple) is the
-        host clock's offset plus the frame's delay. Its windowed minimum is the offset
-        plus the least delay, so d - min is how much longer this frame took than the
-        fastest recent one: the time it waited in a backlog, however it got there.
+        host clock's offset plus the frame's delay. Its minimum over _CLK_BUCKETS buckets
+        of _CLK_BUCKET_MS (about 65 s) is the offset plus the least delay, so d - min is
+        how much longer this frame took than the fastest recent one: the time it waited
+        in a backlog, however it got there (``wire.host_delay`` keeps the buckets).
         """
         ht = buf[4] | (buf[5] << 8) | (buf[6] << 16) | ((buf[7] & 0x3F) << 24)  # small ints
-        d = (now - ht) & _M30
-        mins = self.clk_min
-        if not self.clk_ok:
-            for i in range(_CLK_BUCKETS):
-                mins[i] = d
-            self.clk_i = 0
-            self.clk_t = now
-            self.clk_off = d
-            self.clk_ok = True
-            return 0
-        el = ticks_diff(now, self.clk_t)
-        if el >= _CLK_BUCKET_MS or el < 0:
-            steps = el // _CLK_BUCKET_MS if el >= 0 else _CLK_BUCKETS
-            if steps >= _CLK_BUCKETS:
-                steps = _CLK_BUCKETS
-                self.clk_t = now
-            else:
-                self.clk_t = ticks_add(now, steps * _CLK_BUCKET_MS - el)  # old start + steps
-            i = self.clk_i
-            for _ in range(steps):
-                i = (i + 1) & (_CLK_BUCKETS - 1)
-                mins[i] = d
-            self.clk_i = i
-            m = d
-            for k in range(_CLK_BUCKETS):
-                if ticks_diff(mins[k], m) < 0:
-                    m = mins[k]
-            self.clk_off = m
-        elif ticks_diff(d, mins[self.clk_i]) < 0:
-            mins[self.clk_i] = d
-        if ticks_diff(d, self.clk_off) < 0:
-            self.clk_off = d
-        return ticks_diff(d, self.clk_off)
+        return wire.host_delay(self.clk, now, ht)
 
     def _on_stream(self, buf, now):
         """Take each field on its own merits: one bad value never discards the others.
@@ -506,71 +547,49 @@ class Firmware:
         a measurement of an armed joint beyond [angle_min - margin, angle_max + margin]
         is evidence that something is wrong, so the board faults at once.
         """
-        seq = codec.get_u16(buf, 2)
+        sv = self.sv
+        wire.parse_stream(buf, self.stream_lay, sv)  # seq, t, valid, meas[], sp[], ff[]
+        seq = sv[0]
         st = self.state
         if st != ARMED and st != STREAMING:
             self._refuse(E["BAD_STATE"], T_STREAM, seq, now)
             return
-        valid = buf[_SV]
+        valid = sv[2]
         if valid >= (1 << NJ):
             self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, _FI_VALID, 0, valid)
             return
-        lo, hi = _MEAS_LIMITS
-        sp_lo, sp_hi = _SP_LIMITS
         # the data is as old as its delay: stamp it with when it was sent, on the board's clock
         delay = self.rx_delay
-        stamp = ticks_add(now, -delay)
-        old = False
-        bad_field = NO_FIELD
-        bad_j = 0
-        bad_v = 0.0
-        beyond = False
-        for j in range(NJ):
-            if delay >= self.timeout[j]:
-                old = True  # stale on arrival: this joint takes nothing from it
-                continue
-            armed = (self.armed >> j) & 1
-            sp = codec.get_i16(buf, _SS + 2 * j)
-            ff = codec.get_i16(buf, _SF + 2 * j)  # the setpoint's feedforward: one with it
-            if sp < sp_lo or sp > sp_hi or (armed and (sp < self.amin[j] or sp > self.amax[j])):
-                if bad_field == NO_FIELD:
-                    bad_field = _FI_SP
-                    bad_j = j
-                    bad_v = sp * _ANGLE_SCALE
-            elif ff < _FF_LIMITS[0] or ff > _FF_LIMITS[1]:
-                if bad_field == NO_FIELD:
-                    bad_field = _FI_FF
-                    bad_j = j
-                    bad_v = ff * _FF_SCALE
-            else:
-                self.sp[j] = sp
-                self.ff[j] = ff
-                self.sp_ms[j] = stamp
-                self.sp_fresh |= 1 << j
-            if (valid >> j) & 1:
-                m = codec.get_i16(buf, _SM + 2 * j)
-                if (
-                    m < lo
-                    or m > hi
-                    or m < self.amin[j] - self.margin[j]
-                    or m > self.amax[j] + self.margin[j]
-                ):
-                    if bad_field == NO_FIELD or (armed and not beyond):
-                        bad_field = _FI_MEAS
-                        bad_j = j
-                        bad_v = m * _ANGLE_SCALE
-                    if armed:
-                        beyond = True
-                else:
-                    self.meas[j] = m
-                    self.meas_ms[j] = stamp
-                    self.fresh |= 1 << j
+        r = wire.take_stream(
+            sv,
+            self.jl,
+            self.sp,
+            self.ff,
+            self.sp_ms,
+            self.meas,
+            self.meas_ms,
+            self.armed,
+            delay,
+            ticks_add(now, -delay),
+        )
+        self._stream_taken(r, now)
+
+    def _stream_taken(self, r, now):
+        """What follows wire.take_stream's result ``r``: freshness, refusals, the fault."""
+        sv = self.sv
+        seq = sv[0]
+        delay = self.rx_delay
+        self.sp_fresh |= r & 3
+        self.fresh |= (r >> 2) & 3
         self.last_seq = seq
-        if old:
+        bad = (r >> 6) & 3
+        if r & 0x10:
             self._refuse(E["TOO_OLD"], T_STREAM, seq, now, NO_FIELD, 0, delay)
-        elif bad_field != NO_FIELD:
-            self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, bad_field, bad_j, bad_v)
-        if beyond:
+        elif bad:
+            field = _FI_SP if bad == 1 else (_FI_FF if bad == 2 else _FI_MEAS)
+            value = sv[9] * (_FF_SCALE if bad == 2 else _ANGLE_SCALE)
+            self._refuse(E["OUT_OF_RANGE"], T_STREAM, seq, now, field, (r >> 8) & 1, value)
+        if r & 0x20:
             self.fault(F_MEAS_RANGE, now)
 
     # --- commands ------------------------------------------------------------
@@ -722,7 +741,7 @@ class Firmware:
         period_us = 1000000 // hz
         period_ms = (period_us + 999) // 1000
         pds = []
-        stale_after = []
+        stale_after = _ints(NJ)
         for j in range(NJ):
             pd = PD()
             pd.configure(
@@ -734,7 +753,7 @@ class Firmware:
                 f["d_on_meas"][j],
             )
             pds.append(pd)
-            stale_after.append(f["timeout_ms"][j] - period_ms)
+            stale_after[j] = f["timeout_ms"][j] - period_ms
         ctl_kind = [f["ctl_kind"][j] if f["act_kind"][j] else 0 for j in range(NJ)]
         ctls = [Improved() for _ in range(NJ)]
         pest = PressureEstimate(NC)
@@ -746,6 +765,7 @@ class Firmware:
         margin = list(f["meas_margin"])
         timeout = list(f["timeout_ms"])
         cap = list(f["pressure_cap"])
+        jl = _joint_limits(amin, amax, margin, timeout)
         # the swap
         self.config = f
         self.period_us = period_us
@@ -756,6 +776,7 @@ class Firmware:
         self.margin = margin
         self.timeout = timeout
         self.stale_after = stale_after
+        self.jl = jl
         self.pd = pds
         self.ctl = ctls
         self.ctl_kind = ctl_kind
@@ -895,28 +916,11 @@ class Firmware:
         output moves towards safe (pump down, vent open) while another moves away, the
         safe-ward half is written first, on its own.
         """
-        p = self.pump
-        v = self.vent
-        lp = self.out_pump
-        lv = self.out_vent
-        up = False
-        down = False
-        for ch in range(NC):
-            if p[ch] > lp[ch] or v[ch] < lv[ch]:
-                up = True
-            if p[ch] < lp[ch] or v[ch] > lv[ch]:
-                down = True
-        if up and down:
-            mp = self.mid_pump
-            mv = self.mid_vent
-            for ch in range(NC):
-                mp[ch] = p[ch] if p[ch] < lp[ch] else lp[ch]
-                mv[ch] = v[ch] if v[ch] > lv[ch] else lv[ch]
-            self.hw.write(mp, mv)
-        self.hw.write(p, v)
-        for ch in range(NC):
-            lp[ch] = p[ch]
-            lv[ch] = v[ch]
+        if wire.order_outputs(
+            self.pump, self.vent, self.out_pump, self.out_vent, self.mid_pump, self.mid_vent
+        ):
+            self.hw.write(self.mid_pump, self.mid_vent)
+        self.hw.write(self.pump, self.vent)
 
     def _leave_active(self, now):
         st = self.state
@@ -943,14 +947,18 @@ class Firmware:
     def tick(self, now):
         st = self.state
         if st == ARMED or st == STREAMING:
-            bits = 0
-            for j in range(NJ):
-                if (self.armed >> j) & 1:
-                    # safe on the last tick before the age would pass the timeout
-                    if ticks_diff(now, self.meas_ms[j]) > self.stale_after[j]:
-                        bits |= F_STALE_MEAS
-                    if ticks_diff(now, self.sp_ms[j]) > self.stale_after[j]:
-                        bits |= F_STALE_SP
+            # safe on the last tick before the age would pass the timeout (err[] too)
+            stale = wire.stale_bits(
+                now,
+                self.armed,
+                self.meas_ms,
+                self.sp_ms,
+                self.stale_after,
+                self.sp,
+                self.meas,
+                self.err,
+            )
+            bits = (F_STALE_MEAS if stale & 1 else 0) | (F_STALE_SP if stale & 2 else 0)
             if bits:
                 self.fault(bits, now)
             elif st == ARMED:
@@ -961,7 +969,6 @@ class Firmware:
                     self.state = STREAMING
             if self.state == STREAMING:
                 for j in range(NJ):
-                    self.err[j] = self.sp[j] - self.meas[j]
                     if not (self.armed >> j) & 1:
                         self.u[j] = 0
                     elif self.ctl_kind[j] == IMPROVED:
@@ -1014,90 +1021,15 @@ class Firmware:
             self._telemetry(now)
 
     def _telemetry(self, now):
-        # byte stores inline, not codec.put_*: this runs every tick (a call costs more)
-        b = self.tel
         seq = (self.seq + 1) & 0xFFFF
         self.seq = seq
-        b[0] = _VERSION
-        b[1] = T_TELEMETRY
-        b[2] = seq & 0xFF
-        b[3] = seq >> 8
-        b[4] = now & 0xFF
-        b[5] = (now >> 8) & 0xFF
-        b[6] = (now >> 16) & 0xFF
-        b[7] = (now >> 24) & 0xFF
-        v = self.last_seq
-        b[_T_LAST_SEQ] = v & 0xFF
-        b[_T_LAST_SEQ + 1] = v >> 8
-        b[_T_STATE] = self.state
-        v = self.faults
-        b[_T_FAULTS] = v & 0xFF
-        b[_T_FAULTS + 1] = v >> 8
-        b[_T_ARMED] = self.armed
-        pump = self.pump
-        vent = self.vent
-        hw = self.hw
-        known = self.p_known
-        for ch in range(NC):
-            o = _T_PUMP + 2 * ch
-            v = pump[ch]
-            b[o] = v & 0xFF
-            b[o + 1] = v >> 8
-            o = _T_VENT + 2 * ch
-            v = vent[ch]
-            b[o] = v & 0xFF
-            b[o + 1] = v >> 8
-            v = hw.pressure(ch)
-            if v < 0:
-                v = 0 if known[ch] else _PRESSURE_NONE
-            elif v > _SAT16:
-                v = _SAT16
-            o = _T_PRESSURE + 2 * ch
-            b[o] = v & 0xFF
-            b[o + 1] = v >> 8
-        sp_age = 0  # the oldest of the joints' freshest setpoints
-        for j in range(NJ):
-            v = self.u[j] & 0xFFFF
-            o = _T_U + 2 * j
-            b[o] = v & 0xFF
-            b[o + 1] = v >> 8
-            v = self.err[j]
-            v = (32767 if v > 32767 else (-32768 if v < -32768 else v)) & 0xFFFF
-            o = _T_ERROR + 2 * j
-            b[o] = v & 0xFF
-            b[o + 1] = v >> 8
-            v = ticks_diff(now, self.meas_ms[j]) & _M30
-            v = v if v < _SAT16 else _SAT16
-            o = _T_MEAS_AGE + 2 * j
-            b[o] = v & 0xFF
-            b[o + 1] = v >> 8
-            v = ticks_diff(now, self.sp_ms[j]) & _M30
-            if v > sp_age:
-                sp_age = v
-        v = sp_age if sp_age < _SAT16 else _SAT16
-        b[_T_SP_AGE] = v & 0xFF
-        b[_T_SP_AGE + 1] = v >> 8
-        v = self.rx_frames
-        b[_T_RX_FRAMES] = v & 0xFF
-        b[_T_RX_FRAMES + 1] = v >> 8
-        v = self.rx_bad
-        b[_T_RX_BAD] = v & 0xFF
-        b[_T_RX_BAD + 1] = v >> 8
-        v = self.rx_refused
-        b[_T_RX_REFUSED] = v & 0xFF
-        b[_T_RX_REFUSED + 1] = v >> 8
-        v = self.overruns & 0xFFFF
-        b[_T_OVERRUNS] = v & 0xFF
-        b[_T_OVERRUNS + 1] = v >> 8
-        v = self.tick_us
-        v = v if v < _SAT16 else _SAT16
-        b[_T_TICK_US] = v & 0xFF
-        b[_T_TICK_US + 1] = v >> 8
+        if self.has_pressure:
+            pres = self.pres
+            for ch in range(NC):
+                p = self.hw.pressure(ch)
+                if p < 0:
+                    p = 0 if self.p_known[ch] else _PRESSURE_NONE
+                pres[ch] = p
+        wire.pack_telemetry(self, seq, now)
         self.tick_us = 0
-        v = wire.crc16(b, _TEL_SIZE - 2)
-        b[_TEL_SIZE - 2] = v & 0xFF
-        b[_TEL_SIZE - 1] = v >> 8
-        w = self.tel_wire
-        n = wire.cobs_encode(b, _TEL_SIZE, w)
-        w[n] = 0
-        self.send(w)
+        self.send(self.tel_wire)  # n == len(tel_wire): the frame is under 254 bytes

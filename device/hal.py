@@ -17,7 +17,7 @@ import sys
 
 import machine
 
-from device.wire import copy
+from device.wire import copy, read_line
 
 try:
     from micropython import const
@@ -118,24 +118,14 @@ class _Link:
         self.bulk = None  # the buffer whose frames yield to replies (the TELEMETRY frame)
         self.tx_dropped = 0  # frames dropped whole because the queue had no room
 
-    def read_into(self, buf, cap):
-        """Bytes that have arrived into ``buf[:cap]``, stopping after a 0x00; how many."""
-        poller = self.poller  # (a bound method taken out of a call would allocate)
-        rx = self.rx
-        one = self.one
-        n = 0
-        while n < cap:
-            got = False
-            for _ in poller.ipoll(0):  # ipoll reuses its result: no allocation
-                got = True
-            if not got or rx.readinto(one) != 1:
-                break
-            b = one[0]
-            buf[n] = b
-            n += 1
-            if b == 0:
-                break
-        return n
+    def read_into(self, buf, cap, at_start=False):
+        """Bytes that have arrived into ``buf[:cap]``, stopping after a 0x00; how many.
+
+        ``at_start``: a frame starts here, so stop after two bytes that may be the REPL
+        escape (0x03 or 0x0D, then 0x03): what follows it must stay on the line for the
+        REPL when the firmware takes it (mpremote's Ctrl-A).
+        """
+        return read_line(self.poller, self.rx, self.one, buf, cap, 1 if at_start else 0)
 
     def read_byte(self, timeout_ms):
         """One byte, waiting at most ``timeout_ms``; -1 if none came."""

@@ -106,7 +106,9 @@ def _boot_id():
 def _receive(fw, link, board, chunk, budget):
     """Feed what has arrived, a frame (or RX_CHUNK bytes) at a time, up to ``budget`` bytes."""
     while budget > 0 and not fw.exit_requested:
-        k = link.read_into(chunk, RX_CHUNK if budget > RX_CHUNK else budget)
+        # a pending escape is decided by its next byte: read no further than that
+        cap = 1 if fw.esc_pending else (RX_CHUNK if budget > RX_CHUNK else budget)
+        k = link.read_into(chunk, cap, fw.rx_n == 0)
         if k == 0:
             return
         budget -= k

@@ -221,7 +221,7 @@ def test_a_frame_older_than_the_timeout_on_arrival_is_refused():
     b.tick()
     err = _one(b.stream(meas=(1.1, 0.3), setpoint=(1.3, 0.5), t_ms=_host_t(b, 250)), "ERROR")
     assert codec.ERROR_NAMES[err.fields["code"]] == "TOO_OLD" and err.fields["value"] == 250
-    assert b.fw.meas == [10000, 2000] and b.fw.sp == [12000, 4000]
+    assert list(b.fw.meas) == [10000, 2000] and list(b.fw.sp) == [12000, 4000]
 
 
 @pytest.mark.parametrize("ppm", [-500, 500])
@@ -292,7 +292,7 @@ def test_out_of_range_setpoint_is_refused_and_last_good_stays():
     assert codec.BY_NAME["STREAM"].fields[err.fields["field"]].name == "setpoint"
     assert err.fields["element"] == 1
     assert err.fields["value"] == pytest.approx(1.7, abs=1e-4)
-    assert b.fw.sp == [12000, 4000]
+    assert list(b.fw.sp) == [12000, 4000]
     assert b.fw.rx_refused == 1
 
 
@@ -302,8 +302,8 @@ def test_a_bad_setpoint_keeps_the_fresh_measurements_beside_it():
     b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
     b.tick()
     b.stream(meas=(1.1, 0.3), setpoint=(1.2 + 1e-4, 1.5708 + 1e-4))  # elbow one count over
-    assert b.fw.sp == [12001, 4000]  # the shoulder's setpoint counts, the elbow's old one stays
-    assert b.fw.meas == [11000, 3000]  # both fresh measurements are taken
+    assert list(b.fw.sp) == [12001, 4000]  # the shoulder's setpoint counts, the elbow's old one stays
+    assert list(b.fw.meas) == [11000, 3000]  # both fresh measurements are taken
     t0 = b.now
     for _ in range(40):  # the elbow's setpoint stays bad: it goes stale, measurements do not
         b.stream(meas=(1.1, 0.3), setpoint=(1.2, 1.6))

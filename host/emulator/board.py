@@ -385,10 +385,10 @@ class _Namespace:
             help=self._help,
             _repl_display=self._display,
             # viper's pointer casts (``@micropython.viper`` runs as Python here): the
-            # buffer's bytes seen as 8-, 16- or 32-bit words, as on the chip
+            # buffer's bytes seen as 8- and 16-bit unsigned or 32-bit signed words, as on the chip
             ptr8=_pointer("B"),
             ptr16=_pointer("H"),
-            ptr32=_pointer("I"),
+            ptr32=_pointer("i"),  # a word load is a signed int in viper
         )
         self.builtins = bi
         main = types.ModuleType("__main__")
