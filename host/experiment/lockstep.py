@@ -52,7 +52,7 @@ import numpy as np
 from device.firmware import Firmware
 from host.board.clock import VirtualClock
 from host.board.configure import config_fields
-from host.board.transport import PipeTransport
+from host.board.transport import PipeTransport, Transport
 from host.experiment.run import RunOptions, RunResult, run
 from host.imu.paired import PairedQuaternionSource
 from host.rig import Rig, load_rig
@@ -103,12 +103,18 @@ class _PlantHardware:
         return round(self._rig.plant.pressure_kpa[ch] * 10.0)  # 0.1 kPa
 
 
-class LockstepRig:
-    """Firmware, plant and IMUs on a virtual clock; ``transport`` and ``source`` face the host.
+class SimulatedArm:
+    """The arm and its sensors on a virtual clock, for a board engine to drive.
 
-    Fault injection for tests and campaigns: :meth:`reboot` (a fresh firmware,
-    as after a reset) and :meth:`power_off` (no ticks, no bytes either way).
+    The plant (``plant_rig``, else ``rig``) at rest at the calibration pose, the
+    simulated IMUs sampling it every slot from :meth:`start_sensors` on, and the
+    host's side of them (``feeds``, ``source``); ``truth_*`` record the true angles
+    at every slot and ``states`` the board's states. A board engine subclasses it:
+    it makes ``transport`` (the host's side of the link) and integrates the plant
+    with the board's outputs in :meth:`advance_plant`.
     """
+
+    transport: Transport
 
     def __init__(
         self,
@@ -144,15 +150,60 @@ class LockstepRig:
         self.plant.reset(self.source.estimator.calibration_pose_rad)
         self._plant_us = self.clock.t_us
         self.imus = SimulatedImus(rig, seed=seed)
-        self.transport = PipeTransport(self.clock, self._to_board, lat.link_s)
-        # pressure sensors where the rig configures a cap (the board refuses a cap it cannot read)
-        self.hw = _PlantHardware(self, any(config_fields(rig)["pressure_cap"]))
         self.truth_t_s: list[float] = []
         self.truth_rad: list[tuple[float, float]] = []
         self.states: list[tuple[float, str]] = []
+
+    def start_sensors(self) -> None:
+        """The IMUs' first sample slot, ``imu_phase_s`` from now; then one every period."""
+        self.clock.call_at(self.clock.now() + self.latencies.imu_phase_s, self._imu_slot)
+
+    def advance_plant(self) -> None:
+        """Integrate the plant up to the clock's present with the board's outputs."""
+        raise NotImplementedError
+
+    def _imu_slot(self) -> None:
+        self.advance_plant()
+        t_s = self.clock.now()
+        theta = self.plant.theta_rad
+        self.truth_t_s.append(t_s)
+        self.truth_rad.append(theta)
+        arrive_us = self.clock.t_us + self._imu_us
+        for index, notification in self.imus.slot(t_s, theta[0], theta[1]):
+            self.clock.call_at_us(arrive_us, self._delivery(index, notification))
+        self.clock.call_at_us(self.clock.t_us + self._slot_us, self._imu_slot)
+
+    def _delivery(self, index: int, notification: bytes) -> Callable[[], None]:
+        feed = self.feeds[index]
+        return lambda: feed.push(notification, self.clock.now())
+
+
+class LockstepRig(SimulatedArm):
+    """Firmware, plant and IMUs on a virtual clock; ``transport`` and ``source`` face the host.
+
+    Fault injection for tests and campaigns: :meth:`reboot` (a fresh firmware,
+    as after a reset) and :meth:`power_off` (no ticks, no bytes either way).
+    """
+
+    transport: PipeTransport
+
+    def __init__(
+        self,
+        rig: Rig,
+        seed: int | None = None,
+        latencies: Latencies | None = None,
+        clock: VirtualClock | None = None,
+        plant_step_s: float = 0.002,
+        plant_rig: Rig | None = None,
+    ) -> None:
+        super().__init__(rig, seed, latencies, clock, plant_step_s, plant_rig)
+        lat = self.latencies
+        self.transport = PipeTransport(self.clock, self._to_board, lat.link_s)
+        # pressure sensors where the rig configures a cap (the board refuses a cap it cannot read)
+        self.hw = _PlantHardware(self, any(config_fields(rig)["pressure_cap"]))
         self._powered = True
         self._boot(0x5EED0000 | ((seed or 0) & 0xFFFF), lat.board_tick_phase_s)
-        self.clock.call_at(self.clock.now() + lat.imu_phase_s, self._imu_slot)
+        self.start_sensors()
 
     # --- the board ------------------------------------------------------------
 
@@ -205,7 +256,7 @@ class LockstepRig:
         self.firmware.safe_outputs()
         self._powered = False
 
-    # --- the arm and the sensors --------------------------------------------------
+    # --- the arm -----------------------------------------------------------------
 
     def advance_plant(self) -> None:
         """Integrate the plant up to the clock's present with the duties held."""
@@ -215,21 +266,6 @@ class LockstepRig:
             step = min(self._plant_step_us, t_us - self._plant_us)
             self.plant.step(step * 1e-6, hw.pump, hw.vent)
             self._plant_us += step
-
-    def _imu_slot(self) -> None:
-        self.advance_plant()
-        t_s = self.clock.now()
-        theta = self.plant.theta_rad
-        self.truth_t_s.append(t_s)
-        self.truth_rad.append(theta)
-        arrive_us = self.clock.t_us + self._imu_us
-        for index, notification in self.imus.slot(t_s, theta[0], theta[1]):
-            self.clock.call_at_us(arrive_us, self._delivery(index, notification))
-        self.clock.call_at_us(self.clock.t_us + self._slot_us, self._imu_slot)
-
-    def _delivery(self, index: int, notification: bytes) -> Callable[[], None]:
-        feed = self.feeds[index]
-        return lambda: feed.push(notification, self.clock.now())
 
 
 def perturbed_plant(rig: Rig, gain: float, damping: float) -> Rig:
@@ -293,11 +329,28 @@ def run_lockstep(
     world.source.start()  # calibrates at the rest pose, the world running meanwhile
     if prepare is not None:
         prepare(world)
+    return run_in_world(world, target, the_rig, log_dir, log_folder, settle_s, hold_s, duration,
+                        wall0)  # fmt: skip
+
+
+def run_in_world(
+    world: SimulatedArm,
+    target: str | tuple[float, float, float],
+    rig: Rig,
+    log_dir: str | Path = "runs/lockstep",
+    log_folder: str | Path | None = None,
+    settle_s: float = 1.0,
+    hold_s: float = 2.0,
+    duration: str | float = "auto",
+    wall0: float | None = None,
+) -> LockstepResult:
+    """The unchanged ``host run`` on a world whose sensors are calibrated: its result and truth."""
+    wall0 = time.perf_counter() if wall0 is None else wall0
     opts = RunOptions(
         port="lockstep",
         target=target,
         imu="lockstep",
-        rig=the_rig,
+        rig=rig,
         log_dir=str(log_dir),
         log_folder=None if log_folder is None else str(log_folder),
         duration=duration,
