@@ -211,6 +211,19 @@ def open_link(cfg):
     )
 
 
+def probe_link(cfg, line):
+    """A link that reads from ``line`` (the boot probe's host) and writes to the real line."""
+    if cfg.LINK == "uart":
+        uart = machine.UART(
+            cfg.UART_ID,
+            cfg.UART_BAUD,
+            tx=machine.Pin(cfg.UART_TX_PIN),
+            rx=machine.Pin(cfg.UART_RX_PIN),
+        )
+        return _Link(line, uart, line, _poller(uart, select.POLLOUT))
+    return _Link(line, sys.stdout.buffer, line, _poller(sys.stdout, select.POLLOUT))
+
+
 def _poller(stream, mask):
     p = select.poll()
     p.register(stream, mask)

@@ -125,7 +125,7 @@ def _internal(fw, board):
         pass
 
 
-def loop(fw, link, board):
+def loop(fw, link, board, probe=None):
     """Run ticks on time and serve the link every period, until the REPL is asked for.
 
     Each iteration: a tick when due (its exceptions are the INTERNAL fault),
@@ -135,6 +135,10 @@ def loop(fw, link, board):
     ones even when the tick ran late, and, with time to spare, a wait for the
     line until the next deadline. Returns the watchdog if it was started (at
     the first ARM), else None.
+
+    ``probe`` (a list; the boot probe's scratch firmware): instead of waiting,
+    each period's work -- from the tick's start to the first idle moment after
+    it -- is appended, and the loop spins to the deadline.
     """
     wdt = None
     chunk = bytearray(RX_CHUNK)
@@ -143,6 +147,8 @@ def loop(fw, link, board):
     score = 0
     carried = -1
     running = 0
+    t_tick = 0
+    idle = True
     while not fw.exit_requested:
         now_us = board.ticks_us()
         wait = ticks_diff(next_t, now_us)
@@ -151,6 +157,8 @@ def loop(fw, link, board):
                 period = fw.period_us
                 if -wait > period:
                     next_t = now_us  # a period lost: skip it, do not catch up
+                t_tick = now_us
+                idle = False
                 fw.tick(board.ticks_ms())
             except Exception:  # never leave the loop on an error: fault safe, keep serving
                 _internal(fw, board)
@@ -183,8 +191,13 @@ def loop(fw, link, board):
         try:
             if link.pump(TX_BUDGET) == 0:
                 # nothing left to send: sleep on the line until the deadline (or a byte)
-                wait = ticks_diff(next_t, board.ticks_us())
-                if wait > 1000:
+                now_us = board.ticks_us()
+                wait = ticks_diff(next_t, now_us)
+                if probe is not None:
+                    if not idle:
+                        idle = True
+                        probe.append(ticks_diff(now_us, t_tick))
+                elif wait > 1000:
                     link.wait((wait - 500) // 1000)
         except Exception:
             _internal(fw, board)
@@ -222,11 +235,20 @@ _PROBE_CONFIG = {
     "vent_ms": (50, 50),
     "delay_ms": (20, 20),
 }
-# The rate reported leaves this factor of the period for GC pauses, the link and jitter.
+
+
+# The rate reported leaves this factor of the period for GC pauses and jitter (and the
+# emulated chip's optimism: a real RP2040 is 1.4 to 1.9 times slower, bench/bench_rp2040.py).
 CAPACITY_MARGIN = 2
+PROBE_PERIODS = 16
+# A packet the probe could not write (no USB host reading at boot) counts this much: a
+# 64-byte write with its poll on the emulated chip (bench/bench_rp2040.py), times 1.9.
+_PACKET_US = 190
 
 
 class _ProbeHw:
+    has_pressure = False
+
     def write(self, pump, vent):
         pass
 
@@ -234,49 +256,129 @@ class _ProbeHw:
         return -1
 
 
-def _nothing(buf):
-    pass
+class _ProbeLine:
+    """The probe's host: one STREAM per tick, stamped 10 ms apart like a punctual host's.
+
+    Its ``ipoll`` and ``readinto`` are Python methods, dearer than the USB stream's C
+    ones: the probe errs on the slow side.
+    """
+
+    def __init__(self, frames):
+        self.frames = frames
+        self.k = -1
+        self.i = 0
+        self.n = 0
+        self.ready = [(self, 1)]
+        self.none = []
+
+    def next(self):
+        self.k = (self.k + 1) % len(self.frames)
+        self.i = 0
+        self.n = len(self.frames[self.k])
+
+    def ipoll(self, timeout_ms):
+        return self.ready if self.i < self.n else self.none
+
+    def readinto(self, buf):
+        buf[0] = self.frames[self.k][self.i]
+        self.i += 1
+        return 1
 
 
-def measure_capacity_hz(board, runs=16):
-    """The highest loop rate this board holds: 1 s over CAPACITY_MARGIN x the median
-    period's work (one STREAM frame received byte by byte, one tick with TELEMETRY)
-    of a scratch firmware, streaming both joints. 0 when the probe could not stream."""
+class _ProbeBoard:
+    """The board's clock, without its watchdog or reset registers (the probe's loop)."""
+
+    def __init__(self, board):
+        self.board = board
+
+    def ticks_us(self):
+        return self.board.ticks_us()
+
+    def ticks_ms(self):
+        return self.board.ticks_ms()
+
+    def start_watchdog(self):
+        return self
+
+    def feed(self):
+        pass
+
+    def carry(self, word):
+        pass
+
+
+def measure_capacity_hz(board, link_for, period_us=10000):
+    """The highest loop rate this board holds, and '' or why it could not be measured.
+
+    A scratch firmware streams both joints on the IMPROVED law (the costlier) through
+    ``loop`` itself, for PROBE_PERIODS periods of ``period_us``: each period's work is
+    a fresh STREAM read through ``link_for(line)``'s link (the real one's transmit side:
+    its TELEMETRY goes out as as many zero bytes, empty frames to a host), the tick with
+    its TELEMETRY and the loop's own bookkeeping. The rate is 1 s over CAPACITY_MARGIN x
+    the median period's work (a preempted probe says nothing about the board).
+    """
     try:
-        fw = Firmware(_ProbeHw(), _nothing, b"", 0)
-        now = board.ticks_ms()
         hello = {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
+        cfg_ = dict(_PROBE_CONFIG)
+        cfg_["loop_hz"] = 1000000 // period_us
+        now = board.ticks_ms()
         setup = (
-            codec.encode_frame("HELLO", 1, 0, hello),
-            codec.encode_frame("CONFIG", 2, 0, _PROBE_CONFIG, raw=True),
-            codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}),
+            codec.encode_frame("HELLO", 1, now, hello),
+            codec.encode_frame("CONFIG", 2, now, cfg_, raw=True),
+            codec.encode_frame("ARM", 3, now, {"joint_mask": 3}),
         )
+        step = period_us // 1000
+        frames = [
+            codec.encode_frame(
+                "STREAM",
+                4 + k,
+                ticks_add(now, step * (k + 1)),
+                {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500), "ff": (0, 0)},
+                raw=True,
+            )
+            for k in range(PROBE_PERIODS + 4)
+        ]
+        line = _ProbeLine(frames)
+        link = link_for(line)
+        zeros = None
+        fw = None
+
+        def send(buf):
+            link.write(zeros if buf is fw.tel_wire else buf)
+
+        fw = _ProbeFirmware(_ProbeHw(), send, b"", 0)
+        fw.line = line
+        zeros = bytes(len(fw.tel_wire))
         for frame in setup:
-            for b in frame:
-                fw.rx_byte(b, now)
-        stream = codec.encode_frame(
-            "STREAM",
-            4,
-            0,
-            {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500), "ff": (0, 0)},
-            raw=True,
-        )
+            fw.rx_bytes(frame, len(frame), now)
+        link.q_n = 0  # the replies to the setup: not the probe's to send
+        if fw.state != codec.STATE_CODES["ARMED"]:
+            return 0, "the probe firmware did not arm (state %d)" % fw.state
         costs = []
-        for k in range(runs):
-            t0 = board.ticks_us()
-            now = board.ticks_ms()
-            for b in stream:
-                fw.rx_byte(b, now)
-            fw.tick(now)
-            costs.append(ticks_diff(board.ticks_us(), t0))
+        fw.costs = costs
+        loop(fw, link, _ProbeBoard(board), costs)
         if fw.state != codec.STATE_CODES["STREAMING"]:
-            return 0
-        # the median period: a preempted probe (an emulator on a busy host) says nothing
-        # about the board; GC pauses and jitter are what CAPACITY_MARGIN leaves room for
+            return 0, "the probe firmware left STREAMING (faults 0x%04x)" % fw.faults
         costs.sort()
-        return 1000000 // (max(1, costs[len(costs) // 2]) * CAPACITY_MARGIN)
-    except Exception:  # a probe failure must not stop the board; 0 = not measured
-        return 0
+        work = costs[len(costs) // 2]
+        unsent = (link.q_n + 63) // 64
+        if unsent:  # no host read at boot: count what its packets would have cost
+            work += _PACKET_US * 2
+        return 1000000 // (max(1, work) * CAPACITY_MARGIN), ""
+    except Exception as exc:  # a probe failure must not stop the board: 0, and why
+        return 0, "the probe raised %r" % (exc,)
+
+
+class _ProbeFirmware(Firmware):
+    line = None
+    costs = None
+
+    def tick(self, now):
+        Firmware.tick(self, now)
+        if len(self.costs) >= PROBE_PERIODS:
+            self.exit_requested = True
+        else:
+            self.line.next()  # the host's STREAM for the next period arrives now
 
 
 def tell_capacity(fw, hz):
@@ -343,7 +445,9 @@ def main():
     if hw.has_pressure:
         caps |= CAPABILITY_BITS["PRESSURE_SENSORS"]
     board = Board(cfg)
-    capacity = measure_capacity_hz(board)
+    capacity, why = measure_capacity_hz(board, lambda line: hal.probe_link(cfg, line))
+    if why:
+        print("tick capacity not measured:", why)  # before the first frame: a host skips it
     gc.collect()  # the probe's garbage, before the loop starts
     link = hal.open_link(cfg)
     link.write(b"\x00")  # ends the REPL's or boot's text on the line: our first frame is whole

@@ -14,7 +14,7 @@ from device import firmware as fwm
 from host.board.configure import config_fields
 from host.rig import load_rig
 from protocol import codec
-from tests.fake_board import LoopEnv
+from tests.fake_board import LoopEnv, TxPoller
 
 PERIOD_MS = 10
 STREAM = {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4), "ff": (0, 0)}
@@ -131,10 +131,21 @@ def test_a_tick_that_keeps_up_is_not_an_overrun_fault(monkeypatch):
 def test_capacity_is_measured_on_a_streaming_probe_and_handed_to_the_firmware(monkeypatch):
     env = LoopEnv(monkeypatch)
     main = env.main
-    # each probe period costs one tick (hw.write is free there) plus the clock reads
-    hz = main.measure_capacity_hz(env.board)
-    assert 0 < hz
-    # a clock that charges 2 ms per read: the capacity follows the cost, with the margin
+    got: list = []
+
+    def link_for(line):
+        link = env.hal._Link(line, env.cdc, line, TxPoller(env.cdc))
+        got.append(link)
+        return link
+
+    before = len(env.cdc.pending) + len(env.cdc.received)
+    hz, why = main.measure_capacity_hz(env.board, link_for)
+    assert why == "" and 0 < hz
+    # the probe ran the loop: its TELEMETRY went to the line as zero bytes (empty frames),
+    # two whole packets a period, and nothing else of its reached the host
+    sent = bytes(env.cdc.pending + env.cdc.received)[before:]
+    assert len(sent) % 128 == 0 and len(sent) >= 128 * main.PROBE_PERIODS and not any(sent)
+    # each read of the clock costing 1 ms more: the work per period grows, the rate falls
 
     class Slow:
         def __init__(self, clock, cost):
@@ -147,9 +158,22 @@ def test_capacity_is_measured_on_a_streaming_probe_and_handed_to_the_firmware(mo
         def ticks_ms(self):
             return self.clock.ticks_ms()
 
-    assert main.measure_capacity_hz(Slow(env.clock, 2000)) == 1_000_000 // (2 * 2000)
+    slow, why = main.measure_capacity_hz(Slow(env.clock, 1000), link_for, period_us=50_000)
+    assert why == "" and 0 < slow < hz
+    # between the tick's start and the idle moment the loop reads the clock twice at least
+    assert slow <= 1_000_000 // (main.CAPACITY_MARGIN * 2000)
     main.tell_capacity(env.fw, 321)
     assert env.fw.tick_capacity_hz == 321
+
+
+def test_a_probe_that_cannot_stream_says_why(monkeypatch):
+    env = LoopEnv(monkeypatch)
+    main = env.main
+    monkeypatch.setattr(main, "_PROBE_CONFIG", {**main._PROBE_CONFIG, "angle_max": (100, 100)})
+    hz, why = main.measure_capacity_hz(
+        env.board, lambda line: env.hal._Link(line, env.cdc, line, TxPoller(env.cdc))
+    )
+    assert hz == 0 and why.startswith("the probe firmware left STREAMING (faults 0x0020)")
 
 
 @pytest.mark.parametrize(
