@@ -25,6 +25,8 @@ FIRMWARE = (
     "device/control.py",
     "device/firmware.py",
     "device/hal.py",
+    "device/kernel.py",
+    "device/kernel_viper.py",
     "device/main.py",
     "device/pd.py",
     "device/ticks.py",
