@@ -11,13 +11,18 @@ Engines, one host code path:
 - ``lockstep``: the firmware, the plant and the simulated IMUs in process on
   a virtual clock (:mod:`host.experiment.lockstep`), one process per run,
   ``jobs`` at a time; deterministic for a seed.
+- ``rp2040``: as ``lockstep``, with the board on the emulated RP2040
+  (:mod:`host.experiment.chip_rig`): stock MicroPython running the ``.mpy``
+  files ``flash`` installs, its USB CDC the link, its PWM registers the plant's
+  inputs, on the chip's clock; deterministic for a seed, about 5 to 10 times
+  slower than the runs' duration.
 - ``emulator``: real time through ``softwear emulate``, its
   pseudo-terminal and its IMU socket; the true arm comes from its trace.
 - ``board``: a real board and real sensors; the operator puts the arm back
   to rest between runs.
 
 Repetition ``k`` of every target and controller runs with the seed
-``seed * 1000 + k`` (lockstep), so controllers meet the same sensor noise.
+``seed * 1000 + k`` (lockstep, rp2040), so controllers meet the same sensor noise.
 
     summary = run_campaign(CampaignOptions(engine="lockstep", out="runs/campaign"))
 
@@ -62,7 +67,7 @@ from host.experiment.runread import TRUTH_COLUMNS, read_truth
 from host.geometry.targets import get_target
 from host.rig import Rig, load_rig
 
-ENGINES = ("lockstep", "emulator", "board")
+ENGINES = ("lockstep", "rp2040", "emulator", "board")
 _SIGNALLED = (130, 143)  # run()'s exit codes after SIGINT / SIGTERM
 REPO = Path(__file__).resolve().parents[2]
 
@@ -153,22 +158,38 @@ def _lockstep_job(
     settle_s: float,
     hold_s: float,
     plant_error: tuple[float, float] = (0.0, 0.0),
+    engine: str = "lockstep",
 ) -> RunOutcome:
-    """One lockstep run in a worker process; everything it needs travels as plain values."""
+    """One lockstep (or rp2040) run in a worker process; everything it needs travels as
+    plain values."""
     from host.experiment.lockstep import perturbed_plant, run_lockstep
 
     folder = key.folder(Path(out))
     rig = rig_for(key.controller, load_rig(rig_path))
     arm = perturbed_plant(rig, *plant_error) if any(plant_error) else rig
-    res = run_lockstep(
-        key.target,
-        rig=rig,
-        seed=run_seed(seed, key.rep),
-        log_folder=folder,
-        settle_s=settle_s,
-        hold_s=hold_s,
-        plant_rig=arm,
-    )
+    seed_k = run_seed(seed, key.rep)
+    if engine == "rp2040":
+        from host.experiment.chip_rig import run_chip
+
+        res = run_chip(
+            key.target,
+            rig,
+            seed_k,
+            log_folder=folder,
+            settle_s=settle_s,
+            hold_s=hold_s,
+            plant_rig=arm,
+        )
+    else:
+        res = run_lockstep(
+            key.target,
+            rig,
+            seed_k,
+            log_folder=folder,
+            settle_s=settle_s,
+            hold_s=hold_s,
+            plant_rig=arm,
+        )
     if res.run.log_folder is None:
         return RunOutcome(key, res.run.exit_reason, res.run.exit_code or 1)
     _write_truth(folder, res.t_s - (res.t0_s or 0.0), res.theta_rad)
@@ -182,27 +203,18 @@ def _ignore_sigint() -> None:
 
 def _lockstep(opts: CampaignOptions, keys: list[RunKey], out: Path) -> Iterator[RunOutcome]:
     jobs = opts.jobs or os.cpu_count() or 1
+    if opts.engine == "rp2040":
+        from host.experiment.chip_rig import check_engine
+
+        check_engine()
+    args = (opts.rig, opts.seed, opts.settle_s, opts.hold_s, opts.plant_error, opts.engine)
     if jobs == 1:
         for k in keys:
-            yield _lockstep_job(
-                k, str(out), opts.rig, opts.seed, opts.settle_s, opts.hold_s, opts.plant_error
-            )
+            yield _lockstep_job(k, str(out), *args)
         return
     pool = concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
     try:
-        futures = [
-            pool.submit(
-                _lockstep_job,
-                k,
-                str(out),
-                opts.rig,
-                opts.seed,
-                opts.settle_s,
-                opts.hold_s,
-                opts.plant_error,
-            )
-            for k in keys
-        ]
+        futures = [pool.submit(_lockstep_job, k, str(out), *args) for k in keys]
         for fut in concurrent.futures.as_completed(futures):
             yield fut.result()
     finally:
@@ -340,8 +352,11 @@ def _check(opts: CampaignOptions) -> None:
             raise UserError("--targets: P0 is the start pose of every run, not a target")
     if not 0 <= opts.jobs <= 64:
         raise UserError(f"--jobs {opts.jobs}: expected 0 (one per core) to 64")
-    if any(opts.plant_error) and opts.engine != "lockstep":
-        raise UserError("--plant-error: the lockstep engine only (its arm is simulated in process)")
+    if any(opts.plant_error) and opts.engine not in ("lockstep", "rp2040"):
+        raise UserError(
+            "--plant-error: the lockstep and rp2040 engines only (their arm is simulated "
+            "in process)"
+        )
     if not all(-0.9 <= e <= 2.0 for e in opts.plant_error):
         raise UserError(f"--plant-error {opts.plant_error}: expected fractions from -0.9 to 2")
 
@@ -439,7 +454,9 @@ def run_campaign(opts: CampaignOptions, err: Any = None) -> CampaignResult:
         for t in opts.targets
         for k in range(opts.reps)
     ]
-    engine = {"lockstep": _lockstep, "emulator": _emulator, "board": _board}[opts.engine]
+    engine = {"lockstep": _lockstep, "rp2040": _lockstep, "emulator": _emulator, "board": _board}[
+        opts.engine
+    ]
     outcomes: list[RunOutcome] = []
     t0 = time.perf_counter()
     complete = False

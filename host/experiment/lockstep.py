@@ -343,11 +343,14 @@ def run_in_world(
     hold_s: float = 2.0,
     duration: str | float = "auto",
     wall0: float | None = None,
+    port: str = "lockstep",
 ) -> LockstepResult:
-    """The unchanged ``host run`` on a world whose sensors are calibrated: its result and truth."""
+    """The unchanged ``host run`` on a world whose sensors are calibrated: its result and truth.
+
+    ``port`` names the board in the run's log (``lockstep``, ``rp2040``)."""
     wall0 = time.perf_counter() if wall0 is None else wall0
     opts = RunOptions(
-        port="lockstep",
+        port=port,
         target=target,
         imu="lockstep",
         rig=rig,
