@@ -52,7 +52,7 @@ flash: $(STAMP)
 flash-mpy: $(STAMP)
 	$(VPY) -m host flash --port $(PORT) --mpy
 
-bench: $(STAMP)
+bench: $(STAMP) $(RP2040)
 	$(VPY) bench/bench_codec.py
 	$(VPY) bench/bench_angles.py
 	$(VPY) bench/bench_tick.py
@@ -61,6 +61,7 @@ bench: $(STAMP)
 	$(VPY) bench/bench_lockstep.py
 	$(VPY) bench/bench_runlog.py
 	$(VPY) bench/bench_startup.py
+	$(VPY) bench/bench_rp2040.py
 
 # the fault suite, long form: 5 repetitions, 1,000,000 fuzzed frames (build/faults/reliability.md)
 soak: $(STAMP)
