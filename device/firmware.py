@@ -33,7 +33,7 @@ the INTERNAL fault.
 
 from array import array
 
-from device import channels, wire
+from device import channels, kernel, wire
 from device.channels import ChannelMap
 from device.control import Improved, PressureEstimate
 from device.pd import PD
@@ -246,6 +246,7 @@ class Firmware:
         self.stale_after = array("i", [190] * NJ)  # timeout - one period: see tick
         self.jl = _joint_limits(self.amin, self.amax, self.margin, self.timeout)
         self.cap = [0] * NC
+        self.capped = False  # some channel has a pressure cap
         # pressure sensors' plausible windows (see the module doc)
         self.p_known = [False] * NC
         self.p_lo = [0] * NC
@@ -265,6 +266,7 @@ class Firmware:
         self.ff = _ints(NJ)
         self.pest = PressureEstimate(NC)
         self.uses_pest = False
+        self.ks = None  # the kernel's state (device.kernel), built at CONFIG where it runs
         self.map = ChannelMap(NJ, NC)
         # run-time state
         self.armed = 0
@@ -766,6 +768,7 @@ class Firmware:
         timeout = list(f["timeout_ms"])
         cap = list(f["pressure_cap"])
         jl = _joint_limits(amin, amax, margin, timeout)
+        ks = kernel.build(pds, ctls, ctl_kind, trial, pest) if kernel.FAST else None
         # the swap
         self.config = f
         self.period_us = period_us
@@ -781,8 +784,10 @@ class Firmware:
         self.ctl = ctls
         self.ctl_kind = ctl_kind
         self.pest = pest
+        self.ks = ks
         self.uses_pest = IMPROVED in ctl_kind
         self.cap = cap
+        self.capped = max(cap) > 0
         self.map = trial
         self.ol_max_ms = f["open_loop_max_ms"]
         if self.state == IDLE:
@@ -964,10 +969,26 @@ class Firmware:
             elif st == ARMED:
                 if (self.fresh & self.sp_fresh & self.armed) == self.armed:
                     for j in range(NJ):
-                        self.pd[j].reset(self.sp[j], self.meas[j])
-                        self.ctl[j].reset(self.sp[j], self.meas[j])
+                        if self.ks is not None:
+                            kernel.reset(self.ks, j, self.sp[j], self.meas[j])
+                        else:
+                            self.pd[j].reset(self.sp[j], self.meas[j])
+                            self.ctl[j].reset(self.sp[j], self.meas[j])
                     self.state = STREAMING
-            if self.state == STREAMING:
+            if self.state == STREAMING and self.ks is not None:
+                # both laws, the channel map and the reliefs in one viper call
+                kernel.control(
+                    self.ks,
+                    self.sp,
+                    self.meas,
+                    self.ff,
+                    self.armed,
+                    self.u,
+                    self.err,
+                    self.pump,
+                    self.vent,
+                )
+            elif self.state == STREAMING:  # the plain classes: the reference
                 for j in range(NJ):
                     if not (self.armed >> j) & 1:
                         self.u[j] = 0
@@ -994,7 +1015,7 @@ class Firmware:
         else:
             channels.safe(self.pump, self.vent)
         st = self.state
-        if st == ARMED or st == STREAMING or st == OPEN_LOOP:
+        if self.capped and (st == ARMED or st == STREAMING or st == OPEN_LOOP):
             for ch in range(NC):
                 cap = self.cap[ch]
                 if cap:
@@ -1011,7 +1032,10 @@ class Firmware:
                         self.p_bad[ch] = 0
         self._write()
         if self.uses_pest:
-            self.pest.update(self.pump, self.vent)
+            if self.ks is not None:
+                kernel.update_pressure(self.ks, self.pump, self.vent)
+            else:
+                self.pest.update(self.pump, self.vent)
         self.tick_n = (self.tick_n + 1) & 0x3FFFFFFF
         st = self.state
         active = st == ARMED or st == STREAMING or st == OPEN_LOOP

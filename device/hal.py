@@ -14,10 +14,11 @@ marker = take_reset_marker()   # what the previous boot wrote before it reset
 
 import select
 import sys
+from array import array
 
 import machine
 
-from device.wire import copy, read_line
+from device.wire import copy, pwm_write, read_line
 
 try:
     from micropython import const
@@ -44,6 +45,10 @@ class Hardware:
             pwm.freq(cfg.PWM_FREQ_HZ)
             self.valves.append(pwm)
         n = len(self.pumps)
+        self.pwms = self.pumps + self.valves  # wire.pwm_write's order
+        # the safe state as int arrays (what wire.pwm_write reads)
+        self.safe_pump = array("i", [0] * n)
+        self.safe_vent = array("i", [_FULL] * n)
         self.adcs = []
         for p in cfg.PRESSURE_ADC_PINS:
             self.adcs.append(machine.ADC(p) if p is not None else None)
@@ -58,16 +63,11 @@ class Hardware:
         # zero to its full scale; outside it the firmware sees an unplugged or railed one
         full = ((65535 - self.p_offset) * self.p_scale_q) >> 16
         self.pressure_range = [None if a is None else (-10, full) for a in self.adcs]
-        safe = [0] * n
-        vent = [_FULL] * n
-        self.write(safe, vent)
+        self.safe()
 
     def write(self, pump, vent):
         # every pin on every call: a register upset or a glitch is undone within a tick
-        for ch in range(len(self.pumps)):
-            self.pumps[ch].duty_u16(pump[ch] * 65535 // _FULL)
-            v = vent[ch]
-            self.valves[ch].duty_u16((v if self.vent_energised else _FULL - v) * 65535 // _FULL)
+        pwm_write(self.pwms, pump, vent, 1 if self.vent_energised else 0)
 
     def pressure(self, ch):
         a = self.adcs[ch] if ch < len(self.adcs) else None
@@ -77,8 +77,7 @@ class Hardware:
         return ((a.read_u16() - self.p_offset) * self.p_scale_q) >> 16
 
     def safe(self):
-        n = len(self.pumps)
-        self.write([0] * n, [_FULL] * n)
+        self.write(self.safe_pump, self.safe_vent)
 
 
 # The transmit queue: a few frames (TELEMETRY is 66 bytes on the wire). A frame that

@@ -20,6 +20,7 @@ were taken (the benchmark and the chip tests read it).
     both = wire.order_outputs(pump, vent, out_pump, out_vent, mid_pump, mid_vent)
     k = wire.read_line(poller, stream, one, buf, cap, at_start)
     r = wire.stream_in(fw, src, k, now)     # a whole STREAM frame taken at once, or -1
+    wire.pwm_write(pwms, pump, vent, energised)  # pump PWMs, then valve PWMs
 
 The arrays are ``array('i')``: the viper code reads them as 32-bit words.
 """
@@ -40,6 +41,7 @@ try:
         order_outputs,
         pack_telemetry,
         parse_stream,
+        pwm_write,
         read_line,
         stale_bits,
         stream_in,
@@ -268,6 +270,13 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
         return take_stream(
             sv, fw.jl, fw.sp, fw.ff, fw.sp_ms, fw.meas, fw.meas_ms, fw.armed, delay, stamp
         )
+
+    def pwm_write(pwms, pump, vent, energised):
+        n = len(pwms) >> 1
+        for ch in range(n):
+            pwms[ch].duty_u16(pump[ch] * 65535 // 10000)
+            v = vent[ch]
+            pwms[n + ch].duty_u16((v if energised else 10000 - v) * 65535 // 10000)
 
     def read_line(poller, stream, one, buf, cap, at_start):
         n = 0

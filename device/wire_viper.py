@@ -550,3 +550,20 @@ def stream_in(fw, src, k: int, now: int) -> int:
             (now - delay) & _M30,
         )
     )
+
+
+@micropython.viper
+def pwm_write(pwms, pump, vent, energised: int):
+    """``device.hal.Hardware.write``: ``pwms`` are the pump PWMs then the valve PWMs, one
+    per channel; duties in 0.01 % (vents: how far open) become ``duty_u16`` values."""
+    pu = ptr32(pump)  # noqa: F821
+    ve = ptr32(vent)  # noqa: F821
+    n = int(len(pwms)) >> 1
+    ch = 0
+    while ch < n:
+        pwms[ch].duty_u16(pu[ch] * 65535 // 10000)
+        v = ve[ch]
+        if not energised:
+            v = 10000 - v
+        pwms[n + ch].duty_u16(v * 65535 // 10000)
+        ch += 1
