@@ -112,7 +112,7 @@ def main() -> None:
         f"median {np.median(jitter):.3f} ms, p99 {np.percentile(jitter, 99):.3f} ms; "
         f"overruns {tel['overruns']}"
     )
-    print(f"  board counters: rx_frames {tel['rx_frames']}, rx_bad {tel['rx_bad']}")
+    print(f"  board counters: rx_bad {tel['rx_bad']}, rx_refused {tel['rx_refused']}")
 
 
 if __name__ == "__main__":

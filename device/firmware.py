@@ -127,7 +127,6 @@ _T_U = _TO["u"]
 _T_ERROR = _TO["error"]
 _T_MEAS_AGE = _TO["meas_age_ms"]
 _T_SP_AGE = _TO["sp_age_ms"]
-_T_RX_FRAMES = _TO["rx_frames"]
 _T_RX_BAD = _TO["rx_bad"]
 _T_RX_REFUSED = _TO["rx_refused"]
 _T_OVERRUNS = _TO["overruns"]
@@ -149,7 +148,6 @@ _TEL_LAYOUT = (
     _T_ERROR,
     _T_MEAS_AGE,
     _T_SP_AGE,
-    _T_RX_FRAMES,
     _T_RX_BAD,
     _T_RX_REFUSED,
     _T_OVERRUNS,
@@ -290,7 +288,6 @@ class Firmware:
         self.linger_until = 0
         self.lingering = False
         # counters
-        self.rx_frames = 0
         self.rx_bad = 0
         self.rx_refused = 0
         self.overruns = 0
@@ -381,7 +378,6 @@ class Firmware:
             self.rx_synced = True
             self.rx_last = now
             self.rx_ms = now
-            self.rx_frames = (self.rx_frames + 1) & 0xFFFF
             self.rx_delay = self.sv[10]
             self._stream_taken(r, now)
             return 0
@@ -477,7 +473,6 @@ class Firmware:
                 ref_seq = codec.get_u16(buf, 2)
             self._bad(code, now, ref_type, ref_seq)
             return
-        self.rx_frames = (self.rx_frames + 1) & 0xFFFF
         t = buf[1]
         if t == T_HELLO:
             self.clk[wire.CLK_N + 3] = 0  # a new session, maybe a restarted host: a new clock

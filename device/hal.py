@@ -139,8 +139,15 @@ class _Link:
         return _ready(self.poller, timeout_ms)
 
     def write(self, buf):
-        """Queue a whole frame, or drop it and count it; never waits for the port."""
+        """Queue a whole frame, or drop it and count it; never waits for the port.
+
+        A frame of exactly one packet (TELEMETRY) with nothing queued before it goes
+        straight out when the port has room: no copy, one write.
+        """
         n = len(buf)
+        if n == _PACKET and not self.q_n and _ready(self.tx_poller, 0):
+            self.tx.write(buf)
+            return
         room = _TX_QUEUE - self.q_n
         if buf is self.bulk:
             room -= _TX_RESERVE
@@ -211,16 +218,24 @@ def open_link(cfg):
 
 
 def probe_link(cfg, line):
-    """A link that reads from ``line`` (the boot probe's host) and writes to the real line."""
+    """A link that reads from ``line`` (the boot probe's host) and writes to the real line.
+
+    Each byte read is polled for as the real line's are: with the transmit side's poll
+    (the same C path and cost as the receive side's) when it is ready now, else with
+    ``line.ipoll``.
+    """
     if cfg.LINK == "uart":
-        uart = machine.UART(
+        tx = machine.UART(
             cfg.UART_ID,
             cfg.UART_BAUD,
             tx=machine.Pin(cfg.UART_TX_PIN),
             rx=machine.Pin(cfg.UART_RX_PIN),
         )
-        return _Link(line, uart, line, _poller(uart, select.POLLOUT))
-    return _Link(line, sys.stdout.buffer, line, _poller(sys.stdout, select.POLLOUT))
+        tx_poller = _poller(tx, select.POLLOUT)
+    else:
+        tx = sys.stdout.buffer
+        tx_poller = _poller(sys.stdout, select.POLLOUT)
+    return _Link(line, tx, tx_poller if _ready(tx_poller, 0) else line, tx_poller)
 
 
 def _poller(stream, mask):

@@ -25,6 +25,7 @@ import micropython
 micropython.kbd_intr(-1)
 
 import gc  # noqa: E402
+import io  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
 
@@ -64,16 +65,16 @@ _ACTIVE = (
 
 
 class Board:
-    """What the loop needs of the board: the clock and the watchdog (a test fakes it)."""
+    """What the loop needs of the board: the clock and the watchdog (a test fakes it).
+
+    The clock is ``time``'s own functions, held as attributes: a call of a Python
+    method costs the loop more than the C function's whole work on the RP2040.
+    """
 
     def __init__(self, config):
         self.cfg = config
-
-    def ticks_us(self):
-        return ticks_us()
-
-    def ticks_ms(self):
-        return ticks_ms()
+        self.ticks_us = ticks_us
+        self.ticks_ms = ticks_ms
 
     def start_watchdog(self):
         return hal.start_watchdog(self.cfg.WDT_TIMEOUT_MS)
@@ -259,30 +260,24 @@ class _ProbeHw:
 class _ProbeLine:
     """The probe's host: one STREAM per tick, stamped 10 ms apart like a punctual host's.
 
-    Its ``ipoll`` and ``readinto`` are Python methods, dearer than the USB stream's C
-    ones: the probe errs on the slow side.
+    Each frame is read through an ``io.BytesIO``'s ``readinto`` (C, like the USB
+    stream's); the poll before each byte is the real line's transmit poll where that
+    is ready (C, as dear as the receive poll: hal.probe_link), else ``ipoll`` below, a
+    Python method and dearer: the probe then errs on the slow side.
     """
 
     def __init__(self, frames):
-        self.frames = frames
+        self.readers = [io.BytesIO(f).readinto for f in frames]
         self.k = -1
-        self.i = 0
-        self.n = 0
         self.ready = [(self, 1)]
-        self.none = []
+        self.readinto = self.readers[0]
 
     def next(self):
-        self.k = (self.k + 1) % len(self.frames)
-        self.i = 0
-        self.n = len(self.frames[self.k])
+        self.k = (self.k + 1) % len(self.readers)
+        self.readinto = self.readers[self.k]
 
     def ipoll(self, timeout_ms):
-        return self.ready if self.i < self.n else self.none
-
-    def readinto(self, buf):
-        buf[0] = self.frames[self.k][self.i]
-        self.i += 1
-        return 1
+        return self.ready  # readinto says when the frame is over (it returns 0)
 
 
 class _ProbeBoard:

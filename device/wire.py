@@ -129,8 +129,8 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
     def pack_telemetry(fw, seq, now):
         b = fw.tel
         lay = fw.tel_lay
-        b[0] = lay[17]
-        b[1] = lay[18]
+        b[0] = lay[16]
+        b[1] = lay[17]
         _put(b, 2, seq)
         for k in range(4):
             b[4 + k] = (now >> (8 * k)) & 0xFF
@@ -152,12 +152,11 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
             if a > sp_age:
                 sp_age = a
         _put(b, lay[10], _sat(sp_age))
-        _put(b, lay[11], fw.rx_frames)
-        _put(b, lay[12], fw.rx_bad)
-        _put(b, lay[13], fw.rx_refused)
-        _put(b, lay[14], fw.overruns)
-        _put(b, lay[15], _sat(fw.tick_us))
-        n = lay[16]
+        _put(b, lay[11], fw.rx_bad)
+        _put(b, lay[12], fw.rx_refused)
+        _put(b, lay[13], fw.overruns)
+        _put(b, lay[14], _sat(fw.tick_us))
+        n = lay[15]
         c = crc16(b, n - 2)
         b[n - 2] = c & 0xFF
         b[n - 1] = c >> 8

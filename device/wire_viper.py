@@ -241,8 +241,8 @@ def pack_telemetry(fw, seq: int, now: int) -> int:
     ``seq`` and ``now`` (ticks_ms) go in the header; the other fields are the firmware's
     attributes of their names (an attribute load here costs less than an array store
     there). ``fw.tel_lay``: the offsets of last_seq, state, faults, armed_mask, pump, vent,
-    pressure, u, error, meas_age_ms, sp_age_ms, rx_frames, rx_bad, rx_refused, overruns,
-    tick_us, the frame's size, then the protocol version and the type id;
+    pressure, u, error, meas_age_ms, sp_age_ms, rx_bad, rx_refused, overruns, tick_us,
+    the frame's size, then the protocol version and the type id;
     ``fw.pres`` what goes on the wire as pressures (NO_PRESSURE included). Returns the
     wire length. Stores inline: a call between viper functions costs more than the store.
     """
@@ -257,8 +257,8 @@ def pack_telemetry(fw, seq: int, now: int) -> int:
     er = ptr32(fw.err)  # noqa: F821
     mm = ptr32(fw.meas_ms)  # noqa: F821
     sm = ptr32(fw.sp_ms)  # noqa: F821
-    p[0] = L[17]
-    p[1] = L[18]
+    p[0] = L[16]
+    p[1] = L[17]
     v = seq
     p[2] = v & 0xFF
     p[3] = (v >> 8) & 0xFF
@@ -324,14 +324,12 @@ def pack_telemetry(fw, seq: int, now: int) -> int:
     p[o] = sp_age & 0xFF
     p[o + 1] = (sp_age >> 8) & 0xFF
     k = 0
-    while k < 5:  # rx_frames, rx_bad, rx_refused, overruns (wrapping), tick_us (saturating)
+    while k < 4:  # rx_bad, rx_refused, overruns (wrapping), tick_us (saturating)
         if k == 0:
-            v = int(fw.rx_frames)
-        elif k == 1:
             v = int(fw.rx_bad)
-        elif k == 2:
+        elif k == 1:
             v = int(fw.rx_refused)
-        elif k == 3:
+        elif k == 2:
             v = int(fw.overruns) & 0xFFFF
         else:
             v = int(fw.tick_us)
@@ -341,7 +339,7 @@ def pack_telemetry(fw, seq: int, now: int) -> int:
         p[o] = v & 0xFF
         p[o + 1] = (v >> 8) & 0xFF
         k += 1
-    n = L[16]
+    n = L[15]
     c = int(crc16(b, n - 2))
     p[n - 2] = c & 0xFF
     p[n - 1] = (c >> 8) & 0xFF

@@ -481,16 +481,6 @@ MESSAGES = (
                 "pressure per channel; NO_PRESSURE = no sensor",
             ),
             (
-                "rx_frames",
-                "H",
-                1,
-                "",
-                1,
-                None,
-                None,
-                "well-formed frames received, refused ones included (wraps)",
-            ),
-            (
                 "rx_bad",
                 "H",
                 1,

@@ -142,9 +142,9 @@ def test_capacity_is_measured_on_a_streaming_probe_and_handed_to_the_firmware(mo
     hz, why = main.measure_capacity_hz(env.board, link_for)
     assert why == "" and 0 < hz
     # the probe ran the loop: its TELEMETRY went to the line as zero bytes (empty frames),
-    # two whole packets a period, and nothing else of its reached the host
+    # one whole packet a period, and nothing else of its reached the host
     sent = bytes(env.cdc.pending + env.cdc.received)[before:]
-    assert len(sent) % 128 == 0 and len(sent) >= 128 * main.PROBE_PERIODS and not any(sent)
+    assert len(sent) % 64 == 0 and len(sent) >= 64 * main.PROBE_PERIODS and not any(sent)
     # each read of the clock costing 1 ms more: the work per period grows, the rate falls
 
     class Slow:

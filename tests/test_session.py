@@ -55,5 +55,5 @@ def _telemetry(state):
     return {
         "last_seq": 1, "state": state, "faults": 0, "armed_mask": 0, "pump": (0,) * 4,
         "vent": (0,) * 4, "u": (0, 0), "error": (0, 0), "meas_age_ms": (0, 0), "sp_age_ms": 0,
-        "pressure": (0,) * 4, "rx_frames": 0, "rx_bad": 0, "rx_refused": 0, "overruns": 0, "tick_us": 0,
+        "pressure": (0,) * 4, "rx_bad": 0, "rx_refused": 0, "overruns": 0, "tick_us": 0,
     }  # fmt: skip

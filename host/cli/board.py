@@ -183,7 +183,7 @@ def cmd_status(args: argparse.Namespace) -> int:
         report["faults"] = list(plan.stale + plan.hardware)
         report["last_reset"] = _last_reset(plan.informational)
         report["counters"] = {
-            k: tel[k] for k in ("rx_frames", "rx_bad", "rx_refused", "overruns", "tick_us")
+            k: tel[k] for k in ("rx_bad", "rx_refused", "overruns", "tick_us")
         }
         report["pump_pct"] = list(tel["pump"])
         report["vent_pct"] = list(tel["vent"])
@@ -208,7 +208,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     print("capabilities: " + (", ".join(report["capabilities"]) or "none"))
     c = report["counters"]
     print(
-        f"frames accepted {c['rx_frames']}, dropped {c['rx_bad']}, refused {c['rx_refused']}; "
+        f"frames dropped {c['rx_bad']}, refused {c['rx_refused']}; "
         f"tick overruns {c['overruns']}; longest tick {c['tick_us']} us"
     )
     print("pump % " + " ".join(f"{d:.1f}" for d in report["pump_pct"]))

@@ -79,7 +79,6 @@ SAMPLES = {
         "meas_age_ms": (9, 12),
         "sp_age_ms": 7,
         "pressure": (65535, 65535, 65535, 65535),
-        "rx_frames": 1234,
         "rx_bad": 3,
         "rx_refused": 1,
         "overruns": 0,
