@@ -35,11 +35,12 @@ UART_RX_PIN = 1
 
 # Hardware watchdog: a hung interpreter resets the board, which boots safe. It is fed
 # once per tick, so the window must hold the slowest loop period (CONFIG's 10 Hz:
-# 100 ms) plus one iteration's worst: the tick and its link budgets (about 0.5 ms
-# under MicroPython, bench/bench_tick.py) and a full GC pass over a Pico's 192 KB
-# heap (estimated at up to about 15 ms on a 125 MHz Cortex-M0+). 200 ms keeps that
-# with margin and is the data bound: a hung interpreter holds the outputs no longer
-# than stale data would.
+# 100 ms) plus one iteration's worst, from the chip (bench/bench_rp2040.py, on the
+# emulated RP2040, times 1.9 for a real one): a period's work of about 2.5 ms (5 ms)
+# and a full GC pass with the firmware live (about 17 ms: 32 ms), which the loop never
+# asks for but an allocation elsewhere could start. 100 + 5 + 32 = 137 ms: 200 ms
+# keeps that with margin and is the data bound: a hung interpreter holds the outputs
+# no longer than stale data would.
 WDT_TIMEOUT_MS = 200
 # Registers that survive a watchdog reset but not power-on (the RP2040's watchdog
 # SCRATCH0, then SCRATCH1): the reset marker and the carried faults. None = no such

@@ -302,7 +302,10 @@ def test_a_bad_setpoint_keeps_the_fresh_measurements_beside_it():
     b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4))
     b.tick()
     b.stream(meas=(1.1, 0.3), setpoint=(1.2 + 1e-4, 1.5708 + 1e-4))  # elbow one count over
-    assert list(b.fw.sp) == [12001, 4000]  # the shoulder's setpoint counts, the elbow's old one stays
+    assert list(b.fw.sp) == [
+        12001,
+        4000,
+    ]  # the shoulder's setpoint counts, the elbow's old one stays
     assert list(b.fw.meas) == [11000, 3000]  # both fresh measurements are taken
     t0 = b.now
     for _ in range(40):  # the elbow's setpoint stays bad: it goes stale, measurements do not

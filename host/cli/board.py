@@ -182,9 +182,7 @@ def cmd_status(args: argparse.Namespace) -> int:
         # informational flags (how the board last booted) are not faults
         report["faults"] = list(plan.stale + plan.hardware)
         report["last_reset"] = _last_reset(plan.informational)
-        report["counters"] = {
-            k: tel[k] for k in ("rx_bad", "rx_refused", "overruns", "tick_us")
-        }
+        report["counters"] = {k: tel[k] for k in ("rx_bad", "rx_refused", "overruns", "tick_us")}
         report["pump_pct"] = list(tel["pump"])
         report["vent_pct"] = list(tel["vent"])
         report["host_bad_frames"] = link.bad

@@ -40,7 +40,7 @@ import traceback
 import types
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from host.emulator import rp2, stubs
 from host.emulator.mpy import mpy_source
@@ -359,7 +359,7 @@ class ChannelAdapter:
 # --- per-reset interpreter namespace ---------------------------------------------------
 
 
-def _pointer(fmt: str) -> Any:
+def _pointer(fmt: Literal["B", "H", "i"]) -> Any:
     def cast(obj: Any) -> memoryview:
         return memoryview(obj).cast("B").cast(fmt)
 
