@@ -54,6 +54,14 @@ from protocol import codec  # noqa: E402
 
 PERIOD_US = 10_000  # the paper rig's 100 Hz
 PUBLISHED_PYSTONES = (900, 1200)  # a real RP2040 under MicroPython at 125 MHz, per second
+FIGURES = (
+    "per_period_us",
+    "receive_us",
+    "tick_us",
+    "alloc_bytes_per_period",
+    "gc_collect_us",
+    "free_heap_bytes",
+)
 LAWS = ("paper", "improved")  # controller names (host.experiment.controllers)
 KINDS = ("py", "mpy")
 _NS = 1_000_000  # ns per ms
@@ -232,33 +240,39 @@ def measure_law(wire: Wire, law: str, periods: int, keep: int, label: str) -> di
     wire.chip.write(
         f"import bench_period\nbench_period.run({periods}, {keep}, {window})\n".encode() + b"\x04"
     )
-    wire.wait_text(b"@@READY", 30_000_000)  # a .py set compiles the firmware first
+    # a .py set compiles the firmware first
+    wire.wait_text(b"@@READY", 30_000_000, fail=b"Traceback (most recent call last)")
     setup_board(wire, law)
     late_ns = stream_periods(wire, periods, label=label)
     # the result's text, then the raw REPL's end of output and of errors (\x04, \x04>);
     # TELEMETRY before it may hold those bytes too
     start = wire.wait_text(b"@@RESULT ", 10_000_000, fail=b"Traceback (most recent call last)")
-    at = wire.wait_text(b"\x04>", 10_000_000, start=start)
-    out = bytes(wire.raw[:at])
-    end = out.find(b"\x04", start)
+    at = wire.wait_text(b"\x04>", 30_000_000, start=start)
+    out = bytes(wire.raw[start:at])
+    end = out.find(b"\x04")
     errors = out[end + 1 :].decode(errors="replace").strip()
     if errors:
         raise ChipError(f"{label}: the board raised:\n{errors}")
-    result: dict[str, Any] = json.loads(out[start + 9 : end].decode().strip())
+    lines = out[:end].decode().split("\r\n")
+    result: dict[str, Any] = json.loads(lines[0].removeprefix("@@RESULT "))
     if result.get("error"):
         raise ChipError(f"{label}: {result['error']}")
+    for line in lines[1:]:
+        if line.startswith("@@") and line != "@@END":
+            name, *values = line[2:].split()
+            result[name] = [int(v) for v in values]
     result["late_ms"] = late_ns / 1e6
     return result
 
 
 def at_repl(chip: Chip) -> RawRepl:
-    """The raw REPL of a chip booting with GP15 low, once main.py has left for the REPL.
+    """The raw REPL of a chip that boots into it (GP15 low, or no main.py).
 
     main.py imports the firmware before it reads the pin, with Ctrl-C off: from ``.py``
-    that is seconds of compiling, which an early Ctrl-C would not interrupt."""
-    Wire(chip).wait_text(b">>> ", 60_000_000, step_us=50_000)
+    that is seconds of compiling. The escape waits in the line meanwhile, and the REPL
+    takes it when it starts."""
     repl = RawRepl(chip)
-    repl.enter()
+    repl.enter(timeout_us=60_000_000)
     return repl
 
 
@@ -272,7 +286,11 @@ def measure_run(kind: str, law: str, periods: int, keep: int) -> dict[str, Any]:
         at_repl(chip)
         say(f"{label}: {periods} periods at 100 Hz of chip time")
         w0 = time.perf_counter()
-        result = measure_law(Wire(chip), law, periods, keep, label)
+        try:
+            result = measure_law(Wire(chip), law, periods, keep, label)
+        except ChipError as exc:  # this law or file set cannot run: say why, measure the rest
+            say(f"{label}: failed: {exc}")
+            return {"error": _last_line(str(exc))}
         say(f"{label}: done in {time.perf_counter() - w0:.0f} s wall")
     return result
 
@@ -335,8 +353,11 @@ def measure_main(stream_s: float) -> dict[str, Any]:
 
 
 def summarise(run: dict[str, Any]) -> dict[str, Any]:
-    """The issue's six figures of one law and kind, from the harness's samples."""
+    """The issue's six figures of one law and kind, from the harness's samples (None, and
+    the board's error, when it could not run)."""
     med = statistics.median
+    if run.get("error"):
+        return dict.fromkeys(FIGURES) | {"error": run["error"]}
     alloc = run["alloc_bytes"] / run["alloc_periods"] if run["alloc_periods"] else None
     return {
         "per_period_us": med(run["period_us"]),
@@ -352,7 +373,7 @@ def table(
     doc: dict[str, Any], raw: dict[tuple[str, str], dict[str, Any]], main: dict[str, Any]
 ) -> str:
     """The figures as a person reads them: per law and kind, then pystone and main.py."""
-    lo, hi = (doc["pystone_per_s"] / p for p in reversed(PUBLISHED_PYSTONES))
+    lo, hi = doc["pystone_per_s"] / PUBLISHED_PYSTONES[1], doc["factor"]
     lines = [
         "The firmware on the emulated RP2040 (rp2040js, MicroPython v1.23.0), per 10 ms period",
         f"(medians; receive + tick + write = period; a real Pico: x {lo:.2f} to {hi:.2f}, "
@@ -365,6 +386,9 @@ def table(
     for law, kinds in doc["laws"].items():
         for kind, s in kinds.items():
             r = raw[law, kind]
+            if s.get("error"):
+                lines.append(f"{law:9s}{kind:6s}could not run: {s['error']}")
+                continue
             b = s["alloc_bytes_per_period"]
             lines.append(
                 f"{law:9s}{kind:6s}{s['receive_us']:>7.0f}us{s['tick_us']:>6.0f}us"
@@ -385,8 +409,11 @@ def table(
     lines.append(
         f"pystone on the chip: {ps:.0f}/s against {PUBLISHED_PYSTONES[0]:,} to "
         f"{PUBLISHED_PYSTONES[1]:,}/s on a real RP2040: factor {lo:.2f} to {hi:.2f} "
-        f"(--json's factor: {doc['factor']:.2f}, the slow end)"
+        "(--json's factor: against the slow end)"
     )
+    if main.get("error"):
+        lines.append(f"the real device/main.py (.mpy) could not be measured: {main['error']}")
+        return "\n".join(lines)
     lines.append(
         f"the real device/main.py (.mpy): first byte at {main['boot_ms']:.0f} ms of chip time, "
         f"HELLO_REPLY's tick_capacity_hz {main['tick_capacity_hz']}; CONFIG of the paper rig "
@@ -400,6 +427,22 @@ def table(
             f"{main['tick_us']}, overruns {main['overruns']}, state {main['state']}"
         )
     return "\n".join(lines)
+
+
+def _last_line(text: str) -> str:
+    """What an error says in one line: a traceback's last line, the REPL's prompt left out."""
+    lines = [ln.strip() for ln in text.replace("\x04", "").splitlines()]
+    return next((ln for ln in reversed(lines) if ln and ln != ">"), text.strip())
+
+
+def _or_error(measure: Any, *args: Any) -> dict[str, Any]:
+    """``measure(*args)``, or what went wrong as ``{"error": ...}`` (the rest is still measured)."""
+    try:
+        result: dict[str, Any] = measure(*args)
+    except ChipError as exc:
+        say(f"{measure.__name__}: failed: {exc}")
+        return {"error": _last_line(str(exc)), "tick_capacity_hz": None}
+    return result
 
 
 def main() -> int:
@@ -435,7 +478,7 @@ def main() -> int:
             )
             for lk in runs
         }
-        main_future = pool.submit(measure_main, args.stream_s)
+        main_future = pool.submit(_or_error, measure_main, args.stream_s)
         pystone_future = pool.submit(measure_pystone, *args.pystone)
         raw = {lk: f.result() for lk, f in futures.items()}
         main_run = main_future.result()

@@ -10,7 +10,8 @@ with it: the receive (``main._receive``: the link's reads and the frame's decode
 the tick (the control law, the PWM writes, TELEMETRY's encode and its queueing) and
 the pump (the queued TELEMETRY written to the USB line as whole packets). Every
 ``window`` periods, outside the timed spans, ``gc.mem_alloc()`` counts what was
-allocated. Results go out as one text line, ``@@RESULT`` and JSON, after the frames.
+allocated. Results go out as text after the frames: ``@@RESULT`` and JSON, then a
+line per array of samples, then ``@@END``.
 
     import bench_period
     bench_period.run(300, 300, 100)    # @@READY, the host's setup frames, 300 periods
@@ -69,11 +70,6 @@ def _receiver(fw, link, board, chunk):
             fw.rx_bytes(chunk, k, board.ticks_ms())
 
     return fallback
-
-
-def _median(a, n):
-    s = sorted(a[:n])
-    return s[n // 2] if n else 0
 
 
 def run(n, keep, window, setup_ms=5000, wait_ms=1000):
@@ -160,35 +156,38 @@ def run(n, keep, window, setup_ms=5000, wait_ms=1000):
     m = keep if done > keep else done
     state, faults = fw.state, fw.faults
     # a collection with the firmware live (configured, armed, its buffers and the link's)
-    pauses = []
-    for _ in range(5):
+    pauses = array("I", [0] * 5)
+    for i in range(5):
         g0 = t_us()
         gc.collect()
-        pauses.append(diff(t_us(), g0))
-    gc.collect()
+        pauses[i] = diff(t_us(), g0)
     result.update(
         {
             "periods": done,
             "state": state,
             "faults": faults,
             "tx_left": left,
-            "receive_us": list(rx[:m]),
-            "tick_us": list(tk[:m]),
-            "pump_us": list(tx[:m]),
-            "period_us": list(total[:m]),
             "worst_us": worst,
             "alloc_bytes": alloc,
             "alloc_periods": counted,
             "collections": collections,
-            "gc_collect_us": pauses,
             "free_after_import": FREE_AFTER_IMPORT,
             "free_live": gc.mem_free(),
-            "median_period_us": _median(total, m),
             "fast_wire": getattr(wire, "FAST", None),
         }
     )
-    _report(result)
+    _report(result, (("gc_collect_us", pauses, 5), ("receive_us", rx, m), ("tick_us", tk, m),
+                     ("pump_us", tx, m), ("period_us", total, m)))  # fmt: skip
 
 
-def _report(result):
+def _report(result, samples=()):
+    """``@@RESULT`` and the JSON of ``result``, a line per sample array, ``@@END``.
+
+    Written a number at a time: one long string might not find room in the heap."""
     print("\x00@@RESULT " + json.dumps(result))
+    for name, a, n in samples:
+        print("@@" + name, end="")
+        for i in range(n):
+            print(" %d" % a[i], end="")
+        print()
+    print("@@END")
