@@ -225,17 +225,17 @@ def probe_link(cfg, line):
     ``line.ipoll``.
     """
     if cfg.LINK == "uart":
-        tx = machine.UART(
+        uart = machine.UART(
             cfg.UART_ID,
             cfg.UART_BAUD,
             tx=machine.Pin(cfg.UART_TX_PIN),
             rx=machine.Pin(cfg.UART_RX_PIN),
         )
-        tx_poller = _poller(tx, select.POLLOUT)
-    else:
-        tx = sys.stdout.buffer
-        tx_poller = _poller(sys.stdout, select.POLLOUT)
-    return _Link(line, tx, tx_poller if _ready(tx_poller, 0) else line, tx_poller)
+        tx_poller = _poller(uart, select.POLLOUT)
+        return _Link(line, uart, tx_poller if _ready(tx_poller, 0) else line, tx_poller)
+    tx_poller = _poller(sys.stdout, select.POLLOUT)
+    rx_poller = tx_poller if _ready(tx_poller, 0) else line
+    return _Link(line, sys.stdout.buffer, rx_poller, tx_poller)
 
 
 def _poller(stream, mask):

@@ -334,23 +334,14 @@ def measure_capacity_hz(board, link_for, period_us=10000):
             for k in range(PROBE_PERIODS + 4)
         ]
         line = _ProbeLine(frames)
-        link = link_for(line)
-        zeros = None
-        fw = None
-
-        def send(buf):
-            link.write(zeros if buf is fw.tel_wire else buf)
-
-        fw = _ProbeFirmware(_ProbeHw(), send, b"", 0)
-        fw.line = line
-        zeros = bytes(len(fw.tel_wire))
+        costs = []  # type: list[int]  # each period's work, us
+        fw = _ProbeFirmware(link_for(line), line, costs)
+        link = fw.link
         for frame in setup:
             fw.rx_bytes(frame, len(frame), now)
         link.q_n = 0  # the replies to the setup: not the probe's to send
         if fw.state != codec.STATE_CODES["ARMED"]:
             return 0, "the probe firmware did not arm (state %d)" % fw.state
-        costs = []
-        fw.costs = costs
         loop(fw, link, _ProbeBoard(board), costs)
         if fw.state != codec.STATE_CODES["STREAMING"]:
             return 0, "the probe firmware left STREAMING (faults 0x%04x)" % fw.faults
@@ -365,8 +356,17 @@ def measure_capacity_hz(board, link_for, period_us=10000):
 
 
 class _ProbeFirmware(Firmware):
-    line = None
-    costs = None
+    """A scratch firmware for the probe: its TELEMETRY goes out as as many zero bytes."""
+
+    def __init__(self, link, line, costs):
+        Firmware.__init__(self, _ProbeHw(), self._out, b"", 0)
+        self.link = link
+        self.line = line
+        self.costs = costs
+        self.zeros = bytes(len(self.tel_wire))
+
+    def _out(self, buf):
+        self.link.write(self.zeros if buf is self.tel_wire else buf)
 
     def tick(self, now):
         Firmware.tick(self, now)
