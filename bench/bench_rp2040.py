@@ -12,15 +12,17 @@ TELEMETRY encode (``tick_us``) and the TELEMETRY written to the USB line as
 packets. Printed per law and kind, as medians of the periods kept:
 
 - ``per_period_us``: receive + tick + write, in us and as % of the 10 ms period;
-- ``alloc_bytes_per_period``: ``gc.mem_alloc()`` over all periods (10,000 by default);
+- ``alloc_bytes_per_period``: ``gc.mem_alloc()`` over all periods (10,000 by default
+  from ``.mpy``, 2,000 from ``.py``: the same bytecode, compiled on the board, and the
+  whole bench then keeps to about 10 minutes);
 - ``gc_collect_us``: the median of five ``gc.collect()`` with the firmware live;
 - ``free_heap_bytes``: ``gc.mem_free()`` after the firmware's import, collected.
 
 Then the real ``device/main.py`` boots (GP15 high, ``.mpy``): its HELLO_REPLY's
 ``tick_capacity_hz`` (the boot probe), and if its CONFIG takes the paper rig's
 100 Hz, 2 s of streaming with TELEMETRY's own ``tick_us`` and spacing. Last,
-pystone (``bench/pystone.py``) on the same chip next to the published 900 to
-1,200 per second of a real RP2040 (MicroPython, 125 MHz): ``factor`` is the chip's
+pystone (``bench/pystone.py``) on a fresh chip of the same kind, next to the published
+900 to 1,200 per second of a real RP2040 (MicroPython, 125 MHz): ``factor`` is the chip's
 pystones over 900, the slow end, so that a figure times the factor is what a real
 Pico would take at most (rp2040js counts no flash wait states, so it runs fast).
 
@@ -190,20 +192,19 @@ def setup_board(wire: Wire, law: str) -> None:
     wire.reply("ARM", {"joint_mask": 3}, "ACK")
 
 
-def stream_periods(wire: Wire, n: int, first_k: int = 0, label: str = "") -> int:
+def stream_periods(wire: Wire, n: int, label: str = "") -> int:
     """One STREAM per period for ``n`` periods, each once the board answered the last one.
 
     A STREAM goes out every 10 ms of chip time; when the board's TELEMETRY for the
     last one has not come by then, the next waits for it (up to 0.5 s), so that every
-    period receives exactly one frame however long it takes. Returns the chip time (ns)
-    the periods took beyond n x 10 ms.
+    period receives exactly one frame however long it takes. Returns how many waited.
     """
     t = wire.chip.now_ns
-    late_ns = 0
+    late = 0
     last_say = time.perf_counter()
     for k in range(n):
         before = wire.telemetry
-        wire.send("STREAM", stream_fields(first_k + k))
+        wire.send("STREAM", stream_fields(k))
         t += PERIOD_US * 1000
         wire.run_until_ns(t)
         if wire.telemetry == before:
@@ -212,14 +213,14 @@ def stream_periods(wire: Wire, n: int, first_k: int = 0, label: str = "") -> int
                 if wire.chip.now_ns >= deadline:
                     raise ChipError(f"{label}: no TELEMETRY for the STREAM of period {k}")
                 wire.run_us(1000)
-            late_ns += wire.chip.now_ns - t
+            late += 1
             t = wire.chip.now_ns
         if len(wire.frames) > 2000:
             del wire.frames[:-100]
         if label and time.perf_counter() - last_say > 30:
             last_say = time.perf_counter()
             say(f"{label}: period {k + 1} of {n}")
-    return late_ns
+    return late
 
 
 # ------------------------------------------------------------------ the harness on the chip
@@ -243,7 +244,7 @@ def measure_law(wire: Wire, law: str, periods: int, keep: int, label: str) -> di
     # a .py set compiles the firmware first
     wire.wait_text(b"@@READY", 30_000_000, fail=b"Traceback (most recent call last)")
     setup_board(wire, law)
-    late_ns = stream_periods(wire, periods, label=label)
+    late = stream_periods(wire, periods, label=label)
     # the result's text, then the raw REPL's end of output and of errors (\x04, \x04>);
     # TELEMETRY before it may hold those bytes too
     start = wire.wait_text(b"@@RESULT ", 10_000_000, fail=b"Traceback (most recent call last)")
@@ -261,7 +262,7 @@ def measure_law(wire: Wire, law: str, periods: int, keep: int, label: str) -> di
         if line.startswith("@@") and line != "@@END":
             name, *values = line[2:].split()
             result[name] = [int(v) for v in values]
-    result["late_ms"] = late_ns / 1e6
+    result["late_periods"] = late
     return result
 
 
@@ -405,6 +406,11 @@ def table(
         "periods; gc.collect: with the firmware live; free heap: after its import (live: built,",
         "configured, armed).",
     ]
+    late = {f"{law} {k}": r["late_periods"] for (law, k), r in raw.items() if "late_periods" in r}
+    lines.append(
+        "periods the next STREAM waited for (the board answered after 10 ms; one in 500 is the"
+        " harness's gc.mem_alloc()): " + ", ".join(f"{n} ({name})" for name, n in late.items())
+    )
     ps = doc["pystone_per_s"]
     lines.append(
         f"pystone on the chip: {ps:.0f}/s against {PUBLISHED_PYSTONES[0]:,} to "
