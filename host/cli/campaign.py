@@ -1,6 +1,7 @@
 """``python -m host campaign`` and ``demo``: the paper's experiments and their report.
 
 python -m host campaign --engine lockstep --out runs/campaign
+python -m host campaign --engine rp2040 --reps 1 --controller improved --out runs/chip
 python -m host campaign --engine board --port /dev/ttyACM0 --imu metawear: --out runs/rig
 python -m host demo          # 64 lockstep runs, then P1..P8 through the emulator
 """
@@ -53,9 +54,14 @@ def _common(p: argparse.ArgumentParser) -> None:
         help=f"comma-separated, compared side by side: {', '.join(CONTROLLERS)} (default paper)",
     )
     p.add_argument("--rig", help="rig TOML file (default: the paper's rig)")
-    p.add_argument("--seed", type=integer(0, 2**20), default=1, help="lockstep seed (default 1)")
     p.add_argument(
-        "--jobs", type=integer(0, 64), default=0, help="lockstep processes (default one per core)"
+        "--seed", type=integer(0, 2**20), default=1, help="lockstep and rp2040 seed (default 1)"
+    )
+    p.add_argument(
+        "--jobs",
+        type=integer(0, 64),
+        default=0,
+        help="lockstep or rp2040 processes (default one per core)",
     )
     p.add_argument("--settle", type=seconds, default=1.0, help="settle at P0 before each run (s)")
     p.add_argument("--hold", type=seconds, default=2.0, help="hold each target (s)")
@@ -68,7 +74,14 @@ def register(sub: Any) -> None:
         description="Every controller x target x repetition: back to P0, settle, the quintic to "
         "the target, hold; writes metrics.json, report.md and report.html in --out.",
     )
-    p.add_argument("--engine", choices=ENGINES, default="lockstep")
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="lockstep",
+        help="lockstep: the firmware in process on a virtual clock (default); rp2040: on the "
+        "emulated RP2040, its clock virtual; emulator: the emulated board in real time; "
+        "board: a real board (--port, --imu)",
+    )
     _common(p)
     p.add_argument("--port", help="the board's serial port (--engine board)")
     p.add_argument("--imu", help="IMU source, e.g. metawear: (--engine board)")
@@ -77,8 +90,8 @@ def register(sub: Any) -> None:
         type=_plant_error,
         default=(0.0, 0.0),
         metavar="G[,D]",
-        help="lockstep: the simulated arm's gain and damping off by these fractions from the "
-        "rig's model, which the controllers keep (0.3 = 30 %% more; one value for both)",
+        help="lockstep, rp2040: the simulated arm's gain and damping off by these fractions "
+        "from the rig's model, which the controllers keep (0.3 = 30 %% more; one value for both)",
     )
     p.add_argument("--out", required=True, help="campaign folder (new or empty)")
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout")

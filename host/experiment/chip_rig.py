@@ -42,6 +42,7 @@ from pathlib import Path
 from types import TracebackType
 
 from device import board_config
+from host import mpy
 from host.board import fastcodec
 from host.board.clock import Clock, VirtualClock
 from host.board.configure import config_fields
@@ -59,8 +60,6 @@ _WITH_STATE = ("TELEMETRY", "ACK", "HELLO_REPLY")  # board frames that carry its
 
 def check_engine() -> None:
     """UserError (one line, what to install) unless the emulated chip can run here."""
-    from host import mpy
-
     try:
         check_setup()
     except ChipError as exc:
@@ -109,8 +108,10 @@ class ChipRig(SimulatedArm):
 
     ``compiled``: the ``.mpy`` file set (``softwear flash --mpy``), else ``.py``;
     ``files`` replaces the manifest's (board path -> contents). ``step_s`` is how much
-    chip time runs at a time while the host waits. Close it (or use ``with``): the
-    chip is a ``node`` process.
+    chip time runs at a time while the host waits. ``states`` are the board's, read
+    from its own frames (``BOOT`` until the first, ``RESET`` at a watchdog reset);
+    ``pump`` and ``vent`` the plant's inputs now. Close it (or use ``with``): the chip
+    is a ``node`` process.
     """
 
     transport: ChipTransport
@@ -213,10 +214,6 @@ class ChipRig(SimulatedArm):
                     "(is the firmware on its image?)"
                 )
             self.clock.sleep_until(self.clock.now() + 0.01)
-
-    def duties(self) -> tuple[list[float], list[float]]:
-        """(pump duties, vent openings) the plant has now, per channel (fractions)."""
-        return list(self.pump), list(self.vent)
 
     # --- the arm ------------------------------------------------------------------
 
