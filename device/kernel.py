@@ -5,7 +5,10 @@
 where viper runs as Python); where that module cannot be compiled (the WebAssembly port
 has no native emitter) or under CPython, there is no kernel: ``FAST`` is false, every
 name below is None, and the firmware keeps stepping the plain classes it copies
-(``device.pd``, ``device.control``, ``device.channels``), which are the reference.
+(``device.pd``, ``device.control``, ``device.channels``), which are the reference. The
+same where the board compiles the ``.py`` and its compiler gives up on a function
+(``NotImplementedError: native method too big`` from MicroPython v1.23 on the RP2040,
+which ``kernel_viper`` is written to avoid) or runs out of heap (``MemoryError``).
 
     from device import kernel
     if kernel.FAST:
@@ -19,6 +22,6 @@ try:
     from device.kernel_viper import build, control, pressure, reset, update_pressure
 
     FAST = True
-except (ImportError, SyntaxError):  # no native emitter here, or CPython
+except (ImportError, SyntaxError, NotImplementedError, MemoryError):  # as said above
     build = control = pressure = reset = update_pressure = None  # type: ignore[assignment]
     FAST = False

@@ -3,7 +3,8 @@
 Plain Python costs about 1 us per bytecode on the RP2040: the control part of a tick
 through the classes (``PD.step``, ``Improved.step``, ``ChannelMap.apply``,
 ``PressureEstimate.update``) takes 0.7 to 1.1 ms of the 10 ms period on the emulated
-chip, and these functions 55 us (both joints on the PD) to 70 us (both IMPROVED). They
+chip, and ``control`` with ``update_pressure`` 71 us (both joints on the PD) to 88 us
+(both IMPROVED) from the ``.mpy``, 74 to 92 us where the board compiles the ``.py``. They
 do the same work, integer for integer, over one preallocated ``array('i')`` ``S`` that
 ``build`` fills from the configured objects at CONFIG time: per joint the state of its
 ``device.pd.PD``, of its ``device.control.Improved`` (the setpoint ring at the tail of
@@ -21,6 +22,16 @@ clip: a long int there, and still a word here. ``//`` is a helper call (the Cort
 has no divide instruction): used only where the classes divide. Nothing is bounds-checked
 at tick time: ``build`` refuses a channel outside NC, and the arrays passed in must be
 ``array('i')`` of NJ or NC words as below.
+
+Where the board compiles this file itself (``softwear flash`` without ``--mpy``), no
+branch of a viper function may reach past 2 KB: MicroPython v1.23's Thumb emitter for
+the Cortex-M0+ (ARMv6-M) has only the 16-bit ``B`` (+-2 KB) for a jump, a loop or an
+``if`` around more code than that raises ``NotImplementedError: native method too big``
+at import (``py/asmthumb.c``, ``asm_thumb_b_label``; long jumps came in v1.26, so the
+mpy-cross 1.29 that makes the ``.mpy`` never hits it). One loop over the joints with
+both laws in it is 7 KB of code and branches 5.5 KB, so ``control`` runs each law in
+parts, each part its own loop over the joints of that law (the largest 1.8 KB):
+no viper-to-viper call, which would cost some 6 to 10 us each on the chip.
 
     from device import kernel
     S = kernel.build(fw.pd, fw.ctl, fw.ctl_kind, fw.map, fw.pest)   # at CONFIG
@@ -294,17 +305,20 @@ def control(s, sp, meas, ff, armed: int, u, err, pump, vent):
     ERR = ptr32(err)  # noqa: F821
     P = ptr32(pump)  # noqa: F821
     V = ptr32(vent)  # noqa: F821
+    # Each law in parts, each part one loop over its joints (no loop or branch may span
+    # 2 KB of Thumb code where the board compiles this file: see the module's docstring).
+    # The joints are independent: each still runs its method's operations in order.
+    imp = 0  # the armed IMPROVED joints
     j = 0
     while j < _NJ:
         o = j * _JW
         spj = SP[j]
         mj = M[j]
         ERR[j] = spj - mj
-        uj = 0
-        if ((armed >> j) & 1) == 0:
-            pass  # not armed: u = 0
-        elif S[o + _LAW] == _IMPROVED:
-            # Improved.step
+        U[j] = 0  # not armed: u = 0
+        if ((armed >> j) & 1) != 0 and S[o + _LAW] == _IMPROVED:
+            imp |= 1 << j
+            # Improved.step: the setpoint ring, the filters, the error and its derivative
             h = S[o + _H_OFF]
             i = S[o + _H_I]
             ref = S[h + i]
@@ -329,6 +343,17 @@ def control(s, sp, meas, ff, armed: int, u, err, pump, vent):
             df += ((e - S[o + _E_PREV] - df) * a) >> 10
             S[o + _C_DF] = df
             S[o + _E_PREV] = e
+        j += 1
+    pds = armed & ((1 << _NJ) - 1) & ~imp  # the armed PD joints
+
+    # Improved.step: the hold band, the terms and the integrator; q waits in _C_U
+    j = 0
+    m = imp
+    while m:
+        if m & 1:
+            o = j * _JW
+            e = S[o + _E_PREV]
+            df = S[o + _C_DF]
             lim = S[o + _E_BAND]
             if e > lim:
                 e -= lim
@@ -395,8 +420,19 @@ def control(s, sp, meas, ff, armed: int, u, err, pump, vent):
                 sat = 0
             S[o + _SAT] = sat
             S[o + _I_ACC] = acc
+            S[o + _C_U] = q
+        m >>= 1
+        j += 1
 
-            # _servo: the desired signed pressure q -> the output, with the hold band
+    # Improved._servo: the desired signed pressure q -> the output, with the hold band
+    j = 0
+    m = imp
+    while m:
+        if m & 1:
+            o = j * _JW
+            q = S[o + _C_U]
+            hi = S[o + _C_HI]
+            bidir = S[o + _C_BIDIR]
             band = S[o + _P_BAND]
             side = S[o + _SIDE]
             mode = S[o + _MODE]
@@ -453,8 +489,18 @@ def control(s, sp, meas, ff, armed: int, u, err, pump, vent):
                     uj = -v
             S[o + _RELIEF] = relief
             S[o + _C_U] = uj
-        else:
-            # PD.step
+            U[j] = uj
+        m >>= 1
+        j += 1
+
+    # PD.step: the law; u waits in U (the largest part: 1.8 KB of v1.23's code)
+    j = 0
+    m = pds
+    while m:
+        if m & 1:
+            o = j * _JW
+            spj = SP[j]
+            mj = M[j]
             e = spj - mj
             if S[o + _D_ON_MEAS]:
                 de = S[o + _PREV_M] - mj
@@ -517,6 +563,22 @@ def control(s, sp, meas, ff, armed: int, u, err, pump, vent):
                         uj += S[o + _KD_HI] * de + ((S[o + _KD_LO] * de) >> 10)
                 else:
                     uj = p + d
+            U[j] = uj
+        m >>= 1
+        j += 1
+
+    # ChannelMap.apply: safe, then each armed joint's channels
+    ch = 0
+    while ch < _NC:
+        P[ch] = 0
+        V[ch] = _FULL
+        ch += 1
+    j = 0
+    while j < _NJ:
+        o = j * _JW
+        if (pds >> j) & 1:
+            # PD.step: the output clip and the rate limit
+            uj = U[j]
             if uj > _FULL:
                 uj = _FULL
             elif uj < -_FULL:
@@ -537,18 +599,7 @@ def control(s, sp, meas, ff, armed: int, u, err, pump, vent):
                     c = -c
                 S[o + _R_ACC] = acc - (c << 10)
             S[o + _P_U] = uj
-        U[j] = uj
-        j += 1
-
-    # ChannelMap.apply: safe, then each armed joint's channels
-    ch = 0
-    while ch < _NC:
-        P[ch] = 0
-        V[ch] = _FULL
-        ch += 1
-    j = 0
-    while j < _NJ:
-        o = j * _JW
+            U[j] = uj
         kind = S[o + _KIND]
         if kind != _NONE and ((armed >> j) & 1) != 0:
             uj = U[j]
@@ -583,7 +634,7 @@ def control(s, sp, meas, ff, armed: int, u, err, pump, vent):
     while j < _NJ:
         o = j * _JW
         v = S[o + _RELIEF]
-        if S[o + _LAW] == _IMPROVED and ((armed >> j) & 1) != 0 and v != 0:
+        if (imp >> j) & 1 and v != 0:
             a = S[o + _MAP_A]
             b = S[o + _MAP_B]
             if v < 0:

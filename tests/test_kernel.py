@@ -487,6 +487,39 @@ def test_the_kernel_module_falls_back_under_cpython() -> None:
     assert kernel.FAST is False and kernel.control is None
 
 
+@pytest.mark.parametrize("error", [NotImplementedError, MemoryError])
+def test_the_kernel_module_falls_back_where_the_board_cannot_compile_it(
+    error: type[Exception], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # What MicroPython v1.23 raises importing a .py with a viper function past its
+    # branch range ("native method too big"), or with too little heap to compile it.
+    import importlib.abc
+    import importlib.util
+
+    import device
+
+    class Refuse(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+        def find_spec(self, name, path=None, target=None):
+            return (
+                importlib.util.spec_from_loader(name, self)
+                if name == "device.kernel_viper"
+                else None
+            )
+
+        def create_module(self, spec):
+            return None
+
+        def exec_module(self, module):
+            raise error("native method too big")
+
+    monkeypatch.setattr(sys, "meta_path", [Refuse(), *sys.meta_path])
+    monkeypatch.delitem(sys.modules, "device.kernel", raising=False)
+    monkeypatch.setattr(device, "kernel", None, raising=False)
+    kernel = importlib.import_module("device.kernel")
+    assert kernel.FAST is False and kernel.control is None and kernel.build is None
+    assert "device.kernel_viper" not in sys.modules
+
+
 def test_beyond_the_wires_gains_as_the_classes_take_them() -> None:
     # PD.configure takes gains CONFIG refuses: the branches only such a gain reaches
     # (a proportional term past 2**28) agree too.
@@ -673,20 +706,16 @@ def chip_case(fw, rnd: random.Random, n: int, armed: int | None = None, style=No
     return state_literal, array("h", rows).tobytes(), h
 
 
-@pytest.fixture(scope="module")
-def chip_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+def run_on_chip(
+    build: Path, compiled: bool, benches, after: str = ""
+) -> tuple[list[str], dict[str, Any]]:
+    """Boot the chip with the manifest's files (``.mpy``, or ``.py`` the board compiles),
+    run the benches' cases through ``CHIP_SCRIPT``, then ``after``: the lines printed
+    past the cases, and per bench (its row, the host's digest)."""
     from host import mpy
-    from host.chip import Chip, ChipSetupError, RawRepl, build_image, check_setup, manifest_files
+    from host.chip import Chip, RawRepl, build_image, manifest_files
 
-    try:
-        check_setup()
-    except ChipSetupError as exc:
-        pytest.skip(str(exc))
-    if not mpy.available():
-        pytest.skip("mpy-cross is not installed")
     rnd = random.Random(2026)
-    benches = [("paper", 150, 2, 3), ("improved", 150, 2, 3)]  # tracking: the figures
-    benches += [("extreme", 100, 1, 3)] + [(f"random {k}", 80, k, None) for k in range(4)]
     cases = []
     for name, n, style, armed in benches:
         if name in ("paper", "improved"):
@@ -698,22 +727,56 @@ def chip_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         cases.append(chip_case(fw, rnd, n, armed, style))
     names = [name for name, *_ in benches]
     data = "CASES = (\n" + "".join(f"    ({s!r}, {t!r}),\n" for s, t, _ in cases) + ")\n"
-    build = tmp_path_factory.mktemp("kernel-chip")
-    extra = {}
+    extra = {}  # the test's own files: .mpy either way
     for name, src in (("kernel_check", CHIP_SCRIPT), ("kernel_cases", data.encode())):
         (build / f"{name}.py").write_bytes(src)
         mpy.compile_mpy(build / f"{name}.py", build / f"{name}.mpy", f"{name}.py")
         extra[f"{name}.mpy"] = (build / f"{name}.mpy").read_bytes()
-    files = manifest_files(compiled=True, build=build, extra=extra)
+    files = manifest_files(compiled=compiled, build=build, extra=extra)
+    assert any(
+        path.endswith("kernel_viper.mpy" if compiled else "kernel_viper.py") for path in files
+    )
     with Chip(fs_image=build_image(files), inputs={15: False}) as chip:  # GP15 low: the REPL
         repl = RawRepl(chip)
         repl.enter(timeout_us=5_000_000)
-        out = repl.exec("import kernel_check\nkernel_check.main()", timeout_us=60_000_000)
+        out = repl.exec("import kernel_check\nkernel_check.main()\n" + after, timeout_us=60_000_000)
     lines = out.splitlines()
     assert lines[0] == "fast True", lines
-    rows = [[int(x) for x in line.split()[1:]] for line in lines[1:]]
-    assert len(rows) == len(names), lines
-    return {name: (row, case[2]) for name, row, case in zip(names, rows, cases, strict=True)}
+    rows = [[int(x) for x in line.split()[1:]] for line in lines[1 : 1 + len(names)]]
+    assert all(line.startswith("case ") for line in lines[1 : 1 + len(names)]), lines
+    by_name = {name: (row, case[2]) for name, row, case in zip(names, rows, cases, strict=True)}
+    return lines[1 + len(names) :], by_name
+
+
+def _needs_chip() -> None:
+    from host import mpy
+    from host.chip import ChipSetupError, check_setup
+
+    try:
+        check_setup()
+    except ChipSetupError as exc:
+        pytest.skip(str(exc))
+    if not mpy.available():
+        pytest.skip("mpy-cross is not installed")
+
+
+@pytest.fixture(scope="module")
+def chip_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    _needs_chip()
+    benches = [("paper", 150, 2, 3), ("improved", 150, 2, 3)]  # tracking: the figures
+    benches += [("extreme", 100, 1, 3)] + [(f"random {k}", 80, k, None) for k in range(4)]
+    return run_on_chip(tmp_path_factory.mktemp("kernel-chip"), True, benches)[1]
+
+
+@pytest.fixture(scope="module")
+def chip_run_py(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], dict[str, Any]]:
+    # As `softwear flash` without --mpy leaves the board: MicroPython v1.23 compiles the
+    # .py itself, and its Thumb emitter has no jump past 2 KB (device/kernel_viper.py).
+    _needs_chip()
+    benches = [("paper", 30, 2, 3), ("improved", 30, 2, 3)]
+    benches += [(f"random {k}", 30, k, None) for k in range(3)]
+    after = "from device import wire\nprint('wire', wire.FAST)\n"
+    return run_on_chip(tmp_path_factory.mktemp("kernel-chip-py"), False, benches, after)
 
 
 def test_on_the_chip_the_kernel_equals_the_classes_and_allocates_nothing(chip_run) -> None:
@@ -730,3 +793,21 @@ def test_on_the_chip_the_kernel_is_many_times_faster(chip_run) -> None:
         plain_us, kernel_us = t_plain / n, t_kernel / n
         print(f"{law}: plain {plain_us:.0f} us, kernel {kernel_us:.0f} us per tick")
         assert kernel_us * 8 < plain_us, (law, plain_us, kernel_us)
+
+
+def test_compiled_by_the_chip_the_kernel_runs_and_equals_the_classes(chip_run_py) -> None:
+    # (FAST True: device.kernel did not fall back; a fallback would have said False)
+    _, runs = chip_run_py
+    for name, (row, host) in runs.items():
+        n, bad, first, h_plain, h_kernel = row[:5]
+        assert (bad, first) == (0, -1), f"{name}: {bad} of {n} ticks differ, the first {first}"
+        assert h_plain == h_kernel == host, name
+    for law in ("paper", "improved"):
+        n, t_plain, t_kernel = (runs[law][0][i] for i in (0, 5, 6))
+        print(f"{law} (.py): plain {t_plain / n:.0f} us, kernel {t_kernel / n:.0f} us per tick")
+        assert t_kernel * 8 < t_plain, (law, t_plain, t_kernel)
+
+
+def test_compiled_by_the_chip_the_wire_kernel_runs_too(chip_run_py) -> None:
+    after, _ = chip_run_py
+    assert after == ["wire True"]
