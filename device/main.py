@@ -190,7 +190,8 @@ def loop(fw, link, board, probe=None):
                     _internal(fw, board)
         _receive(fw, link, board, chunk, RX_BUDGET)
         try:
-            if link.pump(TX_BUDGET) == 0:
+            # (the queue's length read here: a call of pump costs more when it is empty)
+            if link.q_n == 0 or link.pump(TX_BUDGET) == 0:
                 # nothing left to send: sleep on the line until the deadline (or a byte)
                 now_us = board.ticks_us()
                 wait = ticks_diff(next_t, now_us)

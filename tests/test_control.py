@@ -361,7 +361,7 @@ def test_the_campaign_compares_both_on_the_same_seeds_and_on_a_perturbed_arm(tmp
     m, err, sw = camp("weak", plant_error=(-0.3, -0.3))
     assert m["plant_error"] == {"gain": -0.3, "damping": -0.3}
     assert err["improved"] < 0.5 * err["paper"]
-    with pytest.raises(UserError, match="lockstep engine only"):
+    with pytest.raises(UserError, match="lockstep and rp2040 engines only"):
         run_campaign(
             CampaignOptions(out=str(tmp_path / "e"), engine="emulator", plant_error=(0.3, 0.3))
         )
