@@ -18,6 +18,7 @@ from array import array
 
 import machine
 
+from device.ticks import ticks_diff, ticks_us
 from device.wire import copy, pwm_write, read_line
 
 try:
@@ -115,6 +116,7 @@ class _Link:
         self.q_n = 0
         self.packet = bytearray(_PACKET)
         self.bulk = None  # the buffer whose frames yield to replies (the TELEMETRY frame)
+        self.poll_excess_us = 0  # the boot probe's stand-in poll: its cost beyond the real
         self.tx_dropped = 0  # frames dropped whole because the queue had no room
 
     def read_into(self, buf, cap, at_start=False):
@@ -234,8 +236,25 @@ def probe_link(cfg, line):
         tx_poller = _poller(uart, select.POLLOUT)
         return _Link(line, uart, tx_poller if _ready(tx_poller, 0) else line, tx_poller)
     tx_poller = _poller(sys.stdout, select.POLLOUT)
-    rx_poller = tx_poller if _ready(tx_poller, 0) else line
-    return _Link(line, sys.stdout.buffer, rx_poller, tx_poller)
+    if _ready(tx_poller, 0):
+        return _Link(line, sys.stdout.buffer, tx_poller, tx_poller)
+    link = _Link(line, sys.stdout.buffer, line, tx_poller)
+    link.poll_excess_us = _excess(line, _poller(sys.stdin, select.POLLIN))
+    return link
+
+
+def _excess(line, real):
+    # us per call that ``line.ipoll`` (Python) costs beyond the real receive poll (C)
+    n = 16
+    t0 = ticks_us()
+    for _ in range(n):
+        _ready(line, 0)
+    t1 = ticks_us()
+    for _ in range(n):
+        _ready(real, 0)
+    t2 = ticks_us()
+    d = ticks_diff(t1, t0) - ticks_diff(t2, t1)
+    return d // n if d > 0 else 0
 
 
 def _poller(stream, mask):

@@ -239,12 +239,15 @@ _PROBE_CONFIG = {
 }
 
 
-# The rate reported leaves this factor of the period for GC pauses and jitter (and the
-# emulated chip's optimism: a real RP2040 is 1.4 to 1.9 times slower, bench/bench_rp2040.py).
+# The rate reported leaves this factor of the period for what a period may hold beyond
+# one STREAM and one tick: a command and its reply, a burst of frames after a stall, a
+# GC pass started by an allocation elsewhere, wake-up jitter. (The probe runs on the chip
+# it reports for, so the emulated RP2040's optimism does not enter it.)
 CAPACITY_MARGIN = 2
 PROBE_PERIODS = 16
 # A packet the probe could not write (no USB host reading at boot) counts this much: a
 # 64-byte write with its poll on the emulated chip (bench/bench_rp2040.py), times 1.9.
+# (Neither this nor the poll's excess below arises when a host reads during the probe.)
 _PACKET_US = 190
 
 
@@ -348,9 +351,10 @@ def measure_capacity_hz(board, link_for, period_us=10000):
             return 0, "the probe firmware left STREAMING (faults 0x%04x)" % fw.faults
         costs.sort()
         work = costs[len(costs) // 2]
-        unsent = (link.q_n + 63) // 64
-        if unsent:  # no host read at boot: count what its packets would have cost
-            work += _PACKET_US * 2
+        if link.q_n:  # no host read at boot: count what its TELEMETRY packet would have cost
+            work += _PACKET_US
+        # the stand-in poll's excess over the real one's, per byte of the period's STREAM
+        work -= link.poll_excess_us * len(frames[0])
         return 1000000 // (max(1, work) * CAPACITY_MARGIN), ""
     except Exception as exc:  # a probe failure must not stop the board: 0, and why
         return 0, "the probe raised %r" % (exc,)
