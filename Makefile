@@ -6,7 +6,7 @@ VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 PORT    ?= /dev/ttyACM0
 
-.PHONY: setup test lint typecheck check-device demo emulate flash flash-mpy bench soak clean
+.PHONY: setup test lint typecheck check-device demo emulate flash flash-py bench soak clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -49,8 +49,8 @@ emulate: $(STAMP)
 flash: $(STAMP)
 	$(VPY) -m host flash --port $(PORT)
 
-flash-mpy: $(STAMP)
-	$(VPY) -m host flash --port $(PORT) --mpy
+flash-py: $(STAMP)
+	$(VPY) -m host flash --port $(PORT) --py
 
 bench: $(STAMP) $(RP2040)
 	$(VPY) bench/bench_codec.py

@@ -19,7 +19,7 @@ A field is ``(name, code, count, unit, scale, lo, hi, doc)`` (positions ``F_NAME
 This file is plain data in the Python subset MicroPython runs.
 """
 
-PROTOCOL_VERSION = 2  # never 3: frames starting 0x03 0x03 / 0x0D 0x03 are the REPL escape
+PROTOCOL_VERSION = 4  # never 3, 2 or 5: protocol/README.md section 13
 N_JOINTS = 2
 N_CHANNELS = 4
 MAX_FRAME = 160  # decoded bytes, header and checksum included (< 254: fixed COBS overhead)

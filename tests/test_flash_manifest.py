@@ -63,13 +63,13 @@ def test_flash_then_flash_mpy_leaves_exactly_the_manifests_mpy_and_answers_hello
         (emu.flash / "data" / "run.csv").write_text("t,x\n")  # a user's: stays
         (emu.flash / "lib").mkdir()
         (emu.flash / "lib" / "theirs.py").write_text("X = 1\n")  # outside the manifest's
-        out = flash(emu.port, capsys)
+        out = flash(emu.port, capsys, "--py")
         assert code_files(emu.flash) - {"lib/theirs.py"} == expected_files(False)
         assert "answers: protocol hash" in out
 
         (emu.flash / "device" / "retired.py").write_text("X = 1\n")  # left the manifest
         (emu.flash / "boot.py").write_text("X = 1\n")  # a top-level .py: the manifest's
-        out = flash(emu.port, capsys, "--mpy")
+        out = flash(emu.port, capsys)  # .mpy: the default
         assert code_files(emu.flash) - {"lib/theirs.py"} == expected_files(True)
         assert "device/retired.py" in out and "boot.py" in out
         assert (emu.flash / "data" / "run.csv").read_text() == "t,x\n"
@@ -81,14 +81,14 @@ def test_flash_then_flash_mpy_leaves_exactly_the_manifests_mpy_and_answers_hello
         assert imported_from(emu.port, "device.pd") == "device/pd.mpy"
 
 
-def test_flash_mpy_then_plain_flash_leaves_no_mpy(tmp_path, capsys):
+def test_flash_mpy_then_py_flash_leaves_no_mpy(tmp_path, capsys):
     with start_emulator(tmp_path, extra_args=["--blank"]) as emu:
         assert emu.flash is not None
         flash(emu.port, capsys, "--mpy")
         assert code_files(emu.flash) == expected_files(True)
         # a leftover skip-the-firmware-once flag would keep the flashed board at the REPL
         (emu.flash / flash_module.SKIP_FLAG).write_text("")
-        out = flash(emu.port, capsys)
+        out = flash(emu.port, capsys, "--py")
         assert flash_module.SKIP_FLAG in out and not (emu.flash / flash_module.SKIP_FLAG).exists()
         assert code_files(emu.flash) == expected_files(False)
         assert not list(emu.flash.rglob("*.mpy")) and "protocol/codec.mpy" in out

@@ -770,7 +770,7 @@ def chip_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def chip_run_py(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], dict[str, Any]]:
-    # As `softwear flash` without --mpy leaves the board: MicroPython v1.23 compiles the
+    # As `softwear flash --py` leaves the board: MicroPython v1.23 compiles the
     # .py itself, and its Thumb emitter has no jump past 2 KB (device/kernel_viper.py).
     _needs_chip()
     benches = [("paper", 30, 2, 3), ("improved", 30, 2, 3)]

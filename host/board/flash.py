@@ -3,7 +3,7 @@
 The manifest owns the board's top-level ``.py`` and ``.mpy`` files (``main.py``,
 a stray ``boot.py``) and everything inside its folders (``protocol/``,
 ``device/``): whatever of those it does not list is removed, so a ``.py`` left
-from a plain flash cannot shadow the ``.mpy`` of a ``--mpy`` one (MicroPython
+from a ``--py`` flash cannot shadow the ``.mpy`` of a default one (MicroPython
 imports ``X.py`` before ``X.mpy``) and a module that left the manifest leaves
 the board. Other files and folders (a user's ``data/`` or ``lib/``) stay.
 
@@ -66,8 +66,8 @@ def flash_files(compiled: bool, build: Path, repo: Path = REPO) -> list[tuple[Pa
     """
     if compiled and not mpy.available():
         raise UserError(
-            "flash --mpy compiles with mpy-cross, which is not installed: "
-            "pip install mpy-cross (or make setup), or flash without --mpy"
+            "flash compiles .mpy files with mpy-cross, which is not installed: "
+            "pip install mpy-cross (or make setup), or flash the sources with --py"
         )
     pairs: list[tuple[Path, str]] = []
     for rel, remote in manifest.board_files():

@@ -117,12 +117,17 @@ def register(sub: Any) -> None:
         "firmware answers HELLO with this host's protocol hash.",
     )
     _add_port(p)
-    p.add_argument(
-        "--mpy",
-        action="store_true",
-        help="compile every module but main.py to .mpy with mpy-cross (less RAM); the .py files go",
+    kind = p.add_mutually_exclusive_group()
+    kind.add_argument(
+        "--py",
+        dest="mpy",
+        action="store_false",
+        help="copy the .py sources as they are (the board compiles them at every boot, about "
+        "2 s on an RP2040, and needs more RAM); the default compiles every module but "
+        "main.py to .mpy with mpy-cross, and the .py files go",
     )
-    p.set_defaults(func=cmd_flash)
+    kind.add_argument("--mpy", dest="mpy", action="store_true", help="the default: .mpy files")
+    p.set_defaults(func=cmd_flash, mpy=True)
 
 
 def _target(text: str) -> str | tuple[float, float, float]:
