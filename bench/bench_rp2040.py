@@ -2,8 +2,8 @@
 
 For each control law (``paper``: the rig's PD, CONFIG ``ctl_kind`` 0; ``improved``:
 ``ctl_kind`` 1, both from ``config_fields`` of the paper rig) and each file set
-(``.py``, which the board compiles at import, and ``.mpy``, what ``softwear flash
---mpy`` installs), the committed MicroPython image boots on ``rp2040js`` with the
+(``.py``, which the board compiles at import, and ``.mpy``, what ``softwear flash``
+installs), the committed MicroPython image boots on ``rp2040js`` with the
 manifest's files and ``bench/rp2040_period.py``. Over its USB CDC the host sends
 HELLO, CONFIG and ARM, then one STREAM every 10 ms of chip time; the board's side
 times each period's parts as ``device/main.py``'s loop runs them: the receive of the
@@ -26,7 +26,7 @@ pystone (``bench/pystone.py``) on a fresh chip of the same kind, next to the pub
 pystones over 900, the slow end, so that a figure times the factor is what a real
 Pico would take at most (rp2040js counts no flash wait states, so it runs fast).
 
-    python bench/bench_rp2040.py                 # the table (about 5 to 10 min)
+    python bench/bench_rp2040.py                 # the table (about 4 to 10 min)
     python bench/bench_rp2040.py --periods 1000  # quicker, fewer periods for allocation
     python bench/bench_rp2040.py --json          # {"pystone_per_s", "factor", "tick_capacity_hz", "laws"}
 """

@@ -1,7 +1,7 @@
 """The real firmware on the emulated RP2040: HELLO, CONFIG, ARM, STREAM, a stale-data fault, DISARM.
 
 The committed MicroPython image boots on rp2040js with the manifest's files as
-``softwear flash --mpy`` lays them out (the real ``main.py`` and ``hal.py``, GP15
+``softwear flash`` lays them out (the real ``main.py`` and ``hal.py``, GP15
 driven high so the firmware runs). The host's side is ``protocol.codec``'s frames and
 the paper rig's CONFIG (``config_fields(load_rig())``), written to the chip's USB CDC
 at chosen chip times. Judged only from the chip: its PWM registers (pumps GP2-GP5,

@@ -106,7 +106,7 @@ class ChipTransport:
 class ChipRig(SimulatedArm):
     """The emulated RP2040 running the firmware, the plant and the IMUs on one virtual clock.
 
-    ``compiled``: the ``.mpy`` file set (``softwear flash --mpy``), else ``.py``;
+    ``compiled``: the ``.mpy`` file set (``softwear flash``), else ``.py`` (``--py``);
     ``files`` replaces the manifest's (board path -> contents). ``step_s`` is how much
     chip time runs at a time while the host waits. ``states`` are the board's, read
     from its own frames (``BOOT`` until the first, ``RESET`` at a watchdog reset);
