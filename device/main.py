@@ -25,6 +25,13 @@ import micropython
 micropython.kbd_intr(-1)
 
 import gc  # noqa: E402
+
+# The viper modules first, while the heap is empty: from .py, compiling them on the
+# board takes the most RAM of any import (device/kernel.py would fall back to the slow
+# plain classes on a MemoryError).
+gc.collect()
+from device import kernel, wire  # noqa: E402, F401, I001
+
 import io  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
