@@ -379,7 +379,12 @@ class Firmware:
             self.rx_last = now
             self.rx_ms = now
             self.rx_delay = self.sv[10]
-            self._stream_taken(r, now)
+            if r & 0x3F0:  # something refused or out of range: the full account
+                self._stream_taken(r, now)
+            else:
+                self.sp_fresh |= r & 3
+                self.fresh |= (r >> 2) & 3
+                self.last_seq = self.sv[0]
             return 0
         rx = self.rx
         if (
