@@ -378,8 +378,8 @@ class Firmware:
             self.rx_synced = True
             self.rx_last = now
             self.rx_ms = now
-            self.rx_delay = self.sv[10]
             if r & 0x3F0:  # something refused or out of range: the full account
+                self.rx_delay = self.sv[10]
                 self._stream_taken(r, now)
             else:
                 self.sp_fresh |= r & 3

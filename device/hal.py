@@ -147,9 +147,10 @@ class _Link:
         straight out when the port has room: no copy, one write.
         """
         n = len(buf)
-        if n == _PACKET and not self.q_n and _ready(self.tx_poller, 0):
-            self.tx.write(buf)
-            return
+        if n == _PACKET and not self.q_n:
+            for _ in self.tx_poller.ipoll(0):  # (inline: a call of _ready costs more)
+                self.tx.write(buf)
+                return
         room = _TX_QUEUE - self.q_n
         if buf is self.bulk:
             room -= _TX_RESERVE

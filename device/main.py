@@ -40,6 +40,7 @@ from device import board_config as cfg  # noqa: E402
 from device import hal  # noqa: E402
 from device.firmware import F_INTERNAL, F_WDT, Firmware  # noqa: E402
 from device.ticks import ticks_add, ticks_diff, ticks_ms, ticks_us  # noqa: E402
+from device.wire import read_line  # noqa: E402  -- hal._Link.read_into, one call less
 from protocol import codec  # noqa: E402
 from protocol.codec import CAPABILITY_BITS  # noqa: E402
 
@@ -116,7 +117,7 @@ def _receive(fw, link, board, chunk, budget):
     while budget > 0 and not fw.exit_requested:
         # a pending escape is decided by its next byte: read no further than that
         cap = 1 if fw.esc_pending else (RX_CHUNK if budget > RX_CHUNK else budget)
-        k = link.read_into(chunk, cap, fw.rx_n == 0)
+        k = read_line(link.poller, link.rx, link.one, chunk, cap, 1 if fw.rx_n == 0 else 0)
         if k == 0:
             return
         budget -= k
