@@ -950,6 +950,43 @@ class Firmware:
     # --- the control tick (allocation-free) ---------------------------------------
 
     def tick(self, now):
+        ks = self.ks
+        if self.state == STREAMING and ks is not None and not self.capped:
+            # the tick of every period of a run: the general path's steps for this state,
+            # in fewer calls (stale data falls through to it, which faults)
+            if not wire.stale_bits(
+                now,
+                self.armed,
+                self.meas_ms,
+                self.sp_ms,
+                self.stale_after,
+                self.sp,
+                self.meas,
+                self.err,
+            ):
+                kernel.control(
+                    ks,
+                    self.sp,
+                    self.meas,
+                    self.ff,
+                    self.armed,
+                    self.u,
+                    self.err,
+                    self.pump,
+                    self.vent,
+                )
+                if wire.order_outputs(
+                    self.pump, self.vent, self.out_pump, self.out_vent, self.mid_pump, self.mid_vent
+                ):
+                    self.hw.write(self.mid_pump, self.mid_vent)
+                self.hw.write(self.pump, self.vent)
+                if self.uses_pest:
+                    kernel.update_pressure(ks, self.pump, self.vent)
+                n = (self.tick_n + 1) & 0x3FFFFFFF
+                self.tick_n = n
+                if n % self.tel_div == 0:
+                    self._telemetry(now)
+                return
         st = self.state
         if st == ARMED or st == STREAMING:
             # safe on the last tick before the age would pass the timeout (err[] too)

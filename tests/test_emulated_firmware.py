@@ -64,7 +64,9 @@ def test_mpremote_flashes_a_blank_board_and_the_firmware_answers_hello(tmp_path)
             timeout=120,
         )
         assert res.returncode == 0, res.stdout + res.stderr
-        assert (emu.flash / "main.py").is_file() and (emu.flash / "protocol" / "codec.mpy").is_file()
+        assert (emu.flash / "main.py").is_file() and (
+            emu.flash / "protocol" / "codec.mpy"
+        ).is_file()
         assert not (emu.flash / "protocol" / "dump.py").exists()  # host-only tools stay home
         time.sleep(0.5)  # the reset boots the flashed main.py
         with Link(emu.port) as link:
