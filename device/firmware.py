@@ -163,12 +163,9 @@ _ESC_QUIET_MS = const(50)  # the REPL escape needs this much silence before and 
 _LINGER_MS = const(1000)  # keep sending TELEMETRY this long after leaving an active state
 _ERRORS_PER_S = const(20)  # ERROR replies are rate-limited so noise cannot flood the link
 ESCAPE = const(1)  # rx_byte result: the host line asked for the REPL
-# The host clock's offset is the least (arrival - host t_ms) over _CLK_BUCKETS buckets of
-# _CLK_BUCKET_MS each (about 65 s): a backlog shorter than that cannot hide its delay,
-# and a host clock drifting by r ppm skews an age by at most r * 65 s (6.5 ms at 100 ppm).
-_CLK_BUCKETS = const(16)  # a power of two
-_CLK_BUCKET_MS = const(4096)
-_M30 = const(0x3FFFFFFF)
+# The host clock's offset is the least (arrival - host t_ms) over wire.CLK_N (16) buckets
+# of 4096 ms each (about 65 s): a backlog shorter than that cannot hide its delay, and a
+# host clock drifting by r ppm skews an age by at most r * 65 s (6.5 ms at 100 ppm).
 
 
 def _joint_limits(amin, amax, margin, timeout):
@@ -534,8 +531,8 @@ class Firmware:
         """This frame's delay beyond the least seen recently, in ms; updates the estimate.
 
         d = arrival - host t_ms (mod 2**30; the host's 2**32 wrap is a multiple) is the
-        host clock's offset plus the frame's delay. Its minimum over _CLK_BUCKETS buckets
-        of _CLK_BUCKET_MS (about 65 s) is the offset plus the least delay, so d - min is
+        host clock's offset plus the frame's delay. Its minimum over 16 buckets of 4096 ms
+        (about 65 s) is the offset plus the least delay, so d - min is
         how much longer this frame took than the fastest recent one: the time it waited
         in a backlog, however it got there (``wire.host_delay`` keeps the buckets).
         """
