@@ -479,7 +479,8 @@ def read_line(poller, stream, one, buf, cap: int, at_start: int) -> int:
             got = 1
         if not got:
             break
-        if int(stream.readinto(one)) != 1:
+        r = stream.readinto(one)  # None: a non-blocking stream (a UART) had nothing
+        if not r or int(r) != 1:
             break
         c = o[0]
         b[n] = c
