@@ -202,14 +202,15 @@ def _ready(poller, timeout_ms):
     return False
 
 
+def _uart(cfg):
+    return machine.UART(
+        cfg.UART_ID, cfg.UART_BAUD, tx=machine.Pin(cfg.UART_TX_PIN), rx=machine.Pin(cfg.UART_RX_PIN)
+    )
+
+
 def open_link(cfg):
     if cfg.LINK == "uart":
-        uart = machine.UART(
-            cfg.UART_ID,
-            cfg.UART_BAUD,
-            tx=machine.Pin(cfg.UART_TX_PIN),
-            rx=machine.Pin(cfg.UART_RX_PIN),
-        )
+        uart = _uart(cfg)
         return _Link(uart, uart, _poller(uart, select.POLLIN), _poller(uart, select.POLLOUT))
     # poll sys.stdin / sys.stdout (what select accepts), move raw bytes through their buffers
     return _Link(
@@ -228,12 +229,7 @@ def probe_link(cfg, line):
     ``line.ipoll``.
     """
     if cfg.LINK == "uart":
-        uart = machine.UART(
-            cfg.UART_ID,
-            cfg.UART_BAUD,
-            tx=machine.Pin(cfg.UART_TX_PIN),
-            rx=machine.Pin(cfg.UART_RX_PIN),
-        )
+        uart = _uart(cfg)
         tx_poller = _poller(uart, select.POLLOUT)
         return _Link(line, uart, tx_poller if _ready(tx_poller, 0) else line, tx_poller)
     tx_poller = _poller(sys.stdout, select.POLLOUT)

@@ -168,28 +168,14 @@ def _lockstep_job(
     rig = rig_for(key.controller, load_rig(rig_path))
     arm = perturbed_plant(rig, *plant_error) if any(plant_error) else rig
     seed_k = run_seed(seed, key.rep)
+    run_one: Callable[..., Any] = run_lockstep
     if engine == "rp2040":
         from host.experiment.chip_rig import run_chip
 
-        res = run_chip(
-            key.target,
-            rig,
-            seed_k,
-            log_folder=folder,
-            settle_s=settle_s,
-            hold_s=hold_s,
-            plant_rig=arm,
-        )
-    else:
-        res = run_lockstep(
-            key.target,
-            rig,
-            seed_k,
-            log_folder=folder,
-            settle_s=settle_s,
-            hold_s=hold_s,
-            plant_rig=arm,
-        )
+        run_one = run_chip  # the same signature and result: the board on the emulated chip
+    res = run_one(
+        key.target, rig, seed_k, log_folder=folder, settle_s=settle_s, hold_s=hold_s, plant_rig=arm
+    )
     if res.run.log_folder is None:
         return RunOutcome(key, res.run.exit_reason, res.run.exit_code or 1)
     _write_truth(folder, res.t_s - (res.t0_s or 0.0), res.theta_rad)
