@@ -10,7 +10,11 @@ next control tick).
 Every row goes to the operating system as it is written (a killed host
 loses none: the run loop logs a tick's row before it sends its STREAM, so
 every STREAM the board saw has its row) and is synced to disk at least every
-half second (a power cut loses at most that). The sidecar is written at the
+half second (a power cut loses at most that). A write that fails (a full
+disk: ENOSPC) cuts the file back to the end of the last row written whole, so
+the log keeps every row written before it, and the error says how many rows it
+keeps and how many it lost (the rows that were to be written but are not in
+the file; the run loop sends no STREAM for them). The sidecar is written at the
 start (exit reason "running") with what identifies the run, again when the
 loop starts (:meth:`RunLog.started`: its clock origin ``t0_monotonic``, to lay
 the log over the emulator's trace), and replaced atomically at the end.
@@ -113,10 +117,11 @@ class RunLog:
         self._csv = csv.writer(self._fh)
         self._csv.writerow(COLUMNS)
         self._last_sync = time.monotonic()
-        self.rows = 0
+        self.rows = 0  # in the file, whole
+        self._tried = 0  # handed to the file, written or not
         self._closed = False  # the CSV (closed early when a write failed)
         self._finished = False
-        self._good = (0, 0)  # (bytes, rows) on disk at the last sync: whole rows only
+        self._good = (0, 0)  # (bytes, rows) after the last write that succeeded: whole rows
         self.sync()
         self._write_json(dict(self.meta, exit_reason="running"))
 
@@ -160,10 +165,12 @@ class RunLog:
     def _write_row(self, cells: list[str]) -> None:
         if self._closed:
             raise UserError(f"the log {self.csv_path} is closed")
+        self._tried += 1
         try:
             self._csv.writerow(cells)
             self._fh.flush()  # to the OS now: about 6 us a row (bench/bench_runlog.py)
             self.rows += 1
+            self._good = (os.fstat(self._fh.fileno()).st_size, self.rows)
             now = time.monotonic()
             if now - self._last_sync >= 0.5:
                 self.sync()
@@ -182,7 +189,8 @@ class RunLog:
         self._good = (os.fstat(self._fh.fileno()).st_size, self.rows)
 
     def _cut_back(self) -> None:
-        """After a failed write: close the CSV and cut it back to its last whole row."""
+        """After a failed write: close the CSV and cut it back to the last row written whole
+        (a full disk may have taken part of the next one, or the buffer may write it on close)."""
         self._closed = True
         try:
             self._fh.close()
@@ -194,11 +202,14 @@ class RunLog:
             pass
         self.rows = self._good[1]
 
+    def _kept(self) -> str:
+        lost = self._tried - self.rows
+        return f"it keeps its first {_n_rows(self.rows)}, {_n_rows(lost)} not written"
+
     def _fail(self, exc: OSError) -> None:
         self._cut_back()
         raise UserError(
-            f"cannot write the log {self.csv_path}: {exc.strerror or exc}; "
-            f"it keeps the first {self.rows} rows"
+            f"cannot write the log {self.csv_path}: {exc.strerror or exc}; {self._kept()}"
         ) from None
 
     def _write_json(self, data: dict[str, Any]) -> None:
@@ -223,7 +234,7 @@ class RunLog:
                 self._cut_back()
                 exit_reason += (
                     f"; the log's last rows could not be written ({exc.strerror or exc}), "
-                    f"it keeps the first {self.rows}"
+                    f"{self._kept()}"
                 )
         self._write_json(
             dict(
@@ -240,6 +251,10 @@ class RunLog:
 
     def __exit__(self, *exc: object) -> None:
         self.finish("aborted", {})
+
+
+def _n_rows(n: int) -> str:
+    return f"{n} row" if n == 1 else f"{n} rows"
 
 
 def _fmt(v: Any) -> str:
