@@ -1,4 +1,4 @@
-"""The board's health during a run, as a verdict: healthy, silent, rebooted or faulted.
+"""The board's health during a run, as a verdict: healthy, silent, rebooted, faulted...
 
 The run loop asks once per tick and decides what to do with the answer; nothing
 here raises. A board that has sent no TELEMETRY for ``rig.control.board_silence_s``
@@ -10,6 +10,15 @@ round trip (measured, or still in flight) longer than the shortest joint
 timeout is "lagging": the board would act on data older than the rig allows,
 while its own clock, which sees only arrivals, finds it fresh.
 
+The host's clock can jump too (a suspended laptop, a paused virtual machine,
+a clock that is not monotonic): then the host counts seconds that the board
+did not live, and a board that kept streaming would look silent or slow.
+Every TELEMETRY carries the board's own clock (the header's ``t_ms``), so
+the two clocks are compared across the same frames: when the host's advanced
+more than ``silence_s`` beyond the board's, between two TELEMETRY frames or
+over a silence after which the board still streams, the verdict is
+"clock jump", by how much, and not the board's fault.
+
     watch = BoardWatch(session, silence_s=rig.control.board_silence_s)
     verdict = watch.check(now)
     if not verdict.ok:
@@ -20,7 +29,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from host.board.link import describe_error
+from host.board.link import Received, describe_error
 from host.board.session import Session
 from host.errors import BoardError, command_hint
 from protocol import codec
@@ -30,13 +39,15 @@ SILENT = "silent"
 REBOOTED = "rebooted"
 FAULTED = "faulted"
 LAGGING = "lagging"
+CLOCK_JUMP = "clock jump"
 _FAULT_STATE = codec.STATE_CODES["FAULT"]
 _BAD_STATE = codec.ERROR_CODES["BAD_STATE"]
+_TICKS_PERIOD_MS = 1 << 30  # the board's ticks_ms wrap (the header's 2**32 is a multiple)
 
 
 @dataclass(frozen=True)
 class Verdict:
-    kind: str  # HEALTHY, SILENT, REBOOTED, FAULTED or LAGGING
+    kind: str  # HEALTHY, SILENT, REBOOTED, FAULTED, LAGGING or CLOCK_JUMP
     message: str = ""
 
     @property
@@ -47,8 +58,13 @@ class Verdict:
 _OK = Verdict(HEALTHY)
 
 
+def _board_s(a: Received, b: Received) -> float:
+    """Seconds on the board's clock from TELEMETRY ``a`` to the later ``b``."""
+    return ((b.frame.t_ms - a.frame.t_ms) % _TICKS_PERIOD_MS) / 1000.0
+
+
 class BoardWatch:
-    """Silence, reboot and fault checks on a session's TELEMETRY, from the first ``check``."""
+    """Silence, reboot, fault and clock checks on a session's TELEMETRY from the first check."""
 
     def __init__(self, session: Session, silence_s: float) -> None:
         self.session = session
@@ -56,14 +72,23 @@ class BoardWatch:
         self.boot_id = session.info.boot_id if session.info else None
         self.rtt_bound_s = min(j.timeout_s for j in session.rig.joint_list)
         self._since: float | None = None  # when watching began: the silence before any TELEMETRY
+        self._seen: Received | None = None  # the freshest TELEMETRY at the last check
+        control = session.rig.control
+        self.telemetry_period_s = control.telemetry_divider / control.loop_hz
 
     def check(self, now: float) -> Verdict:
         if self._since is None:
             self._since = now
         last = self.session.last_telemetry
+        seen, self._seen = self._seen, last
+        if seen is not None and last is not None and last is not seen:
+            host_s, board_s = last.t_s - seen.t_s, _board_s(seen, last)
+            # stamped further apart (or out of order) than the board sent them, by a silence
+            if board_s < self.silence_s and abs(host_s - board_s) > self.silence_s:
+                return self._jumped(host_s - board_s, host_s, board_s)
         quiet = now - (last.t_s if last is not None else self._since)
         if quiet > self.silence_s:
-            return self._silent(quiet)
+            return self._silent(quiet, last)
         if last is not None and last.frame.fields["state"] == _FAULT_STATE:
             names = ", ".join(codec.fault_names(last.frame.fields["faults"])) or "no fault bits"
             # a refusal in the FAULT state (BAD_STATE) is a consequence, not a cause
@@ -82,7 +107,16 @@ class BoardWatch:
             )
         return _OK
 
-    def _silent(self, quiet: float) -> Verdict:
+    def _jumped(self, jump: float, host_s: float, board_s: float) -> Verdict:
+        ahead = "ahead" if jump > 0 else "back"
+        return Verdict(
+            CLOCK_JUMP,
+            f"this host's clock jumped {ahead} by {abs(jump):.2f} s: it counted {host_s:.2f} s "
+            f"where the board's clock, which kept sending TELEMETRY, counted {board_s:.2f} s "
+            "(the board is not at fault; was this machine suspended or paused?)",
+        )
+
+    def _silent(self, quiet: float, last: Received | None) -> Verdict:
         try:
             info = self.session.hello(check=False)
         except BoardError:
@@ -96,4 +130,26 @@ class BoardWatch:
                     f"armed; check the firmware, then: {command_hint('reset')} --port {port}"
                 )
             return Verdict(REBOOTED, why)
+        fresh = self._telemetry_after(last)
+        if last is not None and fresh is not None and _board_s(last, fresh) < self.silence_s:
+            # The board was never quiet that long by its own clock: this host's clock moved.
+            board_s = _board_s(last, fresh)
+            host_s = max(quiet, fresh.t_s - last.t_s)
+            return self._jumped(host_s - board_s, host_s, board_s)
         return Verdict(SILENT, f"the board stopped sending TELEMETRY for {quiet:.2f} s")
+
+    def _telemetry_after(self, last: Received | None) -> Received | None:
+        """A TELEMETRY newer than ``last``, waiting up to two of the board's TELEMETRY periods
+        for it on the link's clock (it may have come during the HELLO already)."""
+        link = self.session.link
+        clock = link.clock
+        deadline = clock.now() + 2.0 * self.telemetry_period_s + 0.01
+        while True:
+            link.pump()  # a polled transport (no-op with a reader thread)
+            fresh = self.session.last_telemetry
+            if fresh is not None and fresh is not last:
+                return fresh
+            now = clock.now()
+            if now >= deadline or link.lost is not None:
+                return None
+            clock.sleep_until(min(deadline, now + 0.001))
