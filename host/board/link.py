@@ -34,7 +34,7 @@ import serial
 
 from host.board import fastcodec
 from host.board.clock import REAL_CLOCK, Clock
-from host.board.transport import SerialTransport, Transport, port_holder
+from host.board.transport import SerialTransport, Transport, exclusive_tty, port_holder
 from host.errors import BoardError, LinkLost, UserError, command_hint
 from protocol import codec, table
 from protocol.dump import error_target
@@ -49,14 +49,18 @@ class Received:
 
 
 def open_serial(port: str, baudrate: int = 115200) -> serial.SerialBase:
-    """Open a port by path or pyserial URL, exclusively; UserError naming the port (and who
-    holds it) if that fails. Two hosts on one port would steal each other's frames."""
+    """Open a port by path or pyserial URL, exclusively (a flock and, on a tty, TIOCEXCL);
+    UserError naming the port (and who holds it) if that fails. Two hosts on one port would
+    steal each other's frames."""
     try:
-        return serial.serial_for_url(
+        ser = serial.serial_for_url(
             port, baudrate=baudrate, timeout=0.02, write_timeout=1.0, exclusive=True
         )
+        exclusive_tty(ser)
+        return ser
     except (serial.SerialException, OSError, ValueError) as exc:
-        if "exclusively lock" in str(exc):
+        # the flock refused, or the tty is another's TIOCEXCL (EBUSY)
+        if "exclusively lock" in str(exc) or getattr(exc, "errno", None) == errno.EBUSY:
             holder = port_holder(port)
             who = f"by {holder}" if holder else "by another process"
             raise UserError(

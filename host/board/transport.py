@@ -23,6 +23,12 @@ from typing import Protocol
 
 import serial
 
+try:  # POSIX only: a port on Windows is exclusive by itself
+    import fcntl
+    import termios
+except ImportError:  # pragma: no cover - Windows
+    fcntl = termios = None  # type: ignore[assignment]
+
 from host.board.clock import Clock, VirtualClock
 
 
@@ -135,9 +141,51 @@ def port_holder(path: str, proc: Path = Path("/proc")) -> str | None:
     pid = pids[0]
     try:
         raw = (proc / str(pid) / "cmdline").read_bytes()
-        cmdline = " ".join(raw.decode(errors="replace").split())  # one line, whatever it holds
+        # NUL-separated arguments; one printable line, whatever they hold
+        text = raw.decode(errors="replace").replace("\0", " ")
+        cmdline = " ".join("".join(c if c.isprintable() else " " for c in text).split())
         if len(cmdline) > 100:
             cmdline = cmdline[:97] + "..."
     except OSError:
         cmdline = "?"
     return f"PID {pid} ({cmdline})"
+
+
+def exclusive_tty(ser: serial.SerialBase) -> bool:
+    """Make the port's terminal exclusive (TIOCEXCL), where the OS and the port have one.
+
+    pyserial's ``exclusive=True`` takes a flock, which binds only programs that
+    flock too (a terminal program, ``cat`` or a shell's redirection opens the
+    port regardless); with TIOCEXCL the kernel refuses any further open of the
+    tty (EBUSY), root's excepted. The port's ``close`` gives it back first
+    (TIOCNXCL): a pseudo-terminal that another program keeps open (the
+    emulator's) would otherwise stay exclusive after this host is gone. A port
+    with no tty under it (``loop://``, ``socket://``, a file) or an OS without
+    the call is left as it is. True if the terminal is now exclusive.
+    """
+    request = getattr(termios, "TIOCEXCL", None)
+    release = getattr(termios, "TIOCNXCL", None)
+    if fcntl is None or request is None or release is None:
+        return False
+    try:
+        fd = ser.fileno()
+    except (AttributeError, OSError, ValueError, serial.SerialException):
+        return False  # a URL port without a file descriptor, or a closed one
+    if not isinstance(fd, int) or fd < 0 or not os.isatty(fd):
+        return False
+    try:
+        fcntl.ioctl(fd, request)
+    except OSError:
+        return False
+    close = ser.close
+
+    def close_shared() -> None:
+        if ser.is_open and getattr(ser, "fd", None) == fd:
+            try:
+                fcntl.ioctl(fd, release)
+            except OSError:
+                pass  # the device is gone: so is its flag
+        close()
+
+    ser.close = close_shared  # type: ignore[method-assign]
+    return True
