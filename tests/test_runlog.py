@@ -44,10 +44,10 @@ def test_a_failed_write_keeps_only_whole_rows_and_the_sidecar_says_why(tmp_path)
         rows = list(csv.reader(fh))
     assert rows[0] == COLUMNS
     assert all(len(r) == len(COLUMNS) for r in rows[1:])
-    assert [int(r[2]) for r in rows[1:]] == list(range(5))  # rows after the last sync are cut
+    assert [int(r[2]) for r in rows[1:]] == list(range(8))  # every row written whole is kept
     side = json.loads(log.json_path.read_text())
     assert side["exit_reason"] == "error: the disk is full"
-    assert side["rows"] == 5
+    assert side["rows"] == 8
 
 
 def test_a_finished_log_keeps_its_exit_reason(tmp_path):
@@ -81,7 +81,7 @@ def test_a_failed_final_flush_still_leaves_whole_rows_and_a_sidecar(tmp_path):
     log.finish("completed", {})
     with open(log.csv_path, newline="") as fh:
         rows = list(csv.reader(fh))
-    assert [int(r[2]) for r in rows[1:]] == [0, 1, 2]
+    assert [int(r[2]) for r in rows[1:]] == [0, 1, 2, 3]  # row 3 reached the OS whole
     side = json.loads(log.json_path.read_text())
     assert side["exit_reason"].startswith("completed; the log's last rows could not be written")
-    assert side["rows"] == 3
+    assert side["rows"] == 4

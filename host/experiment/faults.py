@@ -668,8 +668,10 @@ def _fuzz_board(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
             s = Session(link, rig)
             s.hello()
             s.configure()
-            for i in range(0, len(data), 65536):
-                link.write_raw(data[i : i + 65536])
+            # Small writes: each must drain within the link's write timeout, and a board that
+            # reads slowly (a loaded machine) only slows the flood, it does not end it.
+            for i in range(0, len(data), 1024):
+                link.write_raw(data[i : i + 1024])
             t_quiet = time.monotonic()
         hello = _hello_ms(emu.port, rig)
         deadline = time.monotonic() + (600 if long else 60)
