@@ -33,6 +33,19 @@ UART_BAUD = 921600
 UART_TX_PIN = 0
 UART_RX_PIN = 1
 
+# Ceilings no host can raise: CONFIG and OPEN_LOOP beyond them are refused
+# (ABOVE_CEILING), and HELLO_REPLY reports them so a host checks its rig first. They
+# bound what a host's mistake can do to a child's arm; raise one only on the board.
+MAX_TIMEOUT_MS = 250  # stale data -> safe within this (at most 254: STREAM.meas_age)
+LOOP_HZ_RANGE = (10, 200)  # CONFIG.loop_hz
+OPEN_LOOP_MAX_DUTY_PCT = 80.0  # OPEN_LOOP pump duty
+OPEN_LOOP_MAX_MS = 10000  # OPEN_LOOP duration and CONFIG.open_loop_max_ms
+# Per joint (shoulder, elbow): [floor of angle_min, ceiling of angle_max], radians, and
+# the largest measurement margin beyond them; a measurement past both is a fault.
+ANGLE_RANGE_RAD = ((-0.2, 1.8), (-0.2, 1.8))
+MAX_MARGIN_RAD = (0.4, 0.4)
+MAX_PRESSURE_CAP_KPA = 50.0  # the paper's board limit (Sec. IV-A)
+
 # Hardware watchdog: a hung interpreter resets the board, which boots safe. It is fed
 # once per tick, so the window must hold the slowest loop period (CONFIG's 10 Hz:
 # 100 ms) plus one iteration's worst, from the chip (bench/bench_rp2040.py, on the

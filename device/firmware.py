@@ -15,6 +15,16 @@ output, unplugged or broken, is below it). For such a channel ``pressure(ch)``
 returns the calibrated reading unclamped (it may be negative). A cap needs a
 declared range, below ``hi``; without one every cap is refused.
 
+``ceilings`` (``ceilings(board_config)``, the default) are the board's own limits, in
+wire units, that no CONFIG or OPEN_LOOP may exceed (ABOVE_CEILING); HELLO_REPLY reports
+them. ``boot_faults`` are the faults the previous boot ended with (HELLO_REPLY).
+
+A session: HELLO_REPLY gives a fresh random number while no joint is armed and no
+OPEN_LOOP runs; every command but HELLO, PING and DISARM must carry it (NO_SESSION
+otherwise), and only those feed the host clock estimate. A HELLO during an active
+session is answered with session 0 and changes nothing. CLEAR_FAULTS clears STALE and
+INFO faults only; a HARDWARE fault needs a reset of the firmware (NEEDS_RESET).
+
 ``vent_energised`` is board_config's VALVE_ENERGISED_VENTS: True refuses ARM and
 OPEN_LOOP (NOT_FAIL_SAFE) unless ``vent_path`` declares a hardware vent that opens
 by itself when the board stops driving its pins.
@@ -114,6 +124,12 @@ _CAPABILITIES = codec.CAPABILITY_BITS["OPEN_LOOP"] | codec.CAPABILITY_BITS["REPL
 NO_FIELD = codec.NO_FIELD
 _PRESSURE_NONE = codec.NO_PRESSURE
 TEL = codec.BY_NAME["TELEMETRY"]
+HARDWARE = codec.HARDWARE_FAULTS
+_SESSION_OFF = codec.offset("STREAM", "session")  # the same in every command that has one
+_FI_MASK = codec.field_index("CLEAR_FAULTS", "mask")
+_SAGE = codec.offset("STREAM", "meas_age")
+_OL_MS_SCALE = codec.field("OPEN_LOOP", "duration_ms").scale
+_TIMEOUT_SCALE = codec.field("CONFIG", "timeout_ms").scale
 _TO = TEL.offsets
 # TELEMETRY offsets as plain ints: the tick fills this frame, so no dict lookup there
 _T_LAST_SEQ = _TO["last_seq"]
@@ -135,7 +151,24 @@ _TEL_SIZE = TEL.size
 _STREAM_SIZE = codec.BY_NAME["STREAM"].size
 _VERSION = table.PROTOCOL_VERSION
 # wire.stream_in's layout and wire.pack_telemetry's (see there)
-_STREAM_LAYOUT = (_SM, _SV, _SS, _SF, _STREAM_SIZE, T_STREAM, _VERSION, ARMED, STREAMING)
+# (then the session's and meas_age's offsets, and the session expected: set per HELLO)
+_STREAM_LAYOUT = (
+    _SM,
+    _SV,
+    _SS,
+    _SF,
+    _STREAM_SIZE,
+    T_STREAM,
+    _VERSION,
+    ARMED,
+    STREAMING,
+    _SESSION_OFF,
+    _SAGE,
+    0,
+)
+_LAY_SESSION = const(11)
+# Commands that need no session: anyone may say HELLO, PING or make the board safe.
+_OPEN = (T_HELLO, T_PING, T_DISARM)
 _TEL_LAYOUT = (
     _T_LAST_SEQ,
     _T_STATE,
@@ -174,6 +207,51 @@ def _joint_limits(amin, amax, margin, timeout):
     return array("i", lims + list(_MEAS_LIMITS) + list(_SP_LIMITS) + list(_FF_LIMITS))
 
 
+def ceilings(cfg):
+    """The board's ceilings from its config module, in wire units (see HELLO_REPLY).
+
+    (max timeout ms, loop_hz min, loop_hz max, OPEN_LOOP duty 0.01 %, OPEN_LOOP ms,
+    angle floor per joint, angle ceiling per joint, margin per joint (0.1 mrad), cap
+    0.1 kPa). A timeout above 254 ms could never be met: STREAM.meas_age saturates there.
+    """
+    lo = []
+    hi = []
+    for j in range(NJ):
+        lo.append(int(round(cfg.ANGLE_RANGE_RAD[j][0] / _ANGLE_SCALE)))
+        hi.append(int(round(cfg.ANGLE_RANGE_RAD[j][1] / _ANGLE_SCALE)))
+    return (
+        min(int(cfg.MAX_TIMEOUT_MS), 254),
+        int(cfg.LOOP_HZ_RANGE[0]),
+        int(cfg.LOOP_HZ_RANGE[1]),
+        int(round(cfg.OPEN_LOOP_MAX_DUTY_PCT / _PUMP_SCALE)),
+        int(cfg.OPEN_LOOP_MAX_MS),
+        tuple(lo),
+        tuple(hi),
+        tuple(int(round(m / _ANGLE_SCALE)) for m in cfg.MAX_MARGIN_RAD),
+        int(round(cfg.MAX_PRESSURE_CAP_KPA / _CAP_SCALE)),
+    )
+
+
+def _default_ceilings():
+    from device import board_config
+
+    return ceilings(board_config)
+
+
+def _rand16():
+    # a session number, never 0
+    try:
+        import os
+
+        b = os.urandom(2)
+        v = b[0] | (b[1] << 8)
+    except (ImportError, AttributeError, OSError):
+        import random
+
+        v = random.getrandbits(16)
+    return v or 1
+
+
 def _ints(n, v=0):
     # an int array: the viper code (device.wire, device.kernel) reads it as 32-bit words
     return array("i", [v] * n)
@@ -191,8 +269,13 @@ class Firmware:
         pressure_range=None,
         vent_energised=False,
         vent_path=False,
+        ceilings=None,
+        boot_faults=0,
     ):
         self.hw = hw
+        self.ceil = ceilings if ceilings is not None else _default_ceilings()
+        self.boot_faults = boot_faults & 0xFFFF
+        self.session = 0  # none until a HELLO with the right hash
         self.send = send
         self.board_id = (bytes(board_id) + bytes(8))[:8]
         self.boot_id = boot_id & 0xFFFFFFFF
@@ -202,8 +285,10 @@ class Firmware:
         # REPL or with a dead interpreter: no ARM unless a hardware vent path is declared.
         self.fail_safe = not vent_energised or vent_path
         self.state = IDLE
-        # informational: the board is safe after any boot, so this does not block ARM
+        # a HARDWARE fault: the loop hung while armed; ARM waits for a reset
         self.faults = F_WDT if wdt_reset else 0
+        if wdt_reset:
+            self.state = FAULT
         self.hello_ok = False
         self.exit_requested = False
         self.seq = 0
@@ -226,7 +311,7 @@ class Firmware:
         self.tel_lay = array("i", _TEL_LAYOUT)
         self.pres = _ints(NC, _PRESSURE_NONE)  # TELEMETRY's pressures, as sent
         self.has_pressure = getattr(hw, "has_pressure", True)  # False: never a reading
-        self.sv = _ints(5 + 3 * NJ)  # a STREAM's fields (wire.parse_stream, take_stream)
+        self.sv = _ints(wire.SV_SIZE)  # a STREAM's fields (wire.parse_stream, take_stream)
         self.stream_lay = array("i", _STREAM_LAYOUT)
         # configuration (wire units) and derived controller state
         self.config = None
@@ -375,8 +460,8 @@ class Firmware:
             self.rx_synced = True
             self.rx_last = now
             self.rx_ms = now
-            if r & 0x3F0:  # something refused or out of range: the full account
-                self.rx_delay = self.sv[10]
+            if r & 0x7F0:  # something refused or out of range: the full account
+                self.rx_delay = self.sv[wire.SV_DELAY]
                 self._stream_taken(r, now)
             else:
                 self.sp_fresh |= r & 3
@@ -476,10 +561,18 @@ class Firmware:
             self._bad(code, now, ref_type, ref_seq)
             return
         t = buf[1]
-        if t == T_HELLO:
-            self.clk[wire.CLK_N + 3] = 0  # a new session, maybe a restarted host: a new clock
-        if t < 0x80:  # host->board ids: the board's own frames echoed back carry its clock
+        if t < 0x80 and t != T_HELLO and t != T_PING and t != T_DISARM:
+            # before anything else, the clock estimate included: a second writer's frame
+            # changes nothing but the refusal count
+            got = buf[_SESSION_OFF] | (buf[_SESSION_OFF + 1] << 8)
+            if got != self.session or not self.session:
+                self._refuse(E["NO_SESSION"], t, codec.get_u16(buf, 2), now, NO_FIELD, 0, got)
+                return
             self.rx_delay = self._host_delay(buf, now)
+        elif t == T_HELLO and not self._active():
+            # a new session, maybe a restarted host: a new clock, from its next frame (a
+            # HELLO may have waited in the line while the board booted: it proves nothing)
+            self.clk[wire.CLK_N + 3] = 0
         if t == T_STREAM:
             self._on_stream(buf, now)
         else:
@@ -582,8 +675,14 @@ class Firmware:
         self.fresh |= (r >> 2) & 3
         self.last_seq = seq
         bad = (r >> 6) & 3
+        if r & 0x400:
+            self._refuse(E["FROM_FUTURE"], T_STREAM, seq, now, NO_FIELD, 0, -delay)
+            return
         if r & 0x10:
             self._refuse(E["TOO_OLD"], T_STREAM, seq, now, NO_FIELD, 0, delay)
+        elif r & 0x200:
+            # a fresh STREAM with a stale sample behind it (value: the sample's age, ms)
+            self._refuse(E["TOO_OLD"], T_STREAM, seq, now, _FI_MEAS, 0, sv[wire.SV_OLD])
         elif bad:
             field = _FI_SP if bad == 1 else (_FI_FF if bad == 2 else _FI_MEAS)
             value = sv[9] * (_FF_SCALE if bad == 2 else _ANGLE_SCALE)
@@ -607,10 +706,16 @@ class Firmware:
             return
         f = frame.fields
         if t == T_HELLO:
+            if self._active():
+                # answered, but the session and the clock estimate stay the armed host's
+                self._hello_reply(now, 0)
+                return
             self.hello_ok = (
                 f["proto_hash"] == self.proto_hash and f["proto_version"] == table.PROTOCOL_VERSION
             )
-            self._hello_reply(now)
+            self.session = _rand16() if self.hello_ok else 0
+            self.stream_lay[_LAY_SESSION] = self.session
+            self._hello_reply(now, self.session)
         elif t == T_PING:
             self._send("PONG", {"token": f["token"]}, now)
         elif t == T_STATUS:
@@ -627,7 +732,11 @@ class Firmware:
             self.request_repl()
             self._ack(t, seq, now)
         elif t == T_CLEAR:
-            self.faults &= ~f["mask"]
+            hard = f["mask"] & self.faults & HARDWARE
+            if hard:
+                self._refuse(E["NEEDS_RESET"], t, seq, now, _FI_MASK, 0, hard)
+                return
+            self.faults &= ~(f["mask"] & ~HARDWARE)
             if self.state == FAULT and not self.faults:
                 self.state = CONFIGURED if self.config is not None else IDLE
             self._ack(t, seq, now)
@@ -647,7 +756,8 @@ class Firmware:
     def _ack(self, t, seq, now):
         self._send("ACK", {"ack_type": t, "ack_seq": seq, "state": self.state}, now)
 
-    def _hello_reply(self, now):
+    def _hello_reply(self, now, session):
+        c = self.ceil
         self._send(
             "HELLO_REPLY",
             {
@@ -666,6 +776,17 @@ class Firmware:
                     self.p_hi[ch] if self.p_known[ch] else 0 for ch in range(NC)
                 ),
                 "tick_capacity_hz": self.tick_capacity_hz,
+                "session": session,
+                "boot_faults": self.boot_faults,
+                "max_timeout_ms": c[0],
+                "loop_hz_min": c[1],
+                "loop_hz_max": c[2],
+                "max_ol_duty": c[3],
+                "max_ol_ms": c[4],
+                "angle_floor": c[5],
+                "angle_ceiling": c[6],
+                "max_margin": c[7],
+                "max_cap": c[8],
             },
             now,
         )
@@ -676,6 +797,10 @@ class Firmware:
             self._refuse(E["BAD_STATE"], t, seq, now)
             return
         index = _CONFIG_INDEX
+        over = self._above_ceiling(f)
+        if over is not None:
+            self._refuse(E["ABOVE_CEILING"], t, seq, now, index[over[0]], over[1], over[2])
+            return
         if self.tick_capacity_hz and f["loop_hz"] > self.tick_capacity_hz:
             # a rate the board cannot hold would starve the link and the checks
             self._refuse(E["BAD_CONFIG"], t, seq, now, index["loop_hz"], 0, f["loop_hz"])
@@ -791,6 +916,33 @@ class Firmware:
             self.state = CONFIGURED
         self._send("CONFIG_REPLY", f, now)
 
+    def _above_ceiling(self, f):
+        """(field, element, the ceiling in the field's unit) of the first CONFIG field
+        beyond the board's ceilings, or None."""
+        c = self.ceil
+        hz = f["loop_hz"]
+        if hz < c[1]:
+            return "loop_hz", 0, c[1]
+        if hz > c[2]:
+            return "loop_hz", 0, c[2]
+        for j in range(NJ):
+            if not f["act_kind"][j]:
+                continue  # an undriven joint's limits bound nothing
+            if f["timeout_ms"][j] > c[0]:
+                return "timeout_ms", j, c[0] * _TIMEOUT_SCALE
+            if f["angle_min"][j] < c[5][j]:
+                return "angle_min", j, c[5][j] * _CONFIG_ANGLE_SCALE
+            if f["angle_max"][j] > c[6][j]:
+                return "angle_max", j, c[6][j] * _CONFIG_ANGLE_SCALE
+            if f["meas_margin"][j] > c[7][j]:
+                return "meas_margin", j, c[7][j] * _CONFIG_ANGLE_SCALE
+        for ch in range(NC):
+            if f["pressure_cap"][ch] > c[8]:
+                return "pressure_cap", ch, c[8] * _CAP_SCALE
+        if f["open_loop_max_ms"] > c[4]:
+            return "open_loop_max_ms", 0, c[4] * _OL_MS_SCALE
+        return None
+
     def _configure_improved(self, f, j, cmap, hz, ctl, pest):
         a = f["act_a"][j]
         bidir = f["act_kind"][j] == channels.BIDIRECTIONAL
@@ -848,6 +1000,14 @@ class Firmware:
         if not self.fail_safe:
             self._refuse(E["NOT_FAIL_SAFE"], t, seq, now)
             return
+        c = self.ceil
+        if f["duration_ms"] > c[4]:
+            self._refuse(E["ABOVE_CEILING"], t, seq, now, _FI_OL_DURATION, 0, c[4] * _OL_MS_SCALE)
+            return
+        for ch in range(NC):
+            if f["pump"][ch] > c[3]:
+                self._refuse(E["ABOVE_CEILING"], t, seq, now, _FI_OL_PUMP, ch, c[3] * _PUMP_SCALE)
+                return
         if f["duration_ms"] > self.ol_max_ms:
             self._refuse(E["OUT_OF_RANGE"], t, seq, now, _FI_OL_DURATION, 0, f["duration_ms"])
             return

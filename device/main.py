@@ -38,7 +38,7 @@ import sys  # noqa: E402
 
 from device import board_config as cfg  # noqa: E402
 from device import hal  # noqa: E402
-from device.firmware import F_INTERNAL, F_WDT, Firmware  # noqa: E402
+from device.firmware import F_INTERNAL, F_WDT, Firmware, ceilings  # noqa: E402
 from device.ticks import ticks_add, ticks_diff, ticks_ms, ticks_us  # noqa: E402
 from device.wire import read_line  # noqa: E402  -- hal._Link.read_into, one call less
 from protocol import codec  # noqa: E402
@@ -278,10 +278,14 @@ class _ProbeLine:
     Python method and dearer: the probe then errs on the slow side.
     """
 
-    def __init__(self, frames):
-        self.readers = [io.BytesIO(f).readinto for f in frames]
+    def __init__(self):
+        self.readers = []
         self.k = -1
         self.ready = [(self, 1)]
+        self.readinto = None
+
+    def load(self, frames):
+        self.readers = [io.BytesIO(f).readinto for f in frames]
         self.readinto = self.readers[0]
 
     def next(self):
@@ -329,26 +333,36 @@ def measure_capacity_hz(board, link_for, period_us=10000):
         cfg_ = dict(_PROBE_CONFIG)
         cfg_["loop_hz"] = 1000000 // period_us
         now = board.ticks_ms()
+        line = _ProbeLine()
+        costs = []  # type: list[int]  # each period's work, us
+        fw = _ProbeFirmware(link_for(line), line, costs)
+        link = fw.link
+        frame = codec.encode_frame("HELLO", 1, now, hello)
+        fw.rx_bytes(frame, len(frame), now)
+        cfg_["session"] = fw.session
         setup = (
-            codec.encode_frame("HELLO", 1, now, hello),
             codec.encode_frame("CONFIG", 2, now, cfg_, raw=True),
-            codec.encode_frame("ARM", 3, now, {"joint_mask": 3}),
+            codec.encode_frame("ARM", 3, now, {"session": fw.session, "joint_mask": 3}),
         )
         step = period_us // 1000
-        frames = [
+        streams = [
             codec.encode_frame(
                 "STREAM",
                 4 + k,
                 ticks_add(now, step * (k + 1)),
-                {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500), "ff": (0, 0)},
+                {
+                    "session": fw.session,
+                    "meas": (7000, 3000),
+                    "valid": 3,
+                    "setpoint": (7500, 3500),
+                    "ff": (0, 0),
+                    "meas_age": (5, 5),
+                },
                 raw=True,
             )
             for k in range(PROBE_PERIODS + 4)
         ]
-        line = _ProbeLine(frames)
-        costs = []  # type: list[int]  # each period's work, us
-        fw = _ProbeFirmware(link_for(line), line, costs)
-        link = fw.link
+        line.load(streams)
         for frame in setup:
             fw.rx_bytes(frame, len(frame), now)
         link.q_n = 0  # the replies to the setup: not the probe's to send
@@ -362,7 +376,7 @@ def measure_capacity_hz(board, link_for, period_us=10000):
         if link.q_n:  # no host read at boot: count what its TELEMETRY packet would have cost
             work += _PACKET_US
         # the stand-in poll's excess over the real one's, per byte of the period's STREAM
-        work -= link.poll_excess_us * len(frames[0])
+        work -= link.poll_excess_us * len(streams[0])
         return 1000000 // (max(1, work) * CAPACITY_MARGIN), ""
     except Exception as exc:  # a probe failure must not stop the board: 0, and why
         return 0, "the probe raised %r" % (exc,)
@@ -395,7 +409,8 @@ def tell_capacity(fw, hz):
 
 
 def boot_faults(by_watchdog, marker, carried):
-    """(unexpected watchdog reset, faults to restore, REPL asked) from the reset registers.
+    """(unexpected watchdog reset, faults to restore, REPL asked, the faults the last boot
+    ended with) from the reset registers.
 
     A watchdog reset is unexpected when the previous boot had started the watchdog
     and left no marker: on rp2 ``machine.reset()`` is a watchdog reset too, and one
@@ -407,11 +422,13 @@ def boot_faults(by_watchdog, marker, carried):
     faults = 0
     if unexpected:
         faults = F_WDT | (carried & _CARRY_MASK)
-    return unexpected, faults, by_watchdog and marker == MARK_REPL
+    ended = (carried & _CARRY_MASK) if tagged else 0
+    return unexpected, faults, by_watchdog and marker == MARK_REPL, ended | faults
 
 
-def make_firmware(hw, send, board_id, boot_id, unexpected, capabilities):
-    """The Firmware, told whether this boot follows an unexpected watchdog reset."""
+def make_firmware(hw, send, board_id, boot_id, unexpected, capabilities, ended=0):
+    """The Firmware, told whether this boot follows an unexpected watchdog reset, and
+    the faults the last boot ended with."""
     return Firmware(
         hw,
         send,
@@ -422,6 +439,8 @@ def make_firmware(hw, send, board_id, boot_id, unexpected, capabilities):
         pressure_range=getattr(hw, "pressure_range", None),  # a test double may have none
         vent_energised=cfg.VALVE_ENERGISED_VENTS,
         vent_path=cfg.VENT_PATH,
+        ceilings=ceilings(cfg),
+        boot_faults=ended,
     )
 
 
@@ -444,8 +463,10 @@ def leave(wdt):
 def main():
     hw = hal.Hardware(cfg)  # outputs safe before anything else
     marker, carried = hal.take_reset_marker(cfg)
-    unexpected, faults, repl_asked = boot_faults(hal.reset_by_watchdog(), marker, carried)
+    unexpected, faults, repl_asked, ended = boot_faults(hal.reset_by_watchdog(), marker, carried)
     if repl_asked or _skip_firmware():
+        # the REPL's boot: the faults carried on to the boot that runs the firmware next
+        hal.carry(cfg, carried)
         micropython.kbd_intr(3)
         print("firmware skipped: staying in the REPL")
         return
@@ -459,7 +480,7 @@ def main():
     gc.collect()  # the probe's garbage, before the loop starts
     link = hal.open_link(cfg)
     link.write(b"\x00")  # ends the REPL's or boot's text on the line: our first frame is whole
-    fw = make_firmware(hw, link.write, hal.unique_id(), _boot_id(), unexpected, caps)
+    fw = make_firmware(hw, link.write, hal.unique_id(), _boot_id(), unexpected, caps, ended)
     link.bulk = getattr(fw, "tel_wire", None)
     tell_capacity(fw, capacity)
     if faults:

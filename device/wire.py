@@ -28,7 +28,20 @@ The arrays are ``array('i')``: the viper code reads them as 32-bit words.
 from protocol import table
 
 CLK_N = 16  # the host clock estimate's buckets: minima, then index, start, offset, flag
-CLK_SIZE = CLK_N + 4
+CLK_SIZE = CLK_N + 5  # ... and the count of frames from the future in a row
+# A frame whose t_ms puts it more than FUTURE_MS earlier than the fastest recent frame
+# (from the future, by the estimate) is refused and leaves the estimate alone; FUTURE_RUN
+# of them in a row (the host clock stepped forward) rebuild it from the last.
+FUTURE_MS = 50
+FUTURE_RUN = 8
+# A STREAM parsed (``parse_stream``) into ``sv``: seq, t_ms, valid, meas[], setpoint[],
+# ff[], a refused value, the delay, the session, meas_age[], a refused age.
+SV_VALUE = 3 + 3 * table.N_JOINTS
+SV_DELAY = SV_VALUE + 1
+SV_SESSION = SV_VALUE + 2
+SV_AGE = SV_VALUE + 3
+SV_OLD = SV_AGE + table.N_JOINTS
+SV_SIZE = SV_OLD + 1
 
 try:
     from device.wire_viper import (
@@ -83,9 +96,20 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
             out[3 + j] = _i16(dec, lay[0] + 2 * j)
             out[3 + _NJ + j] = _i16(dec, lay[2] + 2 * j)
             out[3 + 2 * _NJ + j] = _i16(dec, lay[3] + 2 * j)
+            out[SV_AGE + j] = dec[lay[10] + j]
+        out[SV_SESSION] = dec[lay[9]] | (dec[lay[9] + 1] << 8)
 
     def host_delay(clk, now, ht):
         d = (now - ht) & _M30
+        if clk[CLK_N + 3]:
+            ahead = ticks_diff(d, clk[CLK_N + 2])
+            if ahead < -FUTURE_MS:
+                clk[CLK_N + 4] += 1
+                if clk[CLK_N + 4] < FUTURE_RUN:
+                    return ahead
+                clk[CLK_N + 3] = 0  # a run of them: the host clock stepped; rebuild
+            else:
+                clk[CLK_N + 4] = 0
         if not clk[CLK_N + 3]:
             for i in range(CLK_N):
                 clk[i] = d
@@ -93,6 +117,7 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
             clk[CLK_N + 1] = now
             clk[CLK_N + 2] = d
             clk[CLK_N + 3] = 1
+            clk[CLK_N + 4] = 0
             return 0
         el = ticks_diff(now, clk[CLK_N + 1])
         if el >= 4096 or el < 0:
@@ -166,6 +191,8 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
         return m + 1
 
     def take_stream(sv, jl, sp, ff, sp_ms, meas, meas_ms, armed, delay, stamp):
+        if delay < 0:
+            return 0x400  # from the future: nothing taken
         valid = sv[2]
         r = 0
         bad = 0
@@ -182,11 +209,11 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
             if v < jl[4 * _NJ + 2] or v > jl[4 * _NJ + 3] or (arm and (v < amin or v > amax)):
                 if not bad:
                     bad = 1 | (j << 2)
-                    sv[9] = v
+                    sv[SV_VALUE] = v
             elif f < jl[4 * _NJ + 4] or f > jl[4 * _NJ + 5]:
                 if not bad:
                     bad = 2 | (j << 2)
-                    sv[9] = f
+                    sv[SV_VALUE] = f
             else:
                 sp[j] = v
                 ff[j] = f
@@ -199,13 +226,18 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
                 if m < lo or m > jl[4 * _NJ + 1] or m < amin - margin or m > amax + margin:
                     if not bad or (arm and not beyond):
                         bad = 3 | (j << 2)
-                        sv[9] = m
+                        sv[SV_VALUE] = m
                     if arm:
                         beyond = True
                 else:
-                    meas[j] = m
-                    meas_ms[j] = stamp
-                    r |= 4 << j
+                    age = delay + sv[SV_AGE + j]
+                    if age >= jl[3 * _NJ + j]:
+                        r |= 0x200  # the sample behind it is too old: not taken
+                        sv[SV_OLD] = age
+                    else:
+                        meas[j] = m
+                        meas_ms[j] = ticks_add(stamp, -sv[SV_AGE + j])
+                        r |= 4 << j
         if beyond:
             r |= 0x20
         return r | (bad << 6)
@@ -261,10 +293,10 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
             return -1
         sv = fw.sv
         parse_stream(dec, lay, sv)
-        if sv[2] >= (1 << _NJ):
+        if sv[2] >= (1 << _NJ) or sv[SV_SESSION] != lay[11] or not lay[11]:
             return -1
         delay = host_delay(fw.clk, now, sv[1])
-        sv[10] = delay
+        sv[SV_DELAY] = delay
         stamp = ticks_add(now, -delay)
         return take_stream(
             sv, fw.jl, fw.sp, fw.ff, fw.sp_ms, fw.meas, fw.meas_ms, fw.armed, delay, stamp

@@ -148,6 +148,12 @@ _NJ = const(2)  # protocol.table.N_JOINTS, checked by device.wire
 _NC = const(4)  # protocol.table.N_CHANNELS
 _CLK_N = const(16)  # buckets of the host clock estimate, a power of two
 _CLK_SHIFT = const(12)  # 4096 ms per bucket
+_FUTURE_MS = const(50)  # device.wire.FUTURE_MS
+_FUTURE_RUN = const(8)  # device.wire.FUTURE_RUN
+_SV_VALUE = const(9)  # device.wire.SV_*: 3 + 3 * _NJ
+_SV_SESSION = const(11)
+_SV_AGE = const(12)
+_SV_OLD = const(14)
 
 
 @micropython.viper
@@ -178,6 +184,11 @@ def parse_stream(dec, lay, out):
             o[3 + k * _NJ + j] = v
             j += 1
         k += 1
+    j = 0
+    while j < _NJ:
+        o[_SV_AGE + j] = b[L[10] + j]
+        j += 1
+    o[_SV_SESSION] = b[L[9]] | (b[L[9] + 1] << 8)
 
 
 @micropython.viper
@@ -191,6 +202,15 @@ def host_delay(clk, now: int, ht: int) -> int:
     """
     c = ptr32(clk)  # noqa: F821
     d = (now - ht) & _M30
+    if c[_CLK_N + 3] != 0:
+        ahead = ((d - c[_CLK_N + 2] + _H30) & _M30) - _H30
+        if ahead < 0 - _FUTURE_MS:
+            c[_CLK_N + 4] += 1
+            if c[_CLK_N + 4] < _FUTURE_RUN:
+                return ahead
+            c[_CLK_N + 3] = 0
+        else:
+            c[_CLK_N + 4] = 0
     if c[_CLK_N + 3] == 0:
         i = 0
         while i < _CLK_N:
@@ -200,6 +220,7 @@ def host_delay(clk, now: int, ht: int) -> int:
         c[_CLK_N + 1] = now
         c[_CLK_N + 2] = d
         c[_CLK_N + 3] = 1
+        c[_CLK_N + 4] = 0
         return 0
     el = ((now - c[_CLK_N + 1] + _H30) & _M30) - _H30
     if el >= (1 << _CLK_SHIFT) or el < 0:
@@ -366,6 +387,8 @@ def take_stream(sv, jl, sp, ff, sp_ms, meas, meas_ms, armed: int, delay: int, st
     psm = ptr32(sp_ms)  # noqa: F821
     pm = ptr32(meas)  # noqa: F821
     pmm = ptr32(meas_ms)  # noqa: F821
+    if delay < 0:
+        return 0x400  # from the future: nothing taken
     valid = s[2]
     r = 0
     bad = 0
@@ -384,11 +407,11 @@ def take_stream(sv, jl, sp, ff, sp_ms, meas, meas_ms, armed: int, delay: int, st
         if v < L[4 * _NJ + 2] or v > L[4 * _NJ + 3] or (arm and (v < amin or v > amax)):
             if bad == 0:
                 bad = 1 | (j << 2)
-                s[9] = v
+                s[_SV_VALUE] = v
         elif f < L[4 * _NJ + 4] or f > L[4 * _NJ + 5]:
             if bad == 0:
                 bad = 2 | (j << 2)
-                s[9] = f
+                s[_SV_VALUE] = f
         else:
             psp[j] = v
             pff[j] = f
@@ -400,13 +423,18 @@ def take_stream(sv, jl, sp, ff, sp_ms, meas, meas_ms, armed: int, delay: int, st
             if m < L[4 * _NJ] or m > L[4 * _NJ + 1] or m < amin - margin or m > amax + margin:
                 if bad == 0 or (arm and not beyond):
                     bad = 3 | (j << 2)
-                    s[9] = m
+                    s[_SV_VALUE] = m
                 if arm:
                     beyond = 1
             else:
-                pm[j] = m
-                pmm[j] = stamp
-                r |= 4 << j
+                age = delay + s[_SV_AGE + j]
+                if age >= L[3 * _NJ + j]:
+                    r |= 0x200  # the sample behind it is too old: not taken
+                    s[_SV_OLD] = age
+                else:
+                    pm[j] = m
+                    pmm[j] = (stamp - s[_SV_AGE + j]) & _M30
+                    r |= 4 << j
         j += 1
     if beyond:
         r |= 0x20
@@ -531,7 +559,7 @@ def stream_in(fw, src, k: int, now: int) -> int:
     sv = fw.sv
     parse_stream(dec, fw.stream_lay, sv)
     v = ptr32(sv)  # noqa: F821
-    if v[2] >= (1 << _NJ):
+    if v[2] >= (1 << _NJ) or L[11] == 0 or v[_SV_SESSION] != L[11]:
         return -1
     delay = int(host_delay(fw.clk, now, v[1]))
     v[10] = delay

@@ -46,6 +46,15 @@ for _code, _name, _doc in table.STATES:
 FAULT_BITS = {}
 for _bit, _name, _doc in table.FAULTS:
     FAULT_BITS[_name] = _bit
+# Fault classes (table.FAULT_CLASSES): the class of each fault, and each class's mask.
+FAULT_CLASS = {}
+CLASS_MASKS = {}
+for _code, _cname, _members, _doc in table.FAULT_CLASSES:
+    CLASS_MASKS[_cname] = 0
+    for _name in _members:
+        FAULT_CLASS[_name] = _cname
+        CLASS_MASKS[_cname] |= FAULT_BITS[_name]
+HARDWARE_FAULTS = CLASS_MASKS["HARDWARE"]
 CAPABILITY_BITS = {}
 for _bit, _name, _doc in table.CAPABILITIES:
     CAPABILITY_BITS[_name] = _bit
@@ -216,6 +225,10 @@ def canonical_layout():
         table.SENTINELS,
     ):
         parts.append(",".join("%d=%s" % (g[0], g[1]) for g in group))
+    parts.append(
+        "classes "
+        + ";".join("%d=%s:%s" % (c[0], c[1], ",".join(c[2])) for c in table.FAULT_CLASSES)
+    )
     parts.append("repl %d" % table.REPL_MAGIC)
     for t_id, name, direction, fields, _doc in table.MESSAGES:  # the table as it is now
         text = ";".join(

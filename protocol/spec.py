@@ -23,7 +23,14 @@ _BEGIN_PREFIX = "<!-- BEGIN GENERATED: "
 # The worked example: the STREAM vector of tests/golden/frames.json (wire units).
 EXAMPLE_SEQ = 105
 EXAMPLE_T_MS = 0x3FFFFFF5  # 11 ms before the board's ticks_ms wraps at 2**30
-EXAMPLE_FIELDS: dict = {"meas": (15708, -3), "valid": 2, "setpoint": (7854, 0), "ff": (2500, 0)}
+EXAMPLE_FIELDS: dict = {
+    "session": 0xA5C3,
+    "meas": (15708, -3),
+    "valid": 2,
+    "setpoint": (7854, 0),
+    "ff": (2500, 0),
+    "meas_age": (12, 255),
+}
 
 _TYPES = {
     "B": "uint8",
@@ -313,14 +320,17 @@ def section_example() -> str:
         raise ValueError("hand COBS of the example differs from protocol.cobs")
     zeros = [str(i) for i in range(len(frame)) if frame[i] == 0]
     out = [
-        "Fields (wire units): `meas = (%d, %d)`, `valid = %d`, `setpoint = (%d, %d)`; "
-        "`seq = %d`, `t_ms = %d`."
+        "Fields (wire units): `session = 0x%04x`, `meas = (%d, %d)`, `valid = %d`, "
+        "`setpoint = (%d, %d)`, `meas_age = (%d, %d)`; `seq = %d`, `t_ms = %d`."
         % (
+            EXAMPLE_FIELDS["session"],
             EXAMPLE_FIELDS["meas"][0],
             EXAMPLE_FIELDS["meas"][1],
             EXAMPLE_FIELDS["valid"],
             EXAMPLE_FIELDS["setpoint"][0],
             EXAMPLE_FIELDS["setpoint"][1],
+            EXAMPLE_FIELDS["meas_age"][0],
+            EXAMPLE_FIELDS["meas_age"][1],
             EXAMPLE_SEQ,
             EXAMPLE_T_MS,
         ),

@@ -19,7 +19,7 @@ A field is ``(name, code, count, unit, scale, lo, hi, doc)`` (positions ``F_NAME
 This file is plain data in the Python subset MicroPython runs.
 """
 
-PROTOCOL_VERSION = 4  # never 3, 2 or 5: protocol/README.md section 13
+PROTOCOL_VERSION = 6  # never 3, 2 or 5: protocol/README.md section 13
 N_JOINTS = 2
 N_CHANNELS = 4
 MAX_FRAME = 160  # decoded bytes, header and checksum included (< 254: fixed COBS overhead)
@@ -61,9 +61,9 @@ FAULTS = (
         0x0010,
         "WATCHDOG_RESET",
         "the board booted from a watchdog reset it did not ask for (its loop hung while "
-        "the watchdog ran); informational by itself, as every boot is safe, but such a "
-        "boot comes up in FAULT, so ARM waits for CLEAR_FAULTS; a reset the firmware or "
-        "the REPL asked for (rp2's machine.reset()) is not reported",
+        "the watchdog ran); such a boot comes up in FAULT with the faults it had, and only "
+        "a reset clears it; a reset the firmware or the REPL asked for (rp2's "
+        "machine.reset()) is not reported",
     ),
     (
         0x0020,
@@ -84,6 +84,25 @@ FAULTS = (
         "than half a period after their deadlines (each late tick scores 2, each punctual "
         "one takes 1 off; the fault at 10)",
     ),
+)
+
+# Who may clear a fault: (code, class, member faults, doc). The board enforces it.
+FAULT_CLASSES = (
+    (
+        1,
+        "STALE",
+        ("STALE_MEASUREMENT", "STALE_SETPOINT", "OVERRUN"),
+        "the data stopped or came late and the board went safe as it should: CLEAR_FAULTS "
+        "clears it, within a session",
+    ),
+    (
+        2,
+        "HARDWARE",
+        ("OVERPRESSURE", "INTERNAL", "WATCHDOG_RESET", "MEAS_OUT_OF_RANGE", "PRESSURE_SENSOR"),
+        "the rig, a sensor or the firmware misbehaved: only a reset of the firmware clears "
+        "it, and the boot after that reset reports it (HELLO_REPLY.boot_faults)",
+    ),
+    (3, "INFO", (), "reported, never blocking: cleared by CLEAR_FAULTS"),
 )
 
 # ERROR codes.
@@ -113,6 +132,30 @@ ERRORS = (
         "NOT_FAIL_SAFE",
         "ARM or OPEN_LOOP refused: the vents open only when energised "
         "(VALVE_ENERGISED_VENTS), so a reset or a dead board would seal every chamber",
+    ),
+    (
+        18,
+        "NO_SESSION",
+        "the command carried no session or another one than HELLO_REPLY gave (value = the "
+        "session it carried); only HELLO, PING and DISARM need none",
+    ),
+    (
+        19,
+        "NEEDS_RESET",
+        "CLEAR_FAULTS refused: the mask holds HARDWARE faults the board has (value = those "
+        "bits), which only a reset of the firmware clears",
+    ),
+    (
+        20,
+        "ABOVE_CEILING",
+        "a CONFIG or OPEN_LOOP field beyond the board's own ceiling (HELLO_REPLY; detail "
+        "names the field; value = the ceiling, in the field's unit)",
+    ),
+    (
+        21,
+        "FROM_FUTURE",
+        "a frame's t_ms is later than the host clock the board has estimated can be (value "
+        "= by how much, ms): it is taken for nothing; a run of them rebuilds the estimate",
     ),
 )
 
@@ -170,7 +213,10 @@ _C = N_CHANNELS
 _LAST_STATE = STATES[-1][0]
 _PI = 3.1416  # range bound for angles, rounded outwards
 
+_SESSION = ("session", "H", 1, "", 1, None, None, "HELLO_REPLY.session: the host's session")
+
 _CONFIG_FIELDS = (
+    _SESSION,
     ("loop_hz", "H", 1, "Hz", 1, 10, 1000, "control loop rate"),
     ("telemetry_div", "B", 1, "", 1, 1, 100, "send TELEMETRY every Nth tick while active"),
     ("kp", "f", _J, "%/rad", 1, 0.0, 100000.0, "proportional gain per joint"),
@@ -306,6 +352,37 @@ MESSAGES = (
                 "the highest loop_hz this board holds, measured at boot; CONFIG refuses more; "
                 "0 = not measured",
             ),
+            (
+                "session",
+                "H",
+                1,
+                "",
+                1,
+                None,
+                None,
+                "a fresh random session for this HELLO, carried by every later command but "
+                "PING and DISARM; 0 = none given (a hash mismatch, or a session is active: "
+                "a joint armed or OPEN_LOOP running)",
+            ),
+            (
+                "boot_faults",
+                "H",
+                1,
+                "",
+                1,
+                None,
+                None,
+                "FAULTS bits the firmware had when this boot's reset ended it (0 after power-on)",
+            ),
+            ("max_timeout_ms", "H", 1, "ms", 1, None, None, "ceiling of CONFIG.timeout_ms"),
+            ("loop_hz_min", "H", 1, "Hz", 1, None, None, "floor of CONFIG.loop_hz"),
+            ("loop_hz_max", "H", 1, "Hz", 1, None, None, "ceiling of CONFIG.loop_hz"),
+            ("max_ol_duty", "H", 1, "%", 0.01, None, None, "ceiling of OPEN_LOOP.pump"),
+            ("max_ol_ms", "H", 1, "ms", 1, None, None, "ceiling of OPEN_LOOP.duration_ms"),
+            ("angle_floor", "h", _J, "rad", 0.0001, None, None, "floor of CONFIG.angle_min"),
+            ("angle_ceiling", "h", _J, "rad", 0.0001, None, None, "ceiling of CONFIG.angle_max"),
+            ("max_margin", "h", _J, "rad", 0.0001, None, None, "ceiling of CONFIG.meas_margin"),
+            ("max_cap", "H", 1, "kPa", 0.1, None, None, "ceiling of CONFIG.pressure_cap"),
         ),
         "The board's identity and protocol.",
     ),
@@ -327,7 +404,7 @@ MESSAGES = (
         0x03,
         "ARM",
         "HB",
-        (("joint_mask", "B", 1, "", 1, 1, (1 << _J) - 1, "bit j: joint j is controlled"),),
+        (_SESSION, ("joint_mask", "B", 1, "", 1, 1, (1 << _J) - 1, "bit j: joint j is controlled")),
         "CONFIGURED -> ARMED. Outputs stay safe until a fresh STREAM arrives.",
     ),
     (
@@ -342,6 +419,7 @@ MESSAGES = (
         "STREAM",
         "HB",
         (
+            _SESSION,
             ("meas", "h", _J, "rad", 0.0001, -_PI, _PI, "measured joint angle"),
             (
                 "valid",
@@ -374,6 +452,17 @@ MESSAGES = (
                 100.0,
                 "IMPROVED: feedforward chamber pressure (signed, % of max); 0 for the PD",
             ),
+            (
+                "meas_age",
+                "B",
+                _J,
+                "ms",
+                1,
+                None,
+                None,
+                "how old the sample behind meas[j] was when this STREAM was sent (from the "
+                "IMU's sample time); 255 = 255 ms or more: never taken",
+            ),
         ),
         "One control tick's data from the host (default 100 Hz).",
     ),
@@ -396,6 +485,7 @@ MESSAGES = (
         "OPEN_LOOP",
         "HB",
         (
+            _SESSION,
             ("pump", "H", _C, "%", 0.01, 0.0, 100.0, "pump duty per channel"),
             ("vent", "H", _C, "%", 0.01, 0.0, 100.0, "vent valve opening per channel"),
             (
@@ -415,17 +505,18 @@ MESSAGES = (
         0x08,
         "CLEAR_FAULTS",
         "HB",
-        (("mask", "H", 1, "", 1, None, None, "FAULTS bits to clear"),),
-        "Clears sticky faults; FAULT -> CONFIGURED (or IDLE) when none remain.",
+        (_SESSION, ("mask", "H", 1, "", 1, None, None, "FAULTS bits to clear")),
+        "Clears STALE and INFO faults (a HARDWARE one in the mask refuses it all: "
+        "NEEDS_RESET); FAULT -> CONFIGURED (or IDLE) when none remain.",
     ),
     (
         0x09,
         "REPL",
         "HB",
-        (("magic", "I", 1, "", 1, None, None, "must equal REPL_MAGIC"),),
+        (_SESSION, ("magic", "I", 1, "", 1, None, None, "must equal REPL_MAGIC")),
         "Go safe, re-enable Ctrl-C and leave the firmware for the MicroPython REPL.",
     ),
-    (0x0A, "STATUS", "HB", (), "Ask for one TELEMETRY frame now, any state."),
+    (0x0A, "STATUS", "HB", (_SESSION,), "Ask for one TELEMETRY frame now, any state."),
     (
         0x8A,
         "ACK",

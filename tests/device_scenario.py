@@ -7,6 +7,7 @@ tick in ``micropython.heap_lock()`` to prove they allocate nothing.
 
 import sys
 
+import device.firmware as _fwm
 from device.firmware import Firmware
 from device.ticks import ticks_add
 from protocol import codec
@@ -67,6 +68,10 @@ CONFIG = {
     "p_band": (0, 0),
     "fill_ms": (50, 50), "vent_ms": (50, 50), "delay_ms": (0, 0),
 }  # fmt: skip
+CONFIG["session"] = 0x5E55
+
+
+_fwm._rand16 = lambda: 0x5E55  # one known session: frames are made before the HELLO
 
 
 def _host_t(k):
@@ -113,11 +118,11 @@ def pressure_window(now):
     feed(fw, codec.encode_frame("HELLO", 1, now, {"proto_hash": codec.protocol_hash(),
                                                  "proto_version": codec.VERSION}), now)  # fmt: skip
     feed(fw, codec.encode_frame("CONFIG", 2, now, cfg, raw=True), now)
-    feed(fw, codec.encode_frame("ARM", 3, now, {"joint_mask": 3}), now)
+    feed(fw, codec.encode_frame("ARM", 3, now, {"session": 0x5E55, "joint_mask": 3}), now)
     frames = []
     for k in range(6):
         t = ticks_add(now, 10 * (k + 1))
-        frames.append(codec.encode_frame("STREAM", 4 + k, t, {"meas": (15000, 3000), "valid": 3,
+        frames.append(codec.encode_frame("STREAM", 4 + k, t, {"session": 0x5E55, "meas_age": (0, 0), "meas": (15000, 3000), "valid": 3,
                                          "setpoint": (15500, 3500), "ff": (0, 0)}, raw=True))  # fmt: skip
     states = [0] * 6
     heap_lock()
@@ -157,7 +162,7 @@ def main():
         now,
     )
     feed(fw, codec.encode_frame("CONFIG", 2, _host_t(-2), CONFIG, raw=True), now)
-    feed(fw, codec.encode_frame("ARM", 3, _host_t(-1), {"joint_mask": 3}), now)
+    feed(fw, codec.encode_frame("ARM", 3, _host_t(-1), {"session": 0x5E55, "joint_mask": 3}), now)
     print("state", fw.state, "sent", out.n)
     # preencode the STREAM frames so the locked section only feeds bytes
     frames = []
@@ -169,7 +174,14 @@ def main():
                 "STREAM",
                 10 + k,
                 _host_t(k),
-                {"meas": meas, "valid": 3, "setpoint": sp, "ff": (0, 0)},
+                {
+                    "session": 0x5E55,
+                    "meas_age": (0, 0),
+                    "meas": meas,
+                    "valid": 3,
+                    "setpoint": sp,
+                    "ff": (0, 0),
+                },
                 raw=True,
             )
         )
@@ -178,7 +190,7 @@ def main():
         meas = (12708 + 500 * (k % 2), 4000 + 1000 * (k % 2))
         frames.append(
             codec.encode_frame(
-                "STREAM", 70 + k, _host_t(60 + k), {"meas": meas, "valid": 3,
+                "STREAM", 70 + k, _host_t(60 + k), {"session": 0x5E55, "meas_age": (0, 0), "meas": meas, "valid": 3,
                 "setpoint": (15708, 8000), "ff": (0, 0)}, raw=True,
             )
         )  # fmt: skip

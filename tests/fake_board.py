@@ -29,8 +29,12 @@ from typing import Any
 
 from protocol import codec
 from tests.firmware_bench import FakeHardware
+from tests.sessions import fill
 
 MASK = (1 << 30) - 1
+
+
+SESSION = 0x5E55  # the session every HELLO gives on a FakeLoop board
 
 
 class End(BaseException):
@@ -232,6 +236,8 @@ class LoopEnv:
         self.cdc = FakeCdc(self.clock)
         self.hw = TimedHardware(self.clock, tick_cost_us)
         self.link = self.hal._Link(self.cdc, self.cdc, RxPoller(self.cdc), TxPoller(self.cdc))
+        # one known session: frames are queued before the board has answered the HELLO
+        monkeypatch.setattr(sys.modules["device.firmware"], "_rand16", lambda: SESSION)
         cls = firmware_cls or self.main.Firmware
         self.fw = cls(self.hw, self.link.write, b"12345678", 7)
         self.link.bulk = getattr(self.fw, "tel_wire", None)
@@ -255,7 +261,8 @@ class LoopEnv:
         self.seq = (self.seq + 1) & 0xFFFF
         # stamped with the host's send time: the board ages data from it
         t_ms = int(at_ms) & 0xFFFFFFFF
-        self.host_sends(at_ms, codec.encode_frame(name, self.seq, t_ms, fields or {}, raw=raw))
+        fields = fill(name, fields, SESSION)
+        self.host_sends(at_ms, codec.encode_frame(name, self.seq, t_ms, fields, raw=raw))
 
     def run(self, until_ms: float) -> Any:
         self.clock.end_us = self.at_us(until_ms)

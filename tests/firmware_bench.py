@@ -6,6 +6,21 @@ from device.firmware import Firmware
 from host.board.configure import config_fields
 from host.rig import load_rig
 from protocol import codec
+from tests.sessions import fill
+
+# Ceilings as wide as the table's own ranges: a bench tests the firmware's other rules
+# (tests/test_authority.py tests the board_config ones, through ``ceilings=None``).
+WIDE_CEILINGS = (
+    5000,
+    10,
+    1000,
+    10000,
+    60000,
+    (-31416, -31416),
+    (31416, 31416),
+    (31416, 31416),
+    5000,
+)
 
 
 class FakeHardware:
@@ -41,6 +56,7 @@ class Bench:
         self.sent = bytearray()
         self.decoder = codec.FrameDecoder()
         self.now = t0  # start just before the 2**30 tick wrap
+        firmware_args.setdefault("ceilings", WIDE_CEILINGS)
         self.fw = Firmware(
             self.hw, self._send, b"\x01\x02\x03\x04\x05\x06\x07\x08", 42, wdt_reset, **firmware_args
         )
@@ -68,7 +84,8 @@ class Bench:
         """Send a frame stamped ``t_ms`` (default: the host clock, ``now + host_offset``)."""
         self.seq = (self.seq + 1) & 0xFFFF
         t = (self.now + self.host_offset) if t_ms is None else t_ms
-        self.feed(codec.encode_frame(name, self.seq, t, fields or {}, raw=raw, check=check))
+        fields = fill(name, fields, self.fw.session)
+        self.feed(codec.encode_frame(name, self.seq, t, fields, raw=raw, check=check))
         return self.frames()
 
     def advance(self, ms: int):

@@ -18,8 +18,13 @@ class _Machine:
 
 sys.modules["machine"] = _Machine  # type: ignore[assignment]
 
+from device import firmware as _fwm  # noqa: E402
 from device import main  # noqa: E402
 from protocol import codec  # noqa: E402
+
+_fwm._rand16 = lambda: 0x5E55  # one known session: frames are made before the HELLO
+_CFG = dict(main._PROBE_CONFIG)
+_CFG["session"] = 0x5E55
 
 # One STREAM per 10 ms of the run (6.3 s), made before the heap lock, each stamped with
 # the host time it is sent at: the board ages data from the host's clock.
@@ -28,7 +33,14 @@ FRAMES = [
         "STREAM",
         9 + k,
         10 * k,
-        {"meas": (7000, 3000), "valid": 3, "setpoint": (7500, 3500), "ff": (0, 0)},
+        {
+            "session": 0x5E55,
+            "meas_age": (0, 0),
+            "meas": (7000, 3000),
+            "valid": 3,
+            "setpoint": (7500, 3500),
+            "ff": (0, 0),
+        },
         raw=True,
     )
     for k in range(700)
@@ -37,8 +49,8 @@ SETUP = (
     codec.encode_frame(
         "HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
     )
-    + codec.encode_frame("CONFIG", 2, 0, main._PROBE_CONFIG, raw=True)
-    + codec.encode_frame("ARM", 3, 0, {"joint_mask": 3})
+    + codec.encode_frame("CONFIG", 2, 0, _CFG, raw=True)
+    + codec.encode_frame("ARM", 3, 0, {"session": 0x5E55, "joint_mask": 3})
 )
 
 

@@ -73,7 +73,14 @@ def test_fnv1a_published_vectors():
 
 
 def test_physical_units_round_trip_at_wire_resolution():
-    fields = {"meas": (1.0, -0.5), "valid": 3, "setpoint": (math.pi / 2, math.pi / 4), "ff": (0, 0)}
+    fields = {
+        "session": 7,
+        "meas_age": (0, 0),
+        "meas": (1.0, -0.5),
+        "valid": 3,
+        "setpoint": (math.pi / 2, math.pi / 4),
+        "ff": (0, 0),
+    }
     frame = codec.decode_frame(codec.encode_frame("STREAM", 1, 2, fields)[:-1])
     for got, want in zip(frame.fields["setpoint"], fields["setpoint"], strict=True):
         assert abs(got - want) <= 0.5e-4
@@ -84,13 +91,23 @@ def test_physical_units_round_trip_at_wire_resolution():
 def test_encoder_refuses_out_of_range_and_non_finite_by_field_name():
     with pytest.raises(codec.ProtocolError, match=r"STREAM setpoint\[1\] = 4: out of range"):
         codec.encode_frame(
-            "STREAM", 1, 0, {"meas": (0, 0), "valid": 0, "setpoint": (0, 4.0), "ff": (0, 0)}
+            "STREAM",
+            1,
+            0,
+            {
+                "session": 7,
+                "meas_age": (0, 0),
+                "meas": (0, 0),
+                "valid": 0,
+                "setpoint": (0, 4.0),
+                "ff": (0, 0),
+            },
         )
     cfg = dict(_fields(next(v for v in VECTORS if v["msg"] == "CONFIG")))
     cfg["kp"] = (float("nan"), 1.0)
     with pytest.raises(codec.ProtocolError, match=r"kp\[0\] = nan: not a finite number") as exc:
         codec.encode_frame("CONFIG", 1, 0, cfg, raw=True)
-    assert exc.value.code == "NOT_FINITE" and exc.value.field == 2
+    assert exc.value.code == "NOT_FINITE" and exc.value.field == codec.field_index("CONFIG", "kp")
     # but the wire can carry them, for testing the board's own refusal
     wire = codec.encode_frame("CONFIG", 1, 0, cfg, raw=True, check=False)
     assert math.isnan(codec.decode_frame(wire[:-1], raw=True).fields["kp"][0])
@@ -126,7 +143,7 @@ def test_malformed_frames_raise_the_named_protocol_error(mutate, code):
 
 
 def test_frame_error_matches_decode_payload():
-    good = codec.encode_payload("STATUS", 1, 2, {})
+    good = codec.encode_payload("STATUS", 1, 2, {"session": 9})
     assert codec.frame_error(good, len(good)) == 0
     bad = bytearray(good)
     bad[4] ^= 1

@@ -266,14 +266,17 @@ def send(b):
     sent[0] += 1
 
 CONFIG = %r
+CONFIG["session"] = 0x5E55
+import device.firmware as _fwm
+_fwm._rand16 = lambda: 0x5E55
 fw = Firmware(Hw(), send, b"ABCDEFGH", 1)
 now = 1000  # (the tick wrap is the scenario test's; 2**30 is no small int here)
 def feed(data, now):
     for i in range(len(data)):
         fw.rx_byte(data[i], now)
 feed(codec.encode_frame("HELLO", 1, 0, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}), now)
-feed(codec.encode_frame("CONFIG", 2, 0, CONFIG), now)
-feed(codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}), now)
+feed(codec.encode_frame("CONFIG", 2, now, CONFIG), now)  # stamped as sent
+feed(codec.encode_frame("ARM", 3, now, {"session": 0x5E55, "joint_mask": 3}), now)
 frames = []
 for k in range(40):
     # up, hold and down on both joints: fill, hold, relieve and the other chamber
@@ -282,7 +285,7 @@ for k in range(40):
     ff_s = 8650 - 600 * k if k < 30 else -5000
     ff_e = 700 * k if k < 14 else 2000
     # stamped with the time it is fed at: the board ages data from the host's clock
-    frames.append(codec.encode_frame("STREAM", 10 + k, 1010 + 10 * k, {"meas": (sp_s + 50, sp_e - 40),
+    frames.append(codec.encode_frame("STREAM", 10 + k, 1010 + 10 * k, {"session": 0x5E55, "meas_age": (0, 0), "meas": (sp_s + 50, sp_e - 40),
         "valid": 3, "setpoint": (sp_s, sp_e), "ff": (ff_s, ff_e)}, raw=True))
 modes = [0] * 8
 

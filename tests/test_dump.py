@@ -12,13 +12,30 @@ from protocol import codec, dump
 
 def _capture():
     stream = codec.encode_frame(
-        "STREAM", 5, 1234, {"meas": (0.1, 1.2), "valid": 3, "setpoint": (1.5, 0.7854), "ff": (0, 0)}
+        "STREAM",
+        5,
+        1234,
+        {
+            "session": 7,
+            "meas_age": (0, 0),
+            "meas": (0.1, 1.2),
+            "valid": 3,
+            "setpoint": (1.5, 0.7854),
+            "ff": (0, 0),
+        },
     )
     err = codec.encode_frame(
         "ERROR",
         6,
         1,
-        {"code": 8, "ref_type": 5, "ref_seq": 4, "field": 2, "element": 1, "value": 9.0},
+        {
+            "code": 8,
+            "ref_type": 5,
+            "ref_seq": 4,
+            "field": codec.field_index("STREAM", "setpoint"),
+            "element": 1,
+            "value": 9.0,
+        },
     )
     flipped = bytearray(stream)
     flipped[6] ^= 0x10
@@ -50,17 +67,17 @@ def test_dump_prints_one_line_per_frame_and_a_summary():
     lines = res.stdout.decode().splitlines()
     assert lines[0].startswith("#1 @0 BAD BAD_COBS")
     assert (
-        "STREAM seq=5 t=1234 ms meas=[0.1000, 1.2000] rad valid=3 setpoint=[1.5000, 0.7854] rad"
+        "STREAM seq=5 t=1234 ms session=7 meas=[0.1000, 1.2000] rad valid=3 setpoint=[1.5000, 0.7854] rad"
         in lines[1]
     )
-    assert lines[2] == "#3 @31 BAD BAD_COBS: invalid COBS: not enough input bytes for length code"
+    assert lines[2] == "#3 @35 BAD BAD_COBS: invalid COBS: not enough input bytes for length code"
     assert (
         "ERROR seq=6" in lines[3]
         and "code=8(OUT_OF_RANGE)" in lines[3]
         and "STREAM.setpoint[1]" in lines[3]
     )
     assert "BAD BAD_CHECKSUM" in lines[4]
-    assert lines[5] == "#6 @85 BAD TOO_LONG: frame of 400 bytes exceeds 161"
+    assert lines[5] == "#6 @93 BAD TOO_LONG: frame of 400 bytes exceeds 161"
     assert lines[6] == "#7 @486 BAD TRUNCATED: stream ends inside a frame (8 bytes, no 0x00)"
     assert (
         lines[7] == "7 frames: 2 good, 5 bad (BAD_CHECKSUM 1, BAD_COBS 2, TOO_LONG 1, TRUNCATED 1)"

@@ -166,6 +166,8 @@ def test_the_frame_decoder_takes_the_fast_decoder() -> None:
 
 def test_a_stream_frame_round_trips_at_wire_resolution() -> None:
     fields = {
+        "session": 0xBEEF,
+        "meas_age": (3, 255),
         "meas": (1.2345, -0.6789),
         "valid": 3,
         "setpoint": (math.pi / 2, 0.0),

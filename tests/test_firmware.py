@@ -40,8 +40,8 @@ def test_mismatched_hash_is_reported_and_config_refused():
     r = _one(b.send("HELLO", {"proto_hash": 0x1234, "proto_version": codec.VERSION}), "HELLO_REPLY")
     assert r.fields["hash_ok"] == 0
     err = _one(b.configure(), "ERROR")
-    assert codec.ERROR_NAMES[err.fields["code"]] == "NO_HELLO"
-    assert b.fw.state == fwm.IDLE
+    assert codec.ERROR_NAMES[err.fields["code"]] == "NO_SESSION"  # no session for that host
+    assert r.fields["session"] == 0 and b.fw.state == fwm.IDLE
 
 
 def test_config_read_back_equals_what_was_sent():
@@ -128,13 +128,12 @@ def test_a_config_that_fails_midway_leaves_the_old_one_whole_and_internal_needs_
     assert (list(b.fw.amin), list(b.fw.timeout), [p.kp_q for p in b.fw.pd], b.fw.config) == (
         before[:3] + (None,)
     )
-    _one(b.send("CLEAR_FAULTS", {"mask": 0xFFFF}), "ACK")
-    assert b.fw.state == fwm.IDLE  # not CONFIGURED: no ARM on what the board holds
+    # INTERNAL is a HARDWARE fault: no CLEAR_FAULTS undoes it, only a reset
+    err = _one(b.send("CLEAR_FAULTS", {"mask": 0xFFFF}), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "NEEDS_RESET"
+    assert int(err.fields["value"]) == fwm.F_INTERNAL and b.fw.state == fwm.FAULT
     err = _one(b.send("ARM", {"joint_mask": 3}), "ERROR")
     assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_STATE"
-    monkeypatch.setattr(fwm.PD, "configure", real)
-    _one(b.configure(), "CONFIG_REPLY")
-    _one(b.send("ARM", {"joint_mask": 3}), "ACK")
 
 
 def _bad_config(b, over):
@@ -228,10 +227,10 @@ def test_a_frame_older_than_the_timeout_on_arrival_is_refused():
 def test_a_drifting_host_clock_streams_for_minutes_and_a_new_hello_resets_the_estimate(ppm):
     b = Bench()
     b.ready()
-    host = 1000.0
+    host = float(b.now + b.host_offset)  # the clock the HELLO was stamped by
     for _ in range(30000):  # 5 minutes at 100 Hz, the host's clock off by ppm
         host += 10 * (1 + ppm * 1e-6)
-        b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4), t_ms=int(host))
+        b.stream(meas=(1.0, 0.2), setpoint=(1.2, 0.4), t_ms=int(host) & 0xFFFFFFFF)
         b.tick()
         assert b.fw.state == fwm.STREAMING
     # a host's restart: another clock, a new HELLO, the same board
@@ -457,6 +456,7 @@ def test_repl_bytes_inside_a_frame_are_data():
 
 def test_repl_command_needs_the_magic():
     b = Bench()
+    b.hello()
     err = _one(b.send("REPL", {"magic": 1}), "ERROR")
     assert codec.ERROR_NAMES[err.fields["code"]] == "OUT_OF_RANGE" and not b.fw.exit_requested
     _one(b.send("REPL", {"magic": 0x4C504552}), "ACK")
@@ -657,15 +657,17 @@ def test_energised_to_vent_valves_refuse_to_drive_anything(command):
     _one(b.send(command, fields), "ACK")
 
 
-def test_watchdog_reset_is_reported_until_cleared_but_does_not_block():
+def test_an_unexpected_watchdog_reset_blocks_arm_until_a_reset():
     b = Bench(wdt_reset=True)
-    assert b.fw.state == fwm.IDLE and b.fw.faults == codec.FAULT_BITS["WATCHDOG_RESET"]
+    assert b.fw.state == fwm.FAULT and b.fw.faults == codec.FAULT_BITS["WATCHDOG_RESET"]
     assert b.hw.last == SAFE
     assert _one(b.hello(), "HELLO_REPLY").fields["faults"] == codec.FAULT_BITS["WATCHDOG_RESET"]
     b.configure()
-    _one(b.send("ARM", {"joint_mask": 3}), "ACK")
-    _one(b.send("CLEAR_FAULTS", {"mask": 0xFFFF}), "ACK")
-    assert b.fw.faults == 0
+    err = _one(b.send("ARM", {"joint_mask": 3}), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "BAD_STATE"
+    err = _one(b.send("CLEAR_FAULTS", {"mask": 0xFFFF}), "ERROR")
+    assert codec.ERROR_NAMES[err.fields["code"]] == "NEEDS_RESET"
+    assert b.fw.faults == codec.FAULT_BITS["WATCHDOG_RESET"] and b.hw.last == SAFE
 
 
 def test_error_replies_are_rate_limited_per_second_across_the_tick_wrap():

@@ -69,7 +69,8 @@ def test_generator_follows_the_table(monkeypatch):
     i = next(k for k, m in enumerate(msgs) if m[1] == "STREAM")
     m = msgs[i]
     meas = ("meas", "h", table.N_JOINTS, "rad", 0.0001, -1.0, 1.0, "narrower on purpose")
-    msgs[i] = (m[0], m[1], m[2], (meas,) + m[3][1:], "A reworded STREAM doc.")
+    fields = tuple(meas if f[0] == "meas" else f for f in m[3])
+    msgs[i] = (m[0], m[1], m[2], fields, "A reworded STREAM doc.")
     monkeypatch.setattr(table, "MESSAGES", tuple(msgs))
     fresh = spec.generate()
     assert "A reworded STREAM doc." in fresh["messages"]

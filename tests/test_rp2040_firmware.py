@@ -39,6 +39,7 @@ from host.chip import Chip, ChipSetupError, DutyChange, build_image, check_setup
 from host.chip.image import REPO
 from host.rig import Rig, load_rig
 from protocol import codec
+from tests.sessions import fill
 
 try:
     check_setup()
@@ -109,6 +110,7 @@ class Host:
     def __init__(self, chip: Chip, scenario: Scenario) -> None:
         self.chip = chip
         self.seq = 0
+        self.session = 0  # HELLO_REPLY's
         self.decoder = codec.FrameDecoder()
         self.frames = scenario.frames
         self.changes = scenario.changes
@@ -129,6 +131,7 @@ class Host:
     def send(self, name: str, fields: dict[str, Any]) -> int:
         self.seq += 1
         t_ms = (self.chip.now_ns // MS) & 0xFFFFFFFF  # the host's clock: the chip's, here
+        fields = fill(name, fields, self.session)
         self.chip.write(codec.encode_frame(name, self.seq, t_ms, fields))
         return self.seq
 
@@ -139,6 +142,8 @@ class Host:
         for _ in range(1000):
             for _t, f in self.frames[start:]:
                 if f.msg == expect and (f.msg != "ACK" or f.fields["ack_seq"] == seq):
+                    if f.msg == "HELLO_REPLY":
+                        self.session = f.fields["session"]
                     return f
                 if f.msg == "ERROR" and f.fields["ref_seq"] == seq:
                     code = codec.ERROR_NAMES.get(f.fields["code"], f.fields["code"])

@@ -78,7 +78,9 @@ def plain_source() -> str:
     tree = ast.parse((REPO / "device" / "wire.py").read_text())
     (node,) = [n for n in tree.body if isinstance(n, ast.Try)]
     body = ast.Module(node.handlers[0].body, [])
-    head = f"from protocol import table\nCLK_N = {P.CLK_N}\nCLK_SIZE = {P.CLK_SIZE}\n"
+    names = ("CLK_N", "CLK_SIZE", "FUTURE_MS", "FUTURE_RUN", "SV_VALUE", "SV_DELAY")
+    names += ("SV_SESSION", "SV_AGE", "SV_OLD", "SV_SIZE")
+    head = "from protocol import table\n" + "".join(f"{n} = {getattr(P, n)}\n" for n in names)
     return head + ast.unparse(body) + "\n"
 
 
@@ -154,7 +156,7 @@ def test_golden_frames() -> None:
             dec_both(enc, 300, n)
         lay = array("i", P_STREAM_LAY)
         if dec[1] == codec.BY_NAME["STREAM"].type_id:
-            a, b = array("i", [7] * 11), array("i", [7] * 11)
+            a, b = array("i", [7] * P.SV_SIZE), array("i", [7] * P.SV_SIZE)
             V.parse_stream(dec, lay, a)
             P.parse_stream(dec, lay, b)
             assert a == b
@@ -207,7 +209,7 @@ P_STREAM_LAY = list(ready_fw().stream_lay)
 @given(st.binary(min_size=codec.BY_NAME["STREAM"].size, max_size=codec.BY_NAME["STREAM"].size))
 def test_parse_stream(dec: bytes) -> None:
     lay = array("i", P_STREAM_LAY)
-    a, b = array("i", [3] * 11), array("i", [3] * 11)
+    a, b = array("i", [3] * P.SV_SIZE), array("i", [3] * P.SV_SIZE)
     V.parse_stream(dec, lay, a)
     P.parse_stream(dec, lay, b)
     assert a == b
@@ -275,12 +277,12 @@ def jl_strategy() -> st.SearchStrategy[array]:
 
 @FAST
 @given(
-    arr(11, i16),
+    arr(P.SV_SIZE, i16),
     st.integers(0, 3),
     jl_strategy(),
     st.lists(arr(NJ, i16), min_size=5, max_size=5),
     st.integers(0, 3),
-    st.integers(0, 6000),
+    st.integers(-100, 6000),
     t30,
 )
 def test_take_stream(sv, valid, jl, outs, armed, delay, stamp) -> None:
@@ -440,6 +442,8 @@ def stream_fields(rnd: random.Random) -> dict[str, Any]:
         "valid": rnd.randint(0, 3),
         "setpoint": [v(), v()],
         "ff": [rnd.choice((0, 10000, -10000, rnd.randint(-32768, 32767))) for _ in range(2)],
+        "session": rnd.choice((0, 0x5E55, rnd.randint(0, 65535))),
+        "meas_age": [rnd.choice((0, 5, 199, 255, rnd.randint(0, 255))) for _ in range(2)],
     }
 
 
@@ -459,11 +463,14 @@ def test_stream_in() -> None:
         t = (now - rnd.choice((0, 5, 30, 300, 100000))) & M30
         fw.state = rnd.choice((ARMED, STREAMING, STREAMING, 0))
         fw.armed = rnd.randint(0, 3)
-        frame = codec.encode_frame(
-            "STREAM", i & 0xFFFF, t, stream_fields(rnd), raw=True, check=False
+        fields = stream_fields(rnd)
+        mangle = rnd.randrange(13)
+        # the board's session but for mangle 8: another host's, or none
+        fields["session"] = (
+            fw.session if mangle != 8 else (fw.session + rnd.randint(1, 65535)) % 65536
         )
+        frame = codec.encode_frame("STREAM", i & 0xFFFF, t, fields, raw=True, check=False)
         dec = cobs.cobs.decode(frame[:-1])
-        mangle = rnd.randrange(12)
         if mangle == 1:  # a bad CRC
             b = bytearray(dec)
             b[rnd.randrange(len(b))] ^= 1 << rnd.randrange(8)
@@ -490,7 +497,7 @@ def test_stream_in() -> None:
             b[fw.stream_lay[1]] = rnd.randint(4, 255)
             frame = cobs.cobs.encode(seal(bytes(b))) + b"\x00"
         r = stream_in_agree(fw, frame, now)
-        if mangle in (1, 2, 3, 4, 5, 7) or len(dec) != size or fw.state == 0:
+        if mangle in (1, 2, 3, 4, 5, 7, 8) or len(dec) != size or fw.state == 0:
             assert r == -1, (mangle, r)
         taken += r >= 0
         refused += r == -1
@@ -533,12 +540,12 @@ def run(M):
         h[1] = mix(h[1], M.cobs_decode(f, len(f), dec))
         h[1] = mix(h[1], M.cobs_decode(f, len(f), small))
     lay = array('i', LAY)
-    out = array('i', [0] * 11)
+    out = array('i', [0] * 15)
     for f in STREAMS:
         M.parse_stream(f, lay, out)
         for x in out:
             h[3] = mix(h[3], x)
-    clk = array('i', [0] * 20)
+    clk = array('i', [0] * 21)
     for now, ht, reset in CLOCK:
         if reset:
             clk[19] = 0

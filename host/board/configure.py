@@ -81,8 +81,10 @@ def config_fields(rig: Rig) -> dict[str, Any]:
 
 def wire_config(fields: dict[str, Any]) -> dict[str, Any]:
     """The same fields as the board will hold them (wire resolution), for comparison."""
-    payload = codec.encode_payload("CONFIG", 0, 0, fields)
-    return codec.decode_payload(payload, raw=True).fields
+    payload = codec.encode_payload("CONFIG", 0, 0, {"session": 0, **fields})
+    out = codec.decode_payload(payload, raw=True).fields
+    del out["session"]  # the link's, not the rig's
+    return out
 
 
 def check_readback(sent: dict[str, Any], reply: dict[str, Any]) -> None:
@@ -90,6 +92,8 @@ def check_readback(sent: dict[str, Any], reply: dict[str, Any]) -> None:
     want = wire_config(sent)
     for f in codec.BY_NAME["CONFIG"].fields:
         name = f.name
+        if name == "session":
+            continue  # the link's, not the rig's
         a, b = want[name], reply.get(name)
         if a != b:
             raise BoardError(

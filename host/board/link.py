@@ -39,6 +39,10 @@ from host.errors import BoardError, LinkLost, UserError, command_hint
 from protocol import codec, table
 from protocol.dump import error_target
 
+# Messages whose first field is the session (all the host's commands but HELLO, PING
+# and DISARM): Link.send fills it in from the last HELLO_REPLY.
+_HAS_SESSION = {m.name: any(f.name == "session" for f in m.fields) for m in codec.BY_NAME.values()}
+
 
 @dataclass(frozen=True)
 class Received:
@@ -115,6 +119,7 @@ class Link:
         self.telemetry_count = 0
         self.on_telemetry = on_telemetry
         self.seq = 0
+        self.session = 0  # HELLO_REPLY's: every command that needs one carries it
         self.sent = 0
         self.received = 0
         self.bad = 0
@@ -191,8 +196,11 @@ class Link:
         with self._lock:
             self.seq = (self.seq + 1) & 0xFFFF
             seq = self.seq
+        fields = fields or {}
+        if "session" not in fields and _HAS_SESSION.get(name):
+            fields = {"session": self.session, **fields}
         try:
-            wire = fastcodec.encode_frame(name, seq, self._host_ms(), fields or {}, **options)
+            wire = fastcodec.encode_frame(name, seq, self._host_ms(), fields, **options)
         except codec.ProtocolError as exc:
             raise UserError(f"cannot send {name}: {exc}") from None
         if before_write is not None:

@@ -16,9 +16,10 @@ so the figure means the same on a serial port and in lockstep.
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from host.board.configure import check_readback, config_fields
@@ -29,6 +30,22 @@ from protocol import codec, table
 
 _MEAS = codec.field("STREAM", "meas")
 _MEAS_LO, _MEAS_HI = _MEAS.lo, _MEAS.hi
+_AGE_MAX = 255  # STREAM.meas_age: 255 = 255 ms or more, never taken
+RTT_KEPT = 30000  # round trips kept (5 min at 100 Hz): a long session's memory is bounded
+SENT_KEPT = 512  # STREAM send times kept, for the round trip of the one TELEMETRY echoes
+
+# HELLO_REPLY's ceilings, by field, in physical units (the board's own limits)
+CEILING_FIELDS = (
+    "max_timeout_ms",
+    "loop_hz_min",
+    "loop_hz_max",
+    "max_ol_duty",
+    "max_ol_ms",
+    "angle_floor",
+    "angle_ceiling",
+    "max_margin",
+    "max_cap",
+)
 
 
 @dataclass(frozen=True)
@@ -42,6 +59,9 @@ class BoardInfo:
     state: str
     faults: list[str]
     tick_capacity_hz: int = 0  # 0: not measured
+    session: int = 0  # 0: none given (hash mismatch, or another host's session is active)
+    boot_faults: list[str] = field(default_factory=list)  # what the last boot ended with
+    ceilings: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -54,6 +74,8 @@ class BoardInfo:
             "state": self.state,
             "faults": self.faults,
             "tick_capacity_hz": self.tick_capacity_hz,
+            "boot_faults": self.boot_faults,
+            "ceilings": self.ceilings,
         }
 
 
@@ -69,6 +91,9 @@ def board_info(frame: codec.Frame) -> BoardInfo:
         state=codec.STATE_NAMES.get(f["state"], str(f["state"])),
         faults=codec.fault_names(f["faults"]),
         tick_capacity_hz=f.get("tick_capacity_hz", 0),
+        session=f.get("session", 0),
+        boot_faults=codec.fault_names(f.get("boot_faults", 0)),
+        ceilings={k: f[k] for k in CEILING_FIELDS if k in f},
     )
 
 
@@ -79,7 +104,7 @@ class Session:
         self.info: BoardInfo | None = None
         self.sent_config: dict[str, Any] | None = None
         self.send_times: dict[int, float] = {}
-        self.rtt_ms: list[float] = []
+        self.rtt_ms: collections.deque[float] = collections.deque(maxlen=RTT_KEPT)
         self.last_telemetry: Received | None = None
         self._acked = -1
         if link.on_telemetry is None:
@@ -116,6 +141,7 @@ class Session:
             retries=2,
         )
         info = board_info(reply)
+        self.link.session = info.session
         if check and (info.proto_hash != codec.protocol_hash() or not reply.fields["hash_ok"]):
             raise BoardError(
                 f"protocol mismatch: the board speaks protocol version {info.proto_version} "
@@ -123,6 +149,13 @@ class Session:
                 f"version {table.PROTOCOL_VERSION} hash 0x{codec.protocol_hash():08x}; "
                 "re-flash the board with this checkout: "
                 f"{command_hint('flash')} --port {self.link.port}"
+            )
+        if check and not info.session:
+            raise BoardError(
+                f"the board on {self.link.port} is in another host's session (state "
+                f"{info.state}: a joint armed or OPEN_LOOP running) and gives no new one; "
+                "stop that program, or make the board safe first: "
+                f"{command_hint('disarm')} --port {self.link.port}"
             )
         self.info = info
         return info
@@ -156,8 +189,12 @@ class Session:
         setpoint_rad: tuple[float, float],
         ff_pct: tuple[float, float] = (0.0, 0.0),
         before_send: Callable[[int], None] | None = None,
+        sample_t_s: float | None = None,
     ) -> int:
-        """Send one STREAM; ``before_send(seq)`` runs once its seq is known, before it goes out."""
+        """Send one STREAM; ``before_send(seq)`` runs once its seq is known, before it goes out.
+
+        ``sample_t_s`` is when the measurement was sampled, on the link's clock: the
+        board ages it from then (None: as sampled now)."""
         # An angle the wire cannot carry (NaN, inf, beyond +/-pi) is sent as invalid:
         # never a stand-in value with its valid bit set.
         ok = [
@@ -167,14 +204,24 @@ class Session:
         mask = sum(1 << j for j, v in enumerate(ok) if v)
         meas = tuple(t if v else 0.0 for t, v in zip(theta_rad, ok, strict=True))
         sent = self.link.clock.now()
+        age = 0
+        if sample_t_s is not None:
+            age_ms = (sent - sample_t_s) * 1000.0
+            age = _AGE_MAX if not math.isfinite(age_ms) else min(_AGE_MAX, max(0, int(age_ms)))
         seq = self.link.send(
             "STREAM",
-            {"meas": meas, "valid": mask, "setpoint": setpoint_rad, "ff": ff_pct},
+            {
+                "meas": meas,
+                "valid": mask,
+                "setpoint": setpoint_rad,
+                "ff": ff_pct,
+                "meas_age": (age,) * table.N_JOINTS,
+            },
             before_write=before_send,
         )
         self.send_times[seq] = sent
-        if len(self.send_times) > 4096:
-            for k in list(self.send_times)[:2048]:
+        if len(self.send_times) > SENT_KEPT:
+            for k in list(self.send_times)[: SENT_KEPT // 2]:
                 del self.send_times[k]
         return seq
 

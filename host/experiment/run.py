@@ -432,7 +432,9 @@ class TickLoop:
         ff = (0.0, 0.0)
         if self.feedforward is not None:
             ff = self._feedforward(t)
-        session.stream(sample.theta_rad, sample.valid, sp, ff, before_send=log_row)
+        session.stream(
+            sample.theta_rad, sample.valid, sp, ff, before_send=log_row, sample_t_s=sample.t_s
+        )
         self._last_sent = self.clock.now()
         tick = ticks[0]
         verdict = self.watch.check(now)
