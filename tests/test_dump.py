@@ -78,7 +78,7 @@ def test_dump_prints_one_line_per_frame_and_a_summary():
     )
     assert "BAD BAD_CHECKSUM" in lines[4]
     assert lines[5] == "#6 @93 BAD TOO_LONG: frame of 400 bytes exceeds 161"
-    assert lines[6] == "#7 @486 BAD TRUNCATED: stream ends inside a frame (8 bytes, no 0x00)"
+    assert lines[6] == "#7 @494 BAD TRUNCATED: stream ends inside a frame (8 bytes, no 0x00)"
     assert (
         lines[7] == "7 frames: 2 good, 5 bad (BAD_CHECKSUM 1, BAD_COBS 2, TOO_LONG 1, TRUNCATED 1)"
     )
