@@ -14,7 +14,7 @@ import serial
 
 from host.board.link import Link, open_serial
 from host.errors import LinkLost
-from protocol import table
+from protocol import codec, table
 
 ESCAPE = b"\r\x03"  # what mpremote sends first; the firmware's escape at a frame start
 
@@ -22,6 +22,12 @@ ESCAPE = b"\r\x03"  # what mpremote sends first; the firmware's escape at a fram
 def escape_to_repl(port: str, baud: int = 115200, timeout: float = 3.0) -> str:
     """Ask running firmware for the REPL; return what answered: 'firmware', 'repl' or 'none'."""
     with Link(port, baud) as link:
+        # the REPL command needs a session (a second writer must not stop a board)
+        hello = {"proto_hash": codec.protocol_hash(), "proto_version": table.PROTOCOL_VERSION}
+        seq = link.send("HELLO", hello)
+        rec = link.wait_for(lambda f: f.msg == "HELLO_REPLY", 1.0)
+        if rec is not None:
+            link.session = rec.frame.fields["session"]
         seq = link.send("REPL", {"magic": table.REPL_MAGIC})
         rec = link.wait_for(lambda f: f.msg == "ACK" and f.fields["ack_seq"] == seq, 1.0)
         if rec is None:
