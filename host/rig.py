@@ -471,6 +471,14 @@ def parse_rig(data: dict[str, Any], path: str = "<memory>") -> Rig:
                 f"[joints.{joint.name}] timeout_s = {joint.timeout_s:g}: shorter than two "
                 f"board ticks at [control] loop_hz = {control.loop_hz}"
             )
+    imu = fixed["imu"]
+    shortest = min(joints.values(), key=lambda j: j.timeout_s)
+    if imu.stall_timeout_s > shortest.timeout_s:
+        # a sample the host still calls fresh would be older than the board allows
+        raise RigError(
+            f"[imu] stall_timeout_s = {imu.stall_timeout_s:g}: above [joints.{shortest.name}] "
+            f"timeout_s = {shortest.timeout_s:g}; make it at most {shortest.timeout_s:g}"
+        )
     tel_period = control.telemetry_divider / control.loop_hz
     if 2.0 * tel_period > control.board_silence_s:
         raise RigError(

@@ -27,6 +27,9 @@ PUMPS = (2, 3, 4, 5)
 VENTS = (6, 7, 8, 9)  # normally-open: duty 0 = vent open
 
 
+SESSION = 0  # the session raw frames carry (a test sets its link's)
+
+
 def read_trace(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
@@ -181,17 +184,31 @@ def test_outputs_go_safe_within_timeout_plus_one_tick_after_the_stream_stops(tmp
                 "STREAM",
                 9,
                 int(time.monotonic() * 1000) & 0xFFFFFFFF,
-                {"meas": (1.0, 0.1), "valid": 3, "setpoint": (1.0, 2.0), "ff": (0, 0)},
+                {
+                    "session": SESSION,
+                    "meas_age": (0, 0),
+                    "meas": (1.0, 0.1),
+                    "valid": 3,
+                    "setpoint": (1.0, 2.0),
+                    "ff": (0, 0),
+                },
             ),
             "OUT_OF_RANGE",
         ),
-        (lambda: codec.encode_frame("ARM", 9, 0, {"joint_mask": 7}, check=False), "OUT_OF_RANGE"),
+        (
+            lambda: codec.encode_frame(
+                "ARM", 9, 0, {"session": SESSION, "joint_mask": 7}, check=False
+            ),
+            "OUT_OF_RANGE",
+        ),
     ],
 )
 def test_bad_frames_get_error_replies_and_counts_while_outputs_stay_safe(tmp_path, make, code):
     with start_emulator(tmp_path) as emu:
         link, s = ready_session(emu.port)
         with link:
+            global SESSION
+            SESSION = link.session  # the frames' own session: refused for what is tested
             s.arm()
             s.stream((1.0, 0.1), (True, True), (1.0, 0.1))
             before = s.status().fields
@@ -215,13 +232,26 @@ def test_100000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
     rnd = random.Random(20261213)
     templates = [
         codec.encode_frame(
-            "STREAM", 1, 0, {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4), "ff": (0, 0)}
+            "STREAM",
+            1,
+            0,
+            {
+                "session": SESSION,
+                "meas_age": (0, 0),
+                "meas": (0.5, 0.2),
+                "valid": 3,
+                "setpoint": (0.6, 0.4),
+                "ff": (0, 0),
+            },
         ),
-        codec.encode_frame("ARM", 2, 0, {"joint_mask": 3}),
+        codec.encode_frame("ARM", 2, 0, {"session": SESSION, "joint_mask": 3}),
         codec.encode_frame(
-            "OPEN_LOOP", 3, 0, {"pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}
+            "OPEN_LOOP",
+            3,
+            0,
+            {"session": SESSION, "pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100},
         ),
-        codec.encode_frame("CLEAR_FAULTS", 4, 0, {"mask": 0xFFFF}),
+        codec.encode_frame("CLEAR_FAULTS", 4, 0, {"session": SESSION, "mask": 0xFFFF}),
     ]
     chunks = []
     for i in range(100_000):

@@ -115,8 +115,12 @@ def test_a_host_that_holds_the_port_without_reading_does_not_stall_the_board(tmp
     with start_emulator(tmp_path, extra_args=["--trace", str(trace)]) as emu:
         s = serial.Serial(emu.port, timeout=0.02, write_timeout=None)
         s.write(_hello())
-        s.write(codec.encode_frame("CONFIG", 2, 0, config_fields(load_rig())))
-        s.write(codec.encode_frame("ARM", 3, 0, {"joint_mask": 3}))
+        got = _read_frames(s, "HELLO_REPLY", 5)
+        session = next(f for f in got if f.msg == "HELLO_REPLY").fields["session"]
+        now = int(time.monotonic() * 1000) & 0xFFFFFFFF
+        config = dict(config_fields(load_rig()), session=session)
+        s.write(codec.encode_frame("CONFIG", 2, now, config))
+        s.write(codec.encode_frame("ARM", 3, now, {"session": session, "joint_mask": 3}))
         _read_frames(s, "ACK", 5)
         # ~6 s of STREAM at 100 Hz, reading nothing, with the shoulder's setpoint either
         # side of its measurement in turn: its two pumps swap at every tick the board
@@ -126,6 +130,8 @@ def test_a_host_that_holds_the_port_without_reading_does_not_stall_the_board(tmp
         t_end = time.monotonic() + 6
         while time.monotonic() < t_end:
             fields = {
+                "session": session,
+                "meas_age": (0, 0),
                 "meas": (0.5, 0.4),
                 "valid": 3,
                 "setpoint": (0.6 - 0.2 * (seq % 2), 0.4),
@@ -138,7 +144,7 @@ def test_a_host_that_holds_the_port_without_reading_does_not_stall_the_board(tmp
         s.reset_input_buffer()  # the backlog; then the line from now on
         time.sleep(0.05)
         s.reset_input_buffer()
-        s.write(codec.encode_frame("STATUS", seq, 0, {}))
+        s.write(codec.encode_frame("STATUS", seq, 0, {"session": session}))
         tel = [f for f in _read_frames(s, "TELEMETRY", 5) if f.msg == "TELEMETRY"]
         s.close()
     assert tel[-1].fields["faults"] == 0

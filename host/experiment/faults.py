@@ -632,18 +632,34 @@ def _long_open_loop(fields: dict[str, Any]) -> None:
 # --- faults measured without a run --------------------------------------------------------
 
 
+SESSION = 0  # fuzzed frames carry no session: a stranger's, refused as NO_SESSION
+
+
 def fuzzed_frames(n: int, seed: int) -> bytes:
     """``n`` random and mutated frames, without the REPL escape (its own fault)."""
     rnd = random.Random(seed)
     templates = [
         codec.encode_frame(
-            "STREAM", 1, 0, {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4), "ff": (0, 0)}
+            "STREAM",
+            1,
+            0,
+            {
+                "session": SESSION,
+                "meas_age": (0, 0),
+                "meas": (0.5, 0.2),
+                "valid": 3,
+                "setpoint": (0.6, 0.4),
+                "ff": (0, 0),
+            },
         ),
-        codec.encode_frame("ARM", 2, 0, {"joint_mask": 3}),
+        codec.encode_frame("ARM", 2, 0, {"session": SESSION, "joint_mask": 3}),
         codec.encode_frame(
-            "OPEN_LOOP", 3, 0, {"pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}
+            "OPEN_LOOP",
+            3,
+            0,
+            {"session": SESSION, "pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100},
         ),
-        codec.encode_frame("CLEAR_FAULTS", 4, 0, {"mask": 0xFFFF}),
+        codec.encode_frame("CLEAR_FAULTS", 4, 0, {"session": SESSION, "mask": 0xFFFF}),
     ]
     chunks = []
     for i in range(n):
