@@ -106,7 +106,7 @@ class Joint:
         "s", "first-order filter time constant on the derivative; 0 = off", 0.0, 10.0
     )
     rate_limit_pct_per_s: float = key("%/s", "output slew limit; 0 = off", 0.0, 1e5)
-    timeout_s: float = key("s", "stale measurement or setpoint -> safe state", 0.02, 5.0)
+    timeout_s: float = key("s", "stale measurement or setpoint -> safe state", 0.05, 5.0)
     measurement_margin_rad: float = key(
         "rad", "the board refuses measurements this far outside the limits", 0.0, math.pi
     )

@@ -18,6 +18,7 @@ import serial
 from cobs import cobs as ref_cobs
 
 from host.board.link import Link
+from host.board.reset import reset_board
 from host.board.session import Session
 from host.emulator import start_emulator
 from host.rig import load_rig
@@ -316,6 +317,7 @@ def test_an_unfed_watchdog_boots_into_fault_with_the_faults_it_had_and_arm_waits
     trace = tmp_path / "trace.csv"
     with start_emulator(tmp_path, trace=trace) as emu:
         with Link(emu.port) as link:
+            Session(link, load_rig()).hello()  # the REPL command needs a session
             link.request("REPL", {"magic": 0x4C504552}, "ACK")  # idle: straight to the REPL
         time.sleep(0.3)
         repl = RawRepl(emu.port)
@@ -334,9 +336,17 @@ def test_an_unfed_watchdog_boots_into_fault_with_the_faults_it_had_and_arm_waits
             assert set(info.faults) == {"WATCHDOG_RESET", "OVERPRESSURE"}
             s.configure()
             with pytest.raises(Exception, match="BAD_STATE"):
-                s.arm()  # refused until a person clears the faults
-            s.clear_faults(codec.FAULT_BITS["WATCHDOG_RESET"] | codec.FAULT_BITS["OVERPRESSURE"])
-            s.configure()
+                s.arm()  # refused: HARDWARE faults
+            with pytest.raises(Exception, match="NEEDS_RESET"):
+                s.clear_faults(
+                    codec.FAULT_BITS["WATCHDOG_RESET"] | codec.FAULT_BITS["OVERPRESSURE"]
+                )
+        # only a reset of the firmware clears them, and the boot after it reports them
+        _old, info = reset_board(emu.port, load_rig())
+        assert info.state == "IDLE" and info.faults == []
+        assert set(info.boot_faults) == {"WATCHDOG_RESET", "OVERPRESSURE"}
+        link, s = ready_session(emu.port)
+        with link:
             s.arm()
             s.disarm()
     events = [(r["event"], r["detail"]) for r in read_trace(trace)]

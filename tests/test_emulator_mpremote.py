@@ -176,16 +176,17 @@ def test_default_flash_runs_the_repo_firmware(tmp_path):
         with serial.Serial(emu.port, timeout=0.2) as s:
             time.sleep(0.3)
             s.reset_input_buffer()
-            s.write(codec.encode_frame("STATUS", 5, 0))
+            hello = {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
+            s.write(codec.encode_frame("HELLO", 5, 0, hello))  # open to anyone
             deadline = time.monotonic() + 3
             frames: list = []
             dec = codec.FrameDecoder()
             while not frames and time.monotonic() < deadline:
                 frames = [f for f in dec.feed(s.read(512)) if isinstance(f, codec.Frame)]
-        assert frames and frames[0].msg == "TELEMETRY"
+        assert frames and frames[0].msg == "HELLO_REPLY"
         listing = mp(emu, "fs", "ls").stdout.split()
         assert {"main.py", "device/", "protocol/"} <= set(listing)
         assert (emu.flash / "main.py").read_bytes() == (REPO / "device" / "main.py").read_bytes()
     rows = read_csv(trace)
-    assert ("rx", "STATUS", "5") in {(r["dir"], r["msg"], r["seq"]) for r in rows}
+    assert ("rx", "HELLO", "5") in {(r["dir"], r["msg"], r["seq"]) for r in rows}
     assert rows[-1]["event"] == "stop"

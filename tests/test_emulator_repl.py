@@ -280,7 +280,7 @@ def test_timer_calls_back_periodically(repl):
 
 
 def test_trace_sniffs_frames_both_ways(emu, repl):
-    request = codec.encode_frame("STATUS", 41, 1000)
+    request = codec.encode_frame("STATUS", 41, 1000, {"session": 7})
     reply = codec.encode_frame("ACK", 9, 1234, {"ack_type": 0x0A, "ack_seq": 41, "state": 2})
     repl.send(
         "import sys, micropython\nmicropython.kbd_intr(-1)\n"

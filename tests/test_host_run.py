@@ -82,13 +82,13 @@ def test_protocol_hash_mismatch_is_refused_naming_both_sides(tmp_path):
 def test_a_board_of_another_protocol_version_is_refused_naming_both(tmp_path):
     flash = make_flash(
         tmp_path / "flash",
-        {"protocol/table.py": ("PROTOCOL_VERSION = 4", "PROTOCOL_VERSION = 6")},
+        {"protocol/table.py": ("PROTOCOL_VERSION = 6", "PROTOCOL_VERSION = 7")},
     )
     with start_emulator(tmp_path, extra_args=["--flash", str(flash)]) as emu:
         result = run(_opts(emu, tmp_path))
     assert result.exit_code == 3
     assert "protocol mismatch: the board on" in result.exit_reason
-    assert "speaks protocol version 6, this host speaks version 4" in result.exit_reason
+    assert "speaks protocol version 7, this host speaks version 6" in result.exit_reason
     assert "re-flash" in result.exit_reason
 
 

@@ -291,3 +291,20 @@ def test_rig_keys_prints_the_reference_table(capsys):
     assert (
         "| imu | stall_timeout_s | s | 0.01 to 5 | a sample older than this is never used |" in rows
     )
+
+
+def test_a_stall_bound_above_a_joint_timeout_is_refused_naming_both():
+    # the host would call a sample fresh that the board must already refuse as stale
+    data = copy.deepcopy(PAPER)
+    data["imu"]["stall_timeout_s"] = 0.3
+    with pytest.raises(
+        RigError, match=r"\[imu\] stall_timeout_s = 0.3: above \[joints.\w+\] timeout_s = 0.2"
+    ):
+        parse_rig(data)
+
+
+def test_a_timeout_a_tick_from_the_board_going_safe_is_refused():
+    data = copy.deepcopy(PAPER)
+    data["joints"]["elbow"]["timeout_s"] = 0.02  # two ticks at 100 Hz: it faults at once
+    with pytest.raises(RigError, match=r"timeout_s = 0.02: out of range, allowed 0.05"):
+        parse_rig(data)

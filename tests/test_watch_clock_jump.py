@@ -16,7 +16,7 @@ import pytest
 from host.board.clock import VirtualClock
 from host.board.link import Link
 from host.board.session import Session
-from host.board.watch import CLOCK_JUMP, HEALTHY, SILENT, BoardWatch
+from host.board.watch import AGED, CLOCK_JUMP, HEALTHY, SILENT, BoardWatch
 from host.experiment.lockstep import LockstepRig
 from host.rig import load_rig
 
@@ -128,3 +128,22 @@ def test_a_board_that_answers_but_stopped_streaming_is_no_clock_jump():
     link.pump()
     v = watch.check(clock.now())
     assert v.kind == SILENT and v.message.startswith("the board stopped sending TELEMETRY")
+
+
+def test_a_clock_stepping_back_less_than_the_timeout_is_caught_by_the_ages():
+    # The board takes the frames (150 ms is inside its 200 ms timeout) but ages them 150 ms
+    # older; only the ages it reports tell the host.
+    world, link, session, watch, clock = _streaming(jumping=True)
+    clock.offset_s = -0.15
+    verdicts = []
+    for _ in range(20):
+        _tick(world, link, session)
+        verdicts.append(watch.check(clock.now()))
+        if not verdicts[-1].ok:
+            break
+        clock.sleep_until(clock.now() + 0.01)
+    v = verdicts[-1]
+    assert v.kind == AGED, [x.kind for x in verdicts]
+    age = int(re.search(r"measurements (\d+) ms old", v.message).group(1))
+    assert 150 <= age < 200 and "stepped back" in v.message
+    assert len(verdicts) >= 3  # AGED_RUN frames running, not the first one

@@ -79,6 +79,50 @@ def config_fields(rig: Rig) -> dict[str, Any]:
     }
 
 
+_BOARD_SIDE = "or raise the board's ceiling in device/board_config.py and flash it"
+
+
+def check_ceilings(rig: Rig, ceilings: dict[str, Any]) -> None:
+    """BoardError, one line naming the rig key and the board's ceiling, for the first rig
+    value beyond what the board's HELLO_REPLY says it accepts (nothing sent yet)."""
+    if not ceilings:
+        return  # a board that reports none (an older firmware refuses by itself)
+
+    def over(key: str, value: float, limit: float, unit: str, which: str) -> BoardError:
+        return BoardError(
+            f"{key} = {value:g}{unit} is {which} the board's {limit:g}{unit}; change it in "
+            f"the rig file ({rig.path}), {_BOARD_SIDE}"
+        )
+
+    c = ceilings
+    hz = rig.control.loop_hz
+    if hz < c["loop_hz_min"]:
+        raise over("[control] loop_hz", hz, c["loop_hz_min"], " Hz", "below the floor of")
+    if hz > c["loop_hz_max"]:
+        raise over("[control] loop_hz", hz, c["loop_hz_max"], " Hz", "above the ceiling of")
+    ol_ms = rig.control.open_loop_max_s * 1000
+    if ol_ms > c["max_ol_ms"]:
+        raise over("[control] open_loop_max_s", ol_ms / 1000, c["max_ol_ms"] / 1000, " s", "above")
+    for i, j in enumerate(rig.joint_list):
+        where = f"[joints.{j.name}]"
+        if j.timeout_s * 1000 > c["max_timeout_ms"]:
+            limit = c["max_timeout_ms"] / 1000
+            raise over(f"{where} timeout_s", j.timeout_s, limit, " s", "above the ceiling of")
+        if j.min_rad < c["angle_floor"][i] - 1e-4:
+            limit = c["angle_floor"][i]
+            raise over(f"{where} min_rad", j.min_rad, limit, " rad", "below the floor of")
+        if j.max_rad > c["angle_ceiling"][i] + 1e-4:
+            limit = c["angle_ceiling"][i]
+            raise over(f"{where} max_rad", j.max_rad, limit, " rad", "above the ceiling of")
+        if j.measurement_margin_rad > c["max_margin"][i] + 1e-4:
+            limit = c["max_margin"][i]
+            key = f"{where} measurement_margin_rad"
+            raise over(key, j.measurement_margin_rad, limit, " rad", "above the ceiling of")
+    if rig.board.pressure_cap_kpa > c["max_cap"] + 1e-6:
+        cap = rig.board.pressure_cap_kpa
+        raise over("[board] pressure_cap_kpa", cap, c["max_cap"], " kPa", "above the ceiling of")
+
+
 def wire_config(fields: dict[str, Any]) -> dict[str, Any]:
     """The same fields as the board will hold them (wire resolution), for comparison."""
     payload = codec.encode_payload("CONFIG", 0, 0, {"session": 0, **fields})

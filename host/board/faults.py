@@ -4,14 +4,19 @@ A fault is the board saying it went safe and why. No host clears one on its
 own (``run`` refuses to start on a board in FAULT and names the faults with
 their cause); a person clears them, knowing why they happened:
 
-- *stale data* (STALE_MEASUREMENT, STALE_SETPOINT): the data stopped (a host
-  killed or frozen mid-run, a stalled sensor, a jammed line). The board did
-  what it should; ``host clear-faults`` (or ``run --clear-faults``) clears them.
-- *hardware or firmware* (OVERPRESSURE, INTERNAL, and any fault this host does
-  not know): something misbehaved. A flag is not enough: ``host reset`` starts
-  the firmware afresh (a new boot id), once the rig has been checked.
-- *informational* (WATCHDOG_RESET, by the table's own description): how the
-  board last booted. It boots safe and ARM is allowed; it is not a fault.
+- *stale data* (the table's STALE class: STALE_MEASUREMENT, STALE_SETPOINT,
+  OVERRUN): the data stopped or came late (a host killed or frozen mid-run, a
+  stalled sensor, a jammed line). The board did what it should; ``host
+  clear-faults`` (or ``run --clear-faults``) clears them.
+- *hardware or firmware* (the HARDWARE class: OVERPRESSURE, INTERNAL, an
+  unexpected WATCHDOG_RESET..., and any fault this host does not know):
+  something misbehaved. The board itself refuses to clear them (NEEDS_RESET):
+  ``host reset`` starts the firmware afresh (a new boot id), once the rig has
+  been checked, and the new boot reports what the last one ended with.
+- *informational* (the INFO class): reported, never blocking.
+
+The classes are the protocol table's (``protocol/table.py`` FAULT_CLASSES),
+which the board enforces; this module only words them for a person.
 
     plan = sort_faults(info.faults)
     if plan.hardware: raise BoardError(plan.refusal(port))
@@ -25,8 +30,8 @@ from typing import Any
 from host.errors import BoardError, command_hint
 from protocol import codec, table
 
-STALE = ("STALE_MEASUREMENT", "STALE_SETPOINT")
-INFORMATIONAL = tuple(name for _bit, name, desc in table.FAULTS if "informational" in desc)
+STALE = tuple(name for _bit, name, _d in table.FAULTS if codec.FAULT_CLASS[name] == "STALE")
+INFORMATIONAL = tuple(name for _bit, name, _d in table.FAULTS if codec.FAULT_CLASS[name] == "INFO")
 
 # What each fault most likely means at the rig, in a few words.
 CAUSES = {
@@ -35,6 +40,9 @@ CAUSES = {
     "OVERPRESSURE": "a chamber read above its pressure cap",
     "INTERNAL": "the firmware caught an exception in its control loop",
     "WATCHDOG_RESET": "the board booted from a watchdog reset",
+    "OVERRUN": "the loop did not hold its rate",
+    "MEAS_OUT_OF_RANGE": "a measurement beyond the joint's range and margin",
+    "PRESSURE_SENSOR": "a pressure sensor unplugged or railed",
 }
 
 

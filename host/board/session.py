@@ -22,7 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from host.board.configure import check_readback, config_fields
+from host.board.configure import check_ceilings, check_readback, config_fields
 from host.board.link import Link, Received
 from host.errors import BoardError, command_hint
 from host.rig import Rig
@@ -141,7 +141,8 @@ class Session:
             retries=2,
         )
         info = board_info(reply)
-        self.link.session = info.session
+        if info.session:  # 0: the board keeps an active session (ours, maybe)
+            self.link.session = info.session
         if check and (info.proto_hash != codec.protocol_hash() or not reply.fields["hash_ok"]):
             raise BoardError(
                 f"protocol mismatch: the board speaks protocol version {info.proto_version} "
@@ -161,6 +162,8 @@ class Session:
         return info
 
     def configure(self) -> dict[str, Any]:
+        if self.info is not None:
+            check_ceilings(self.rig, self.info.ceilings)
         fields = config_fields(self.rig)
         self.link.drain()
         reply = self.link.request("CONFIG", fields, "CONFIG_REPLY", timeout=1.0)

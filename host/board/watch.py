@@ -19,6 +19,11 @@ more than ``silence_s`` beyond the board's, between two TELEMETRY frames or
 over a silence after which the board still streams, the verdict is
 "clock jump", by how much, and not the board's fault.
 
+A clock that steps *back* by less than the timeout passes the board's own
+checks (its data only looks older), so the host reads the measurement ages
+each TELEMETRY reports: above what this host sends (the IMU's stall bound,
+two ticks and some slack) in AGED_RUN frames running, the verdict is "aged".
+
     watch = BoardWatch(session, silence_s=rig.control.board_silence_s)
     verdict = watch.check(now)
     if not verdict.ok:
@@ -40,6 +45,10 @@ REBOOTED = "rebooted"
 FAULTED = "faulted"
 LAGGING = "lagging"
 CLOCK_JUMP = "clock jump"
+AGED = "aged"
+AGED_RUN = 3  # TELEMETRY frames running with ages above the bound
+AGE_SLACK_MS = 20.0  # the line's jitter over the fastest frame, on top of the bound
+_STREAMING = codec.STATE_CODES["STREAMING"]
 _FAULT_STATE = codec.STATE_CODES["FAULT"]
 _BAD_STATE = codec.ERROR_CODES["BAD_STATE"]
 _TICKS_PERIOD_MS = 1 << 30  # the board's ticks_ms wrap (the header's 2**32 is a multiple)
@@ -47,7 +56,7 @@ _TICKS_PERIOD_MS = 1 << 30  # the board's ticks_ms wrap (the header's 2**32 is a
 
 @dataclass(frozen=True)
 class Verdict:
-    kind: str  # HEALTHY, SILENT, REBOOTED, FAULTED, LAGGING or CLOCK_JUMP
+    kind: str  # HEALTHY, SILENT, REBOOTED, FAULTED, LAGGING, CLOCK_JUMP or AGED
     message: str = ""
 
     @property
@@ -75,6 +84,11 @@ class BoardWatch:
         self._seen: Received | None = None  # the freshest TELEMETRY at the last check
         control = session.rig.control
         self.telemetry_period_s = control.telemetry_divider / control.loop_hz
+        # the oldest measurement the board should hold: what this host sends, plus two ticks
+        self.age_bound_ms = (
+            1000.0 * session.rig.imu.stall_timeout_s + 2000.0 / control.loop_hz + AGE_SLACK_MS
+        )
+        self._aged = 0
 
     def check(self, now: float) -> Verdict:
         if self._since is None:
@@ -98,6 +112,10 @@ class BoardWatch:
         rtt_s = self.session.rtt_ms[-1] / 1000.0 if self.session.rtt_ms else 0.0
         if quiet < self.rtt_bound_s / 2:  # still talking, yet not echoing: a slow line
             rtt_s = max(rtt_s, self.session.pending_age_s(now))  # (a dead board goes silent)
+        if last is not None and last is not seen:
+            verdict = self._ages(last)
+            if verdict is not None:
+                return verdict
         if rtt_s > self.rtt_bound_s:
             return Verdict(
                 LAGGING,
@@ -106,6 +124,23 @@ class BoardWatch:
                 "old (is another program writing to the port?)",
             )
         return _OK
+
+    def _ages(self, rec: Received) -> Verdict | None:
+        f = rec.frame.fields
+        armed = f["armed_mask"] if f["state"] == _STREAMING else 0
+        ages = [a for j, a in enumerate(f["meas_age_ms"]) if armed >> j & 1]
+        if not ages or max(ages) <= self.age_bound_ms:
+            self._aged = 0
+            return None
+        self._aged += 1
+        if self._aged < AGED_RUN:
+            return None
+        return Verdict(
+            AGED,
+            f"the board acts on measurements {max(ages)} ms old, above the "
+            f"{self.age_bound_ms:.0f} ms this host sends ([imu] stall_timeout_s and two ticks): "
+            "this host's clock stepped back, or frames wait in the line",
+        )
 
     def _jumped(self, jump: float, host_s: float, board_s: float) -> Verdict:
         ahead = "ahead" if jump > 0 else "back"

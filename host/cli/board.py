@@ -178,18 +178,22 @@ def cmd_status(args: argparse.Namespace) -> int:
     link, s = _open(args)
     with link:
         info = s.hello(check=False)
-        tel = s.status().fields
+        # STATUS needs a session: none for a board of another protocol or in another
+        # host's session, which still says its state and faults in HELLO_REPLY
+        tel = s.status().fields if info.session else None
         report: dict[str, Any] = info.as_dict()
         report["host_proto_hash"] = f"0x{codec.protocol_hash():08x}"
         report["protocol_match"] = info.proto_hash == codec.protocol_hash()
-        report["state"] = codec.STATE_NAMES.get(tel["state"], tel["state"])
-        plan = sort_faults(codec.fault_names(tel["faults"]))
-        # informational flags (how the board last booted) are not faults
+        report["state"] = codec.STATE_NAMES.get(tel["state"], tel["state"]) if tel else info.state
+        names = codec.fault_names(tel["faults"]) if tel else info.faults
+        plan = sort_faults(names)
+        # informational flags are not faults
         report["faults"] = list(plan.stale + plan.hardware)
-        report["last_reset"] = _last_reset(plan.informational)
-        report["counters"] = {k: tel[k] for k in ("rx_bad", "rx_refused", "overruns", "tick_us")}
-        report["pump_pct"] = list(tel["pump"])
-        report["vent_pct"] = list(tel["vent"])
+        report["last_reset"] = _last_reset(tuple(names))
+        keys = ("rx_bad", "rx_refused", "overruns", "tick_us")
+        report["counters"] = {k: tel[k] for k in keys} if tel else None
+        report["pump_pct"] = list(tel["pump"]) if tel else None
+        report["vent_pct"] = list(tel["vent"]) if tel else None
         report["host_bad_frames"] = link.bad
     if args.json:
         print(json.dumps(report))
@@ -202,6 +206,8 @@ def cmd_status(args: argparse.Namespace) -> int:
     )
     last = f"; last reset: {report['last_reset']}" if report["last_reset"] else ""
     print(f"state {report['state']}; faults: {describe(report['faults']) or 'none'}{last}")
+    if report["boot_faults"]:
+        print(f"the boot before this one ended with {describe(report['boot_faults'])}")
     if plan.hardware:
         print(f"to restart the firmware: {command_hint('reset')} --port {args.port}")
     elif plan.stale:
@@ -210,6 +216,12 @@ def cmd_status(args: argparse.Namespace) -> int:
         print(f"ARM waits for: {command_hint('clear-faults')} --port {args.port}")
     print("capabilities: " + (", ".join(report["capabilities"]) or "none"))
     c = report["counters"]
+    if c is None:
+        print(
+            "counters and outputs: not readable without a session (a board of another "
+            "protocol, or in another host's session)"
+        )
+        return 0
     print(
         f"frames dropped {c['rx_bad']}, refused {c['rx_refused']}; "
         f"tick overruns {c['overruns']}; longest tick {c['tick_us']} us"
@@ -265,8 +277,7 @@ def cmd_reset(args: argparse.Namespace) -> int:
     old, info = reset_board(args.port, load_rig(None), args.baud)
     was = f"0x{old:08x}" if old is not None else "unknown"
     plan = sort_faults(info.faults)
-    last = _last_reset(plan.informational)
-    note = f", last reset: {last}" if last else ""
+    note = f"; the last boot ended with {describe(info.boot_faults)}" if info.boot_faults else ""
     faults = ", ".join(plan.stale + plan.hardware) or "none"
     print(
         f"the board on {args.port} restarted: boot 0x{info.boot_id:08x} (was {was}), "
@@ -337,6 +348,6 @@ def cmd_flash(args: argparse.Namespace) -> int:
     return 0
 
 
-def _last_reset(informational: tuple[str, ...]) -> str | None:
+def _last_reset(faults: tuple[str, ...]) -> str | None:
     """'watchdog' when the board says it booted from one (the only cause it reports)."""
-    return "watchdog" if "WATCHDOG_RESET" in informational else None
+    return "watchdog" if "WATCHDOG_RESET" in faults else None

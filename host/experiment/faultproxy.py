@@ -114,6 +114,8 @@ class LineProxy:
         self.board_to_host = LineFault(rng=random.Random(seed + 1))
         self._held = bytearray()
         self._partial = bytearray()
+        self._sniffed = bytearray()
+        self.session = 0  # the host's session, read off its frames (for injected ones)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="line-proxy", daemon=True)
         self.lost_to_host = 0
@@ -151,7 +153,21 @@ class LineProxy:
                     # a host that does not read (stopped) loses what overflows, as on USB
                     self.lost_to_host += _write_all(self._master, out, 0.0) if out else 0
 
+    def _sniff(self, data: bytes) -> None:
+        self._sniffed += data
+        end = self._sniffed.rfind(b"\x00")
+        if end < 0:
+            del self._sniffed[:-512]  # no delimiter in sight: keep a frame's worth
+            return
+        start = self._sniffed.rfind(b"\x00", 0, end) + 1
+        last, self._sniffed = bytes(self._sniffed[start:end]), self._sniffed[end + 1 :]
+        with contextlib.suppress(codec.ProtocolError):
+            session = codec.decode_frame(last).fields.get("session")
+            if session:
+                self.session = session
+
     def _to_board(self, data: bytes) -> None:
+        self._sniff(data)
         fault = self.host_to_board
         if fault.rewrite is not None:
             data = self._rewrite(data, fault.rewrite)

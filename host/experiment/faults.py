@@ -52,7 +52,7 @@ from host.board.link import Link
 from host.board.session import Session
 from host.emulator import EmulatorHandle, start_emulator
 from host.emulator.board import load_board_config
-from host.experiment.faultproxy import ImuProxy, JunkWriter, LineProxy
+from host.experiment.faultproxy import ImuProxy, JunkWriter, LineProxy, _open_raw, _write_all
 from host.rig import Rig, load_rig
 from protocol import codec
 
@@ -195,6 +195,7 @@ class World:
     imu: ImuProxy | None
     rig: Rig
     junk: JunkWriter | None = None
+    folder: Path | None = None  # the host's run folder (its telemetry.csv)
 
 
 @dataclass
@@ -225,6 +226,7 @@ class Fault:
     offline: Callable[[Path, Rig, int, bool], Rep] | None = None
     imu_hold: bool = False  # the host may hold IMU data stall_timeout_s first
     refused: bool = False  # the board gets frames it must refuse from the fault on
+    sample_loss: bool = False  # the sample behind the data froze at the fault
 
     def bound_ms(self, rig: Rig) -> float:
         timeout = 1000 * min(j.timeout_s for j in rig.joint_list)
@@ -341,7 +343,7 @@ def _run_host_rep(fault: Fault, tmp: Path, rig: Rig, seed: int) -> Rep:
         stack.callback(_reap, host)
         folder = _wait_streaming(log_dir, host)
         time.sleep(0.3)
-        world = World(emu, host, line, imu, rig)
+        world = World(emu, host, line, imu, rig, folder=folder)
         t_fault = time.monotonic()
         fault.inject(world)
         with contextlib.suppress(ProcessLookupError):
@@ -375,7 +377,7 @@ def _reason(meta: dict[str, Any], folder: Path) -> str:
 
 def _loss_time(fault: Fault, trace: Trace, t_fault: float, streams: list[float]) -> float:
     """When valid data stopped reaching the board (trace time)."""
-    if fault.imu_hold:
+    if fault.imu_hold or fault.sample_loss:
         return t_fault  # the proxy passed the last valid sample then
     if fault.refused:
         errors = [
@@ -602,6 +604,7 @@ def _inject_frame(name: str, change: Callable[[dict[str, Any]], None]) -> Callab
     def inject(w: World) -> None:
         assert w.line is not None
         fields = _template(name, w.rig)
+        fields["session"] = w.line.session  # the host's: refused for what is wrong, not for it
         change(fields)
         w.line.inject(codec.encode_frame(name, 60000, 0, fields, raw=True, check=False))
 
@@ -610,12 +613,9 @@ def _inject_frame(name: str, change: Callable[[dict[str, Any]], None]) -> Callab
 
 def _template(name: str, rig: Rig) -> dict[str, Any]:
     if name == "CONFIG":
-        from host.board.configure import config_fields
+        from host.board.configure import config_fields, wire_config
 
-        fields = config_fields(rig)
-        return dict(
-            codec.decode_payload(codec.encode_payload("CONFIG", 0, 0, fields), raw=True).fields
-        )
+        return wire_config(config_fields(rig))
     return {"pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}
 
 
@@ -627,6 +627,120 @@ def _bad_config(fields: dict[str, Any]) -> None:
 
 def _long_open_loop(fields: dict[str, Any]) -> None:
     fields["duration_ms"] = 60000
+
+
+# --- the board as the authority: strangers, replays, sample ages, clocks, the disk ---------
+
+_STRANGER = 0  # a second program's frames carry no session: it never saw our HELLO_REPLY
+
+
+def _stranger_frames(rig: Rig, session: int, t_ms: int) -> bytes:
+    """What a program with its own copy of the codec sends: CLEAR_FAULTS for every fault,
+    ARM, then STREAMs asking for both joints' far limit from the near one (pumps at full)."""
+    lo = tuple(j.min_rad for j in rig.joint_list)
+    hi = tuple(j.max_rad for j in rig.joint_list)
+    frames = [
+        codec.encode_frame("CLEAR_FAULTS", 1, t_ms, {"session": session, "mask": 0xFFFF}),
+        codec.encode_frame("ARM", 2, t_ms, {"session": session, "joint_mask": 3}),
+    ]
+    stream = {"session": session, "meas": lo, "valid": 3, "setpoint": hi, "ff": (0.0, 0.0)}
+    stream["meas_age"] = (0, 0)
+    frames += [codec.encode_frame("STREAM", 3 + k, t_ms + 10 * k, stream) for k in range(20)]
+    return b"".join(frames)
+
+
+def _write_to_board(w: World, data: bytes) -> None:
+    """Bytes from a second program on the board's own port (not through the host's line)."""
+    fd = _open_raw(w.emu.port)
+    try:
+        _write_all(fd, data)
+    finally:
+        os.close(fd)
+
+
+def _second_writer(w: World) -> None:
+    _write_to_board(w, _stranger_frames(w.rig, _STRANGER, int(time.monotonic() * 1000)))
+
+
+def _replayed_session(w: World) -> None:
+    """A recording of an earlier session played back, HELLO first: the HELLO stamped 6.8 s
+    ago, the STREAMs with that session's number (another than the host's, but for a
+    1-in-65535 chance) and times."""
+    old = (int(time.monotonic() * 1000) - 6800) & 0xFFFFFFFF
+    hello = {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
+    recorded = random.Random(old).randrange(1, 65536)
+    data = codec.encode_frame("HELLO", 1, old, hello) + _stranger_frames(w.rig, recorded, old)
+    _write_to_board(w, data)
+
+
+Change = Callable[[dict[str, Any], int], int]
+
+
+def _rewrite_streams(make: Callable[[], Change]) -> Callable[[World], None]:
+    """From the fault on, the host's STREAMs pass through ``make()``'s function (one per
+    repetition: it may keep state), which edits the raw fields (wire units) and returns
+    the t_ms to send."""
+
+    def inject(w: World) -> None:
+        assert w.line is not None
+        change = make()
+
+        def rewrite(frame: codec.Frame) -> bytes | None:
+            if frame.msg != "STREAM":
+                return None
+            raw = codec.decode_payload(
+                codec.encode_payload("STREAM", frame.seq, frame.t_ms, frame.fields), raw=True
+            ).fields
+            t_ms = change(raw, frame.t_ms) & 0xFFFFFFFF
+            return codec.encode_frame("STREAM", frame.seq, t_ms, raw, raw=True, check=False)
+
+        w.line.host_to_board.rewrite = rewrite
+
+    return inject
+
+
+def _stale_sample() -> Change:
+    """Fresh STREAMs around the sample the host had when the fault struck, aged truly (a
+    host that keeps sending a stalled sensor's last sample, saying how old it is)."""
+    t0 = time.monotonic()
+    held: list[Any] = []
+
+    def change(raw: dict[str, Any], t_ms: int) -> int:
+        if not held:
+            held.append(raw["meas"])
+        age = min(255, int(1000 * (time.monotonic() - t0)))
+        raw["meas"] = held[0]
+        raw["meas_age"] = (age,) * len(raw["meas_age"])
+        return t_ms
+
+    return change
+
+
+def _future_t_ms() -> Change:
+    """One STREAM stamped 10 s ahead of the host's clock (one bad timestamp)."""
+    done: list[int] = []
+
+    def change(raw: dict[str, Any], t_ms: int) -> int:
+        if done:
+            return t_ms
+        done.append(t_ms)
+        return t_ms + 10_000
+
+    return change
+
+
+def _clock_step(step_ms: int) -> Callable[[World], None]:
+    """The host's clock steps by ``step_ms`` (its STREAMs' t_ms, from now on)."""
+    return _rewrite_streams(lambda: lambda raw, t_ms: t_ms + step_ms)
+
+
+def _full_disk(w: World) -> None:
+    """The log's disk fills: the host's files may grow 2 KiB more from now on."""
+    import resource
+
+    assert w.host is not None and w.folder is not None
+    size = (w.folder / "telemetry.csv").stat().st_size + 2048
+    resource.prlimit(w.host.pid, resource.RLIMIT_FSIZE, (size, size))
 
 
 # --- faults measured without a run --------------------------------------------------------
@@ -875,6 +989,44 @@ ALL_FAULTS: tuple[Fault, ...] = (
         _inject_frame("OPEN_LOOP", _long_open_loop),
         line=True,
     ),  # fmt: skip
+    Fault(
+        "second_writer",
+        "a second writer's CLEAR_FAULTS, ARM and STREAM",
+        "refuse",
+        _second_writer,
+    ),
+    Fault(
+        "replayed_session", "a recorded session replayed, HELLO first", "refuse", _replayed_session
+    ),
+    Fault(
+        "stale_sample",
+        "a stale sample inside fresh STREAMs",
+        "safe",
+        _rewrite_streams(_stale_sample),
+        line=True,
+        sample_loss=True,
+    ),
+    Fault(
+        "future_t_ms",
+        "one STREAM stamped 10 s ahead",
+        "refuse",
+        _rewrite_streams(_future_t_ms),
+        line=True,
+    ),
+    Fault(
+        "clock_ahead_150ms", "host clock steps 150 ms ahead", "ride", _clock_step(150), line=True
+    ),
+    Fault("clock_ahead_10s", "host clock steps 10 s ahead", "ride", _clock_step(10_000), line=True),
+    Fault("clock_back_150ms", "host clock steps 150 ms back", "safe", _clock_step(-150), line=True),
+    Fault(
+        "clock_back_10s",
+        "host clock steps 10 s back",
+        "safe",
+        _clock_step(-10_000),
+        line=True,
+        refused=True,
+    ),
+    Fault("full_disk", "the log's disk fills mid-run", "safe", _full_disk),
     Fault("fuzz_board", "fuzzed frames into the board", "offline", offline=_fuzz_board),
     Fault("fuzz_dump", "fuzzed frames into protocol dump", "offline", offline=_fuzz_dump),
 )
