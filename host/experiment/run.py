@@ -344,7 +344,10 @@ def _summary(link: Link, session: Session | None, confirmed: bool) -> dict[str, 
         "rtt_p50_ms": _percentile(rtts, 50),
         "rtt_p99_ms": _percentile(rtts, 99),
         "rtt_max_ms": max(rtts) if rtts else None,
-        "faults": codec.fault_names(fields.get("faults", 0)),
+        # no TELEMETRY (a run refused at connect): the faults the board's HELLO_REPLY named
+        "faults": codec.fault_names(fields["faults"])
+        if fields
+        else list(session.info.faults if session and session.info else []),
         "final_error_rad": list(fields["error"]) if ours else None,
         "disarm_confirmed": confirmed,
     }
