@@ -466,7 +466,7 @@ def main():
     unexpected, faults, repl_asked, ended = boot_faults(hal.reset_by_watchdog(), marker, carried)
     if repl_asked or _skip_firmware():
         # the REPL's boot: the faults carried on to the boot that runs the firmware next
-        hal.carry(cfg, carried)
+        hal.carry(cfg, carried & ~_CARRY_WDT)  # (this boot runs no watchdog)
         micropython.kbd_intr(3)
         print("firmware skipped: staying in the REPL")
         return

@@ -42,14 +42,14 @@ def test_disarm_on_a_board_without_firmware_says_it_is_at_the_repl(tmp_path, cap
     assert f"python -m host flash --port {emu.port}" in err  # as pytest's argv[0] names it
 
 
-def test_a_watchdog_reset_is_shown_as_the_last_reset_not_as_a_fault(tmp_path, capsys):
-    # the boot an unfed watchdog leaves: WATCHDOG_RESET set, FAULT until CLEAR_FAULTS
+def test_a_watchdog_reset_is_a_hardware_fault_only_a_reset_clears(tmp_path, capsys):
+    # the boot an unfed watchdog leaves: WATCHDOG_RESET set, FAULT until the firmware restarts
     flash = make_flash(
         tmp_path / "flash",
         {
             "main.py": (
-                "unexpected, faults, repl_asked = boot_faults(",
-                "unexpected, faults, repl_asked = True, F_WDT, False\n    _ = (",
+                "unexpected, faults, repl_asked, ended = boot_faults(",
+                "unexpected, faults, repl_asked, ended = True, F_WDT, False, F_WDT\n    _ = (",
             )
         },
     )
@@ -57,16 +57,15 @@ def test_a_watchdog_reset_is_shown_as_the_last_reset_not_as_a_fault(tmp_path, ca
         assert main(["status", "--port", emu.port, "--json"]) == 0
         report = json.loads(capsys.readouterr().out)
         assert report["state"] == "FAULT"  # the board's own verdict: ARM waits
-        assert report["faults"] == [] and report["last_reset"] == "watchdog"
+        assert report["faults"] == ["WATCHDOG_RESET"] and report["last_reset"] == "watchdog"
+        assert report["boot_faults"] == ["WATCHDOG_RESET"]
         assert main(["status", "--port", emu.port]) == 0
         text = capsys.readouterr().out
-        assert "faults: none; last reset: watchdog" in text and "WATCHDOG_RESET" not in text
-        assert f"ARM waits for: python -m host clear-faults --port {emu.port}" in text
-        assert main(["clear-faults", "--port", emu.port]) == 0
-        capsys.readouterr()
-        assert main(["status", "--port", emu.port, "--json"]) == 0
-        report = json.loads(capsys.readouterr().out)
-        assert (report["state"], report["faults"], report["last_reset"]) == ("IDLE", [], None)
+        assert "faults: WATCHDOG_RESET (the board booted from a watchdog reset)" in text
+        assert f"to restart the firmware: python -m host reset --port {emu.port}" in text
+        assert main(["clear-faults", "--port", emu.port]) != 0  # the host refuses, and says
+        err = capsys.readouterr().err
+        assert "WATCHDOG_RESET" in err and "reset --port" in err
 
 
 def test_a_missing_port_is_one_line_naming_it_and_ports(capsys, monkeypatch):

@@ -231,17 +231,18 @@ def test_hardware_faults_need_a_reset_not_a_flag(tmp_path, names, clear):
     assert "CLEAR_FAULTS" not in seen and "ARM" not in seen
 
 
-def test_a_watchdog_reset_flag_is_informational_and_not_cleared(tmp_path):
+def test_a_board_that_booted_from_a_watchdog_reset_is_refused_until_a_reset(tmp_path):
     rig = load_rig(None)
     world = LockstepRig(rig)
     world.source.start()
-    world.firmware.faults |= codec.FAULT_BITS["WATCHDOG_RESET"]  # as after a reset on rp2
+    world.firmware.fault(codec.FAULT_BITS["WATCHDOG_RESET"], 0)  # as main.py boots then
     o = RunOptions(port="lockstep", target="P4", imu="lockstep", log_dir=str(tmp_path),
                    settle_s=0.2, hold_s=0.2, status_line=False)  # fmt: skip
     result = run(o, source=world.source, out=io.StringIO(), clock=world.clock,
                  transport=world.transport)  # fmt: skip
-    assert result.exit_code == 0, result.exit_reason
-    assert result.summary["faults"] == ["WATCHDOG_RESET"]  # still there: nobody asked
+    assert result.exit_code != 0 and "WATCHDOG_RESET" in result.exit_reason
+    assert "reset --port" in result.exit_reason  # what to run, not a clear
+    assert result.summary["faults"] == ["WATCHDOG_RESET"]
 
 
 def test_after_a_killed_host_run_refuses_until_a_person_clears_or_resets(tmp_path, capsys):

@@ -106,8 +106,8 @@ def test_a_raising_tick_keeps_the_schedule_the_link_and_the_watchdog(monkeypatch
     assert [f for f in replies if f.msg == "HELLO_REPLY" and f.fields["faults"] & fwm.F_INTERNAL]
     # and the cause is kept where a watchdog reset cannot erase it
     main = env.main
-    unexpected, faults, repl = main.boot_faults(True, 0, env.board.carried[-1])
-    assert unexpected and not repl and faults == fwm.F_INTERNAL | fwm.F_WDT
+    unexpected, faults, repl, ended = main.boot_faults(True, 0, env.board.carried[-1])
+    assert unexpected and not repl and faults == fwm.F_INTERNAL | fwm.F_WDT == ended
 
 
 def test_a_tick_slower_than_the_period_still_serves_the_link_and_faults(monkeypatch):
@@ -179,13 +179,19 @@ def test_a_probe_that_cannot_stream_says_why(monkeypatch):
 @pytest.mark.parametrize(
     ("by_watchdog", "marker", "carried", "expected"),
     [
-        (False, 0, 0, (False, 0, False)),  # power-on
-        (True, "MARK_REPL", "WDT", (False, 0, True)),  # the repl command after ARM
-        (True, "MARK_RESET", "WDT", (False, 0, False)),  # a reset the firmware asked for
-        (True, 0, 0, (False, 0, False)),  # machine.reset() at the REPL (mpremote reset)
-        (True, 0, "WDT", (True, fwm.F_WDT, False)),  # an unfed watchdog
-        (True, 0, "WDT|OVERP", (True, fwm.F_WDT | fwm.F_OVERPRESSURE, False)),
-        (False, 0, "WDT|OVERP", (False, 0, False)),  # power-on clears the registers anyway
+        (False, 0, 0, (False, 0, False, 0)),  # power-on
+        (True, "MARK_REPL", "WDT", (False, 0, True, 0)),  # the repl command after ARM
+        (True, "MARK_RESET", "WDT", (False, 0, False, 0)),  # a reset the firmware asked for
+        (True, 0, 0, (False, 0, False, 0)),  # machine.reset() at the REPL (mpremote reset)
+        (True, 0, "WDT", (True, fwm.F_WDT, False, fwm.F_WDT)),  # an unfed watchdog
+        (
+            True,
+            0,
+            "WDT|OVERP",
+            (True, fwm.F_WDT | fwm.F_OVERPRESSURE, False, fwm.F_WDT | fwm.F_OVERPRESSURE),
+        ),
+        # a soft reset (the REPL's Ctrl-D): the faults it ended with are reported, not kept
+        (False, 0, "WDT|OVERP", (False, 0, False, fwm.F_OVERPRESSURE)),
     ],
 )
 def test_boot_tells_a_requested_reset_from_an_unfed_watchdog(

@@ -645,7 +645,9 @@ def _stranger_frames(rig: Rig, session: int, t_ms: int) -> bytes:
     ]
     stream = {"session": session, "meas": lo, "valid": 3, "setpoint": hi, "ff": (0.0, 0.0)}
     stream["meas_age"] = (0, 0)
-    frames += [codec.encode_frame("STREAM", 3 + k, t_ms + 10 * k, stream) for k in range(20)]
+    # seqs the host's own STREAMs had (a recording's are): the trace's "rows lost" counts
+    # STREAM seqs the board saw that the host's log lacks, and these are refused anyway
+    frames += [codec.encode_frame("STREAM", 10 + k, t_ms + 10 * k, stream) for k in range(20)]
     return b"".join(frames)
 
 
