@@ -35,10 +35,11 @@ typecheck: $(STAMP)
 check-device: $(STAMP)
 	$(VPY) tools/check_device.py all
 
-# CPU-bound tests on several processes, then the wall-clock ones alone (tests/conftest.py)
+# CPU-bound tests on several processes, then the wall-clock ones on two: two boards and
+# hosts at most at once, as the fault suite runs its own (tests/conftest.py)
 test: $(STAMP) $(RP2040) lint typecheck check-device
 	$(VPY) -m pytest -q -n auto --maxprocesses 4 -m 'not realtime'
-	$(VPY) -m pytest -q -p no:xdist -m realtime
+	$(VPY) -m pytest -q -n 2 -m realtime
 
 demo: $(STAMP)
 	$(VPY) -m host demo

@@ -1,7 +1,9 @@
 """Tests that run against the wall clock (an emulated board in real time, real signals,
 sockets with deadlines) are marked ``realtime``. ``make test`` runs the others on
-several processes and these alone afterwards, so no other test's load skews the
-bounds they assert (a board safe within 210 ms, HELLO within 100 ms of a flood...).
+several processes and these afterwards on two, so that no more than two emulated
+boards and hosts share the machine at once -- the load the fault suite's own two
+jobs put on it, under which its bounds hold (a board safe within 210 ms, HELLO
+within 100 ms of a flood...); the fault suite then runs one fault at a time.
 """
 
 from __future__ import annotations

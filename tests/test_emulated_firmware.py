@@ -229,7 +229,8 @@ def _unknown_type() -> bytes:
     return ref_cobs.encode(bytes(payload)) + b"\x00"
 
 
-def test_100000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
+def test_30000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
+    # (make soak floods 1,000,000 through the fault suite's fuzz_board)
     rnd = random.Random(20261213)
     templates = [
         codec.encode_frame(
@@ -255,7 +256,7 @@ def test_100000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
         codec.encode_frame("CLEAR_FAULTS", 4, 0, {"session": SESSION, "mask": 0xFFFF}),
     ]
     chunks = []
-    for i in range(100_000):
+    for i in range(30_000):
         if i % 3 == 0:
             chunks.append(
                 bytes(rnd.randrange(1, 256) for _ in range(rnd.randrange(1, 40))) + b"\x00"

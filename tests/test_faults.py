@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import random
 import subprocess
 import sys
@@ -17,7 +18,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_quick_suite_writes_a_complete_table_and_every_fault_passes(tmp_path):
     res = subprocess.run(
-        [sys.executable, "-m", "host", "faults", "--quick", "--out", str(tmp_path)],
+        # one fault at a time beside the other realtime tests (make test runs them on two
+        # processes): never more boards and hosts at once than the suite's own two jobs
+        [sys.executable, "-m", "host", "faults", "--quick", "--out", str(tmp_path)]
+        + (["--jobs", "1"] if os.environ.get("PYTEST_XDIST_WORKER") else []),
         cwd=ROOT,
         capture_output=True,
         text=True,

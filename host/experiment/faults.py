@@ -791,7 +791,8 @@ def fuzzed_frames(n: int, seed: int) -> bytes:
 
 
 def _fuzz_board(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
-    n = 1_000_000 if long else 5_000
+    # the board takes RX_BUDGET bytes a period while it works: a flood takes its time
+    n = 1_000_000 if long else 1_500
     data = fuzzed_frames(n, seed)
     trace_path = tmp / "trace.csv"
     notes: list[str] = []
