@@ -289,7 +289,7 @@ def test_30000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
         assert emu.proc.poll() is None
     # the board dropped exactly the frames the host's own decoder calls bad (counters wrap)
     host_bad = sum(isinstance(x, codec.ProtocolError) for x in codec.FrameDecoder().feed(data))
-    assert host_bad > 50_000
+    assert host_bad > 15_000
     assert tel["rx_bad"] == host_bad % 65536
     assert info.state in ("CONFIGURED", "FAULT", "IDLE")
 

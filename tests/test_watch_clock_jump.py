@@ -136,7 +136,7 @@ def test_a_clock_stepping_back_less_than_the_timeout_is_caught_by_the_ages():
     world, link, session, watch, clock = _streaming(jumping=True)
     clock.offset_s = -0.15
     verdicts = []
-    for _ in range(20):
+    for _ in range(100):
         _tick(world, link, session)
         verdicts.append(watch.check(clock.now()))
         if not verdicts[-1].ok:
@@ -144,6 +144,6 @@ def test_a_clock_stepping_back_less_than_the_timeout_is_caught_by_the_ages():
         clock.sleep_until(clock.now() + 0.01)
     v = verdicts[-1]
     assert v.kind == AGED, [x.kind for x in verdicts]
+    assert 50 <= len(verdicts) <= 60  # AGED_S of old ages first: a stalled board rides through
     age = int(re.search(r"measurements (\d+) ms old", v.message).group(1))
     assert 150 <= age < 200 and "stepped back" in v.message
-    assert len(verdicts) >= 3  # AGED_RUN frames running, not the first one

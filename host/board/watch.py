@@ -22,7 +22,10 @@ over a silence after which the board still streams, the verdict is
 A clock that steps *back* by less than the timeout passes the board's own
 checks (its data only looks older), so the host reads the measurement ages
 each TELEMETRY reports: above what this host sends (the IMU's stall bound,
-two ticks and some slack) in AGED_RUN frames running, the verdict is "aged".
+two ticks and some slack) for AGED_S of the board's own time running, the
+verdict is "aged". A board that stalled (a slow tick, a GC pause) reports old
+data too, until it has worked off the STREAMs that queued meanwhile: a few
+hundred ms at most, which it rides through; a clock step stays.
 
     watch = BoardWatch(session, silence_s=rig.control.board_silence_s)
     verdict = watch.check(now)
@@ -46,7 +49,7 @@ FAULTED = "faulted"
 LAGGING = "lagging"
 CLOCK_JUMP = "clock jump"
 AGED = "aged"
-AGED_RUN = 3  # TELEMETRY frames running with ages above the bound
+AGED_S = 0.5  # board time with every TELEMETRY's ages above the bound
 AGE_SLACK_MS = 20.0  # the line's jitter over the fastest frame, on top of the bound
 _STREAMING = codec.STATE_CODES["STREAMING"]
 _FAULT_STATE = codec.STATE_CODES["FAULT"]
@@ -88,7 +91,7 @@ class BoardWatch:
         self.age_bound_ms = (
             1000.0 * session.rig.imu.stall_timeout_s + 2000.0 / control.loop_hz + AGE_SLACK_MS
         )
-        self._aged = 0
+        self._aged: Received | None = None  # the first TELEMETRY of a run of old ages
 
     def check(self, now: float) -> Verdict:
         if self._since is None:
@@ -130,16 +133,18 @@ class BoardWatch:
         armed = f["armed_mask"] if f["state"] == _STREAMING else 0
         ages = [a for j, a in enumerate(f["meas_age_ms"]) if armed >> j & 1]
         if not ages or max(ages) <= self.age_bound_ms:
-            self._aged = 0
+            self._aged = None
             return None
-        self._aged += 1
-        if self._aged < AGED_RUN:
+        if self._aged is None:
+            self._aged = rec
+        if _board_s(self._aged, rec) < AGED_S:
             return None
         return Verdict(
             AGED,
             f"the board acts on measurements {max(ages)} ms old, above the "
-            f"{self.age_bound_ms:.0f} ms this host sends ([imu] stall_timeout_s and two ticks): "
-            "this host's clock stepped back, or frames wait in the line",
+            f"{self.age_bound_ms:.0f} ms this host sends ([imu] stall_timeout_s and two ticks) "
+            f"for {AGED_S:g} s: this host's clock stepped back, frames wait in the line, or "
+            "the samples behind them are older than they say",
         )
 
     def _jumped(self, jump: float, host_s: float, board_s: float) -> Verdict:
