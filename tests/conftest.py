@@ -3,7 +3,9 @@ sockets with deadlines) are marked ``realtime``. ``make test`` runs the others o
 several processes and these afterwards on two, so that no more than two emulated
 boards and hosts share the machine at once -- the load the fault suite's own two
 jobs put on it, under which its bounds hold (a board safe within 210 ms, HELLO
-within 100 ms of a flood...); the fault suite then runs one fault at a time.
+within 100 ms of a flood...); the fault suite then runs one fault at a time. Load
+can only make the emulated board late (a spurious failure), never kinder: its
+bounds are judged from its own trace.
 """
 
 from __future__ import annotations

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import html.parser
 import math
+import types
 
 import numpy as np
 
@@ -115,3 +116,16 @@ def test_a_run_stopped_before_its_trajectory_is_left_out_of_the_figures(tmp_path
     fig9 = wrist_paths(runs, rig, tmp_path / "fig9.png")
     fig10 = joint_error(runs, tmp_path / "fig10.png")
     assert fig9.stat().st_size > 0 and fig10.stat().st_size > 0
+
+
+def test_a_run_that_ended_before_its_trajectory_draws_no_point_and_no_traceback(tmp_path):
+    # a failed run of a campaign (the board faulted at once): its window holds no sample
+    import numpy as np
+
+    from host.experiment import figures
+
+    empty = types.SimpleNamespace(
+        truth_rad=np.zeros((0, 2)), estimate_rad=np.zeros((0, 2)), window=lambda: slice(0, 0)
+    )
+    out = figures.imu_vs_truth({"improved": {"P6": [empty]}}, tmp_path / "imu.png")
+    assert out.exists() and out.stat().st_size > 0

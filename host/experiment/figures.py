@@ -159,6 +159,8 @@ def imu_vs_truth(runs: Runs, path: Path) -> Path:
                         continue
                     w = s.window()
                     x, y = np.degrees(s.truth_rad[w, j]), np.degrees(s.estimate_rad[w, j])
+                    if not np.isfinite(x).any():
+                        continue  # a run that ended before its trajectory (a failed one)
                     ax.plot(x, y, ".", ms=1.0, color=_COLORS[k % len(_COLORS)], alpha=0.4)
                     lo, hi = min(lo, np.nanmin(x)), max(hi, np.nanmax(x))
         if math.isfinite(lo):
