@@ -32,7 +32,14 @@ BITS_PER_BYTE = 10  # UART 8N1: start bit, 8 data bits, stop bit
 BAUDS = (115200, 921600)
 
 # One control tick's data, physical units (what the host hands the codec).
-STREAM_FIELDS = {"meas": (1.2345, 0.6789), "valid": 3, "setpoint": (1.3, 0.7), "ff": (0.0, 0.0)}
+STREAM_FIELDS = {
+    "session": 0xA5C3,
+    "meas": (1.2345, 0.6789),
+    "valid": 3,
+    "setpoint": (1.3, 0.7),
+    "ff": (0.0, 0.0),
+    "meas_age": (12, 12),
+}
 # A busy TELEMETRY frame in wire units (what the board fills in): the golden vector's.
 TELEMETRY_RAW = SAMPLES["TELEMETRY"]
 

@@ -87,10 +87,16 @@ class Wire:
         self.decoder = codec.FrameDecoder()
         self.frames: list[tuple[int, codec.Frame]] = []  # (chip ns at arrival, frame)
         self.telemetry = 0  # TELEMETRY frames received
+        self.session = 0  # HELLO_REPLY's
 
     def send(self, name: str, fields: dict[str, Any]) -> int:
         self.seq = (self.seq + 1) & 0xFFFF
         t_ms = (self.chip.now_ns // _NS) & 0xFFFFFFFF  # the host's clock: the chip's, here
+        names = {f.name for f in codec.BY_NAME[name].fields}
+        if "session" in names:  # every command but HELLO, PING and DISARM: HELLO_REPLY's
+            fields = {"session": self.session, **fields}
+        if "meas_age" in names:
+            fields = {"meas_age": (0,) * codec.table.N_JOINTS, **fields}
         self.chip.write(codec.encode_frame(name, self.seq, t_ms, fields))
         return self.seq
 
@@ -102,6 +108,8 @@ class Wire:
             if not isinstance(item, codec.ProtocolError):  # text, padding
                 self.frames.append((result.t_ns, item))
                 self.telemetry += item.msg == "TELEMETRY"
+                if item.msg == "HELLO_REPLY" and item.fields["session"]:
+                    self.session = item.fields["session"]
 
     def run_us(self, us: int) -> None:
         self.run_until_ns(self.chip.now_ns + us * 1000)

@@ -50,15 +50,17 @@ hw = Hw()
 out = Out()
 fw = Firmware(hw, out.send, b"ABCDEFGH", 1)
 now = 1000
+CONFIG["session"] = 0
 def feed(data, now):
     for i in range(len(data)):
         fw.rx_byte(data[i], now)
 def stream(t):
     # stamped with the host's clock (here the board's: the data is fresh when it arrives)
-    return codec.encode_frame("STREAM", 4, t, {"meas": (15000, 3000), "valid": 3, "setpoint": (15500, 3500), "ff": (0, 0)}, raw=True)
+    return codec.encode_frame("STREAM", 4, t, {"session": fw.session, "meas_age": (0, 0), "meas": (15000, 3000), "valid": 3, "setpoint": (15500, 3500), "ff": (0, 0)}, raw=True)
 feed(codec.encode_frame("HELLO", 1, now, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}), now)
+CONFIG["session"] = fw.session  # HELLO_REPLY's
 feed(codec.encode_frame("CONFIG", 2, now, CONFIG, raw=True), now)
-feed(codec.encode_frame("ARM", 3, now, {"joint_mask": 3}), now)
+feed(codec.encode_frame("ARM", 3, now, {"session": fw.session, "joint_mask": 3}), now)
 frame = stream(now)
 feed(frame, now)
 fw.tick(now)
