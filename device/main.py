@@ -54,7 +54,7 @@ _CARRY_WDT = 0x10000
 _CARRY_MASK = 0xFFFF
 
 # Bytes read per loop iteration even when the tick is late: the link is served
-# every period whatever the tick costs (one STREAM frame is 25 bytes).
+# every period whatever the tick costs (one STREAM frame is 29 bytes).
 RX_BUDGET = 64
 RX_CHUNK = 32  # one read gathers at most this much (a whole STREAM), up to a 0x00
 # Queued bytes written per iteration: two 64-byte packets (hal._Link.pump).
