@@ -329,7 +329,7 @@ def _return_duration(rig: Rig, q0: np.ndarray, q1: np.ndarray) -> float:
 
 
 def _summary(link: Link, session: Session | None, confirmed: bool) -> dict[str, Any]:
-    rtts = session.rtt_ms if session else []
+    rtts = list(session.rtt_ms) if session else []
     last = session.last_telemetry if session else None
     fields = last.frame.fields if last else {}
     # The board's error is this run's only once its TELEMETRY echoes one of our STREAMs:
