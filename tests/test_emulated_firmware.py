@@ -7,7 +7,6 @@ These are the board's safety rules measured end to end: the emulator's trace
 from __future__ import annotations
 
 import csv
-import random
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from host.board.link import Link
 from host.board.reset import reset_board
 from host.board.session import Session
 from host.emulator import start_emulator
+from host.experiment.faults import fuzzed_frames
 from host.rig import load_rig
 from protocol import codec
 
@@ -231,42 +231,7 @@ def _unknown_type() -> bytes:
 
 def test_30000_random_and_mutated_frames_do_not_crash_the_firmware(tmp_path):
     # (make soak floods 1,000,000 through the fault suite's fuzz_board)
-    rnd = random.Random(20261213)
-    templates = [
-        codec.encode_frame(
-            "STREAM",
-            1,
-            0,
-            {
-                "session": SESSION,
-                "meas_age": (0, 0),
-                "meas": (0.5, 0.2),
-                "valid": 3,
-                "setpoint": (0.6, 0.4),
-                "ff": (0, 0),
-            },
-        ),
-        codec.encode_frame("ARM", 2, 0, {"session": SESSION, "joint_mask": 3}),
-        codec.encode_frame(
-            "OPEN_LOOP",
-            3,
-            0,
-            {"session": SESSION, "pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100},
-        ),
-        codec.encode_frame("CLEAR_FAULTS", 4, 0, {"session": SESSION, "mask": 0xFFFF}),
-    ]
-    chunks = []
-    for i in range(30_000):
-        if i % 3 == 0:
-            chunks.append(
-                bytes(rnd.randrange(1, 256) for _ in range(rnd.randrange(1, 40))) + b"\x00"
-            )
-        else:
-            b = bytearray(rnd.choice(templates))
-            for _ in range(rnd.randint(1, 3)):
-                b[rnd.randrange(len(b) - 1)] = rnd.randrange(256)
-            chunks.append(bytes(b))
-    data = b"".join(chunks).replace(b"\x03\x03", b"\x03\x04").replace(b"\x0d\x03", b"\x0d\x04")
+    data = fuzzed_frames(30_000, 20261213)  # the fault suite's: random and mutated frames
     with start_emulator(tmp_path) as emu:
         link, s = ready_session(emu.port)
         with link:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import os
+import select
 from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
@@ -50,9 +51,33 @@ class SerialTransport:
 
     def __init__(self, ser: serial.SerialBase) -> None:
         self.ser = ser
+        try:
+            self._fd: int | None = ser.fileno()  # a tty pyserial opened non-blocking
+        except (AttributeError, OSError, ValueError, serial.SerialException):
+            self._fd = None  # a URL port (loop://, socket://): pyserial's own write
 
     def write(self, data: bytes) -> None:
-        self.ser.write(data)
+        """All of ``data``, or SerialTimeoutException when the port took nothing for the
+        port's write timeout while this process waited on it.
+
+        pyserial's own write measures its timeout on the wall clock, so a host stopped
+        (SIGSTOP, a suspended machine) in the middle of a write that had gone through
+        reads as a write timeout; a stall of this host must be named as such, not as a
+        board that stopped reading."""
+        fd = self._fd
+        if fd is None or self.ser.write_timeout is None:
+            self.ser.write(data)
+            return
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[os.write(fd, view) :]
+            except BlockingIOError:
+                pass
+            if view:
+                _r, ready, _x = select.select([], [fd], [], self.ser.write_timeout)
+                if not ready:
+                    raise serial.SerialTimeoutException("Write timeout")
 
     def receive(self, clock: Clock) -> list[tuple[float, bytes]]:
         data = self.ser.read(max(1, self.ser.in_waiting))

@@ -584,20 +584,11 @@ def _imu(mode: str) -> Callable[[World], None]:
 def _rewrite_stream(field_name: str, raw_value: int) -> Callable[[World], None]:
     """From now on every STREAM carries ``raw_value`` (wire units) in ``field_name``."""
 
-    def rewrite(frame: codec.Frame) -> bytes | None:
-        if frame.msg != "STREAM":
-            return None
-        raw = codec.decode_payload(
-            codec.encode_payload("STREAM", frame.seq, frame.t_ms, frame.fields), raw=True
-        ).fields
+    def change(raw: dict[str, Any], t_ms: int) -> int:
         raw[field_name] = (raw_value,) * len(raw[field_name])
-        return codec.encode_frame("STREAM", frame.seq, frame.t_ms, raw, raw=True, check=False)
+        return t_ms
 
-    def inject(w: World) -> None:
-        assert w.line is not None
-        w.line.host_to_board.rewrite = rewrite
-
-    return inject
+    return _rewrite_streams(lambda: change)
 
 
 def _inject_frame(name: str, change: Callable[[dict[str, Any]], None]) -> Callable[[World], None]:
