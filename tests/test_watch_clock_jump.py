@@ -81,6 +81,18 @@ def _tick(world, link, session) -> None:
     session.stream(world.plant.theta_rad, (True, True), session.rig.start_pose())
 
 
+def _stream_until_a_verdict(world, link, session, watch, clock, ticks: int) -> list:
+    """Stream a tick at a time, up to ``ticks``, until the watch's verdict is not ok."""
+    verdicts = []
+    for _ in range(ticks):
+        _tick(world, link, session)
+        verdicts.append(watch.check(clock.now()))
+        if not verdicts[-1].ok:
+            break
+        clock.sleep_until(clock.now() + 0.01)
+    return verdicts
+
+
 def _jump_s(message: str) -> float:
     m = _JUMP.search(message)
     assert m, message
@@ -100,13 +112,7 @@ def test_a_jump_of_the_host_clock_alone_is_named_with_its_size():
 def test_a_jump_of_the_clock_that_stamps_the_frames_is_named_not_a_slow_round_trip():
     world, link, session, watch, clock = _streaming(jumping=True)
     clock.offset_s = 10.0
-    verdicts = []
-    for _ in range(5):
-        _tick(world, link, session)
-        verdicts.append(watch.check(clock.now()))
-        if not verdicts[-1].ok:
-            break
-        clock.sleep_until(clock.now() + 0.01)
+    verdicts = _stream_until_a_verdict(world, link, session, watch, clock, 5)
     v = verdicts[-1]
     assert v.kind == CLOCK_JUMP, v.message
     assert _jump_s(v.message) == pytest.approx(10.0, abs=0.05)
@@ -135,13 +141,7 @@ def test_a_clock_stepping_back_less_than_the_timeout_is_caught_by_the_ages():
     # older; only the ages it reports tell the host.
     world, link, session, watch, clock = _streaming(jumping=True)
     clock.offset_s = -0.15
-    verdicts = []
-    for _ in range(100):
-        _tick(world, link, session)
-        verdicts.append(watch.check(clock.now()))
-        if not verdicts[-1].ok:
-            break
-        clock.sleep_until(clock.now() + 0.01)
+    verdicts = _stream_until_a_verdict(world, link, session, watch, clock, 100)
     v = verdicts[-1]
     assert v.kind == AGED, [x.kind for x in verdicts]
     assert 50 <= len(verdicts) <= 60  # AGED_S of old ages first: a stalled board rides through

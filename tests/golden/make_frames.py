@@ -9,7 +9,7 @@ tests/test_codec.py until this file is regenerated and the diff reviewed.
 import json
 from pathlib import Path
 
-from protocol import codec
+from protocol import codec, spec
 
 # Raw (wire-unit) field values for one frame of every message type.
 SAMPLES = {
@@ -71,14 +71,7 @@ SAMPLES = {
     },
     "ARM": {"session": 0xA5C3, "joint_mask": 3},
     "DISARM": {},
-    "STREAM": {
-        "session": 0xA5C3,
-        "meas": (15708, -3),
-        "valid": 2,
-        "setpoint": (7854, 0),
-        "ff": (2500, 0),
-        "meas_age": (12, 255),
-    },
+    "STREAM": dict(spec.EXAMPLE_FIELDS),  # protocol/README.md's worked example
     "PING": {"token": 0xDEADBEEF},
     "PONG": {"token": 0xDEADBEEF},
     "OPEN_LOOP": {
