@@ -77,13 +77,19 @@ def test_lockstep_and_emulator_agree(tmp_path):
     lock = run_campaign(_opts(tmp_path / "l", jobs=2, **kw))
     emu = run_campaign(_opts(tmp_path / "e", engine="emulator", **kw))
     assert emu.metrics["complete"], emu.metrics["runs_failed"]
-    # A run on the emulated board may fail when this machine stops the emulator for longer
-    # than the joints' timeout (its trace says host_stall): the board goes safe, as it must.
-    # One such run is the machine's; two are this test's.
+    done = dict(emu.metrics["controllers"].get("improved", {}).get("targets", {}))
+    # A run on the emulated board fails when this machine stops the emulator for longer
+    # than the joints' timeout: the board goes safe, as it must, with a STALE fault. Such
+    # a run is the machine's, so it gets one more go; any other failure is this test's.
     failed = emu.metrics["runs_failed"]
+    assert all("STALE" in r["exit_reason"] for r in failed), failed
+    if failed:
+        again_kw = dict(kw, targets=tuple(r["target"] for r in failed))
+        again = run_campaign(_opts(tmp_path / "e2", engine="emulator", **again_kw))
+        done.update(again.metrics["controllers"].get("improved", {}).get("targets", {}))
+        failed = again.metrics["runs_failed"]
     assert len(failed) <= 1, failed
     agree = []
-    done = emu.metrics["controllers"]["improved"]["targets"]
     for t in targets:
         if t not in done:
             continue
