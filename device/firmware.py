@@ -46,6 +46,7 @@ from array import array
 from device import channels, kernel, wire
 from device.channels import ChannelMap
 from device.control import Improved, PressureEstimate
+from device.maps import make_room
 from device.pd import PD
 from device.pd import check as pd_check
 from device.ticks import ticks_add, ticks_diff
@@ -273,6 +274,10 @@ class Firmware:
         boot_faults=0,
     ):
         self.hw = hw
+        # The STREAMING tick writes the PWMs as hw.write does, without its Python call:
+        # hal.Hardware's bound duty_u16 methods and vent flag (None: another hw, its write).
+        self.duties = getattr(hw, "duties", None)
+        self.energised = getattr(hw, "energised", 0)
         self.ceil = ceilings if ceilings is not None else _default_ceilings()
         self.boot_faults = boot_faults & 0xFFFF
         self.session = 0  # none until a HELLO with the right hash
@@ -388,6 +393,7 @@ class Firmware:
         self.mid_vent = _ints(NC)
         channels.safe(self.pump, self.vent)
         self._write()
+        make_room(self)  # every self.method() of the tick misses this table: see device.maps
 
     # --- receiving ---------------------------------------------------------
 
@@ -1132,11 +1138,18 @@ class Firmware:
                     self.pump,
                     self.vent,
                 )
+                d = self.duties
                 if wire.order_outputs(
                     self.pump, self.vent, self.out_pump, self.out_vent, self.mid_pump, self.mid_vent
                 ):
-                    self.hw.write(self.mid_pump, self.mid_vent)
-                self.hw.write(self.pump, self.vent)
+                    if d is None:
+                        self.hw.write(self.mid_pump, self.mid_vent)
+                    else:
+                        wire.pwm_write(d, self.mid_pump, self.mid_vent, self.energised)
+                if d is None:
+                    self.hw.write(self.pump, self.vent)
+                else:
+                    wire.pwm_write(d, self.pump, self.vent, self.energised)
                 if self.uses_pest:
                     kernel.update_pressure(ks, self.pump, self.vent)
                 n = (self.tick_n + 1) & 0x3FFFFFFF

@@ -35,6 +35,7 @@ _FULL = 10000
 class Hardware:
     def __init__(self, cfg):
         self.vent_energised = cfg.VALVE_ENERGISED_VENTS
+        self.energised = 1 if cfg.VALVE_ENERGISED_VENTS else 0  # wire.pwm_write's flag
         self.pumps = []
         self.valves = []
         for p in cfg.PUMP_PINS:
@@ -46,7 +47,8 @@ class Hardware:
             pwm.freq(cfg.PWM_FREQ_HZ)
             self.valves.append(pwm)
         n = len(self.pumps)
-        self.pwms = self.pumps + self.valves  # wire.pwm_write's order
+        self.pwms = self.pumps + self.valves
+        self.duties = [pwm.duty_u16 for pwm in self.pwms]  # wire.pwm_write's, bound once
         # the safe state as int arrays (what wire.pwm_write reads)
         self.safe_pump = array("i", [0] * n)
         self.safe_vent = array("i", [_FULL] * n)
@@ -68,7 +70,7 @@ class Hardware:
 
     def write(self, pump, vent):
         # every pin on every call: a register upset or a glitch is undone within a tick
-        pwm_write(self.pwms, pump, vent, 1 if self.vent_energised else 0)
+        pwm_write(self.duties, pump, vent, self.energised)
 
     def pressure(self, ch):
         a = self.adcs[ch] if ch < len(self.adcs) else None
@@ -110,6 +112,9 @@ class _Link:
         self.tx = tx
         self.one = bytearray(1)
         self.poller = rx_poller  # registered for POLLIN on the receive stream
+        # read_line's calls, bound once (a bound method is made once, allocated here)
+        self.rx_ipoll = rx_poller.ipoll
+        self.rx_readinto = rx.readinto
         self.tx_poller = tx_poller  # registered for POLLOUT on the transmit stream
         self.q = bytearray(_TX_QUEUE)
         self.q_head = 0
@@ -126,7 +131,7 @@ class _Link:
         escape (0x03 or 0x0D, then 0x03): what follows it must stay on the line for the
         REPL when the firmware takes it (mpremote's Ctrl-A).
         """
-        return read_line(self.poller, self.rx, self.one, buf, cap, 1 if at_start else 0)
+        return read_line(self.rx_ipoll, self.rx_readinto, self.one, buf, cap, 1 if at_start else 0)
 
     def read_byte(self, timeout_ms):
         """One byte, waiting at most ``timeout_ms``; -1 if none came."""

@@ -117,7 +117,9 @@ def _receive(fw, link, board, chunk, budget):
     while budget > 0 and not fw.exit_requested:
         # a pending escape is decided by its next byte: read no further than that
         cap = 1 if fw.esc_pending else (RX_CHUNK if budget > RX_CHUNK else budget)
-        k = read_line(link.poller, link.rx, link.one, chunk, cap, 1 if fw.rx_n == 0 else 0)
+        k = read_line(
+            link.rx_ipoll, link.rx_readinto, link.one, chunk, cap, 1 if fw.rx_n == 0 else 0
+        )
         if k == 0:
             return
         budget -= k
@@ -283,14 +285,17 @@ class _ProbeLine:
         self.k = -1
         self.ready = [(self, 1)]
         self.readinto = None
+        self.link = None  # the link reading this line: its bound readinto follows the frame
 
     def load(self, frames):
         self.readers = [io.BytesIO(f).readinto for f in frames]
         self.readinto = self.readers[0]
+        setattr(self.link, "rx_readinto", self.readinto)  # noqa: B010 -- (mypy: set later)
 
     def next(self):
         self.k = (self.k + 1) % len(self.readers)
         self.readinto = self.readers[self.k]
+        setattr(self.link, "rx_readinto", self.readinto)  # noqa: B010
 
     def ipoll(self, timeout_ms):
         return self.ready  # readinto says when the frame is over (it returns 0)
@@ -336,7 +341,7 @@ def measure_capacity_hz(board, link_for, period_us=10000):
         line = _ProbeLine()
         costs = []  # type: list[int]  # each period's work, us
         fw = _ProbeFirmware(link_for(line), line, costs)
-        link = fw.link
+        link = line.link = fw.link
         frame = codec.encode_frame("HELLO", 1, now, hello)
         fw.rx_bytes(frame, len(frame), now)
         cfg_["session"] = fw.session
@@ -344,30 +349,23 @@ def measure_capacity_hz(board, link_for, period_us=10000):
             codec.encode_frame("CONFIG", 2, now, cfg_, raw=True),
             codec.encode_frame("ARM", 3, now, {"session": fw.session, "joint_mask": 3}),
         )
-        step = period_us // 1000
-        streams = [
-            codec.encode_frame(
-                "STREAM",
-                4 + k,
-                ticks_add(now, step * (k + 1)),
-                {
-                    "session": fw.session,
-                    "meas": (7000, 3000),
-                    "valid": 3,
-                    "setpoint": (7500, 3500),
-                    "ff": (0, 0),
-                    "meas_age": (5, 5),
-                },
-                raw=True,
-            )
-            for k in range(PROBE_PERIODS + 4)
-        ]
-        line.load(streams)
+        stream = {
+            "session": fw.session,
+            "meas": (7000, 3000),
+            "valid": 3,
+            "setpoint": (7500, 3500),
+            "ff": (0, 0),
+            "meas_age": (5, 5),
+        }
+        payload = bytearray(codec.encode_payload("STREAM", 4, now, stream, raw=True))
         for frame in setup:
             fw.rx_bytes(frame, len(frame), now)
         link.q_n = 0  # the replies to the setup: not the probe's to send
         if fw.state != codec.STATE_CODES["ARMED"]:
             return 0, "the probe firmware did not arm (state %d)" % fw.state
+        # Stamped from the clock now, as a punctual host stamps each as it sends it: the
+        # setup's own time (CONFIG builds the kernel, a collection may run) is no delay.
+        line.load(_stamped(payload, board.ticks_ms(), period_us // 1000))
         loop(fw, link, _ProbeBoard(board), costs)
         if fw.state != codec.STATE_CODES["STREAMING"]:
             return 0, "the probe firmware left STREAMING (faults 0x%04x)" % fw.faults
@@ -376,10 +374,25 @@ def measure_capacity_hz(board, link_for, period_us=10000):
         if link.q_n:  # no host read at boot: count what its TELEMETRY packet would have cost
             work += _PACKET_US
         # the stand-in poll's excess over the real one's, per byte of the period's STREAM
-        work -= link.poll_excess_us * len(streams[0])
+        work -= link.poll_excess_us * (len(payload) + 2)
         return 1000000 // (max(1, work) * CAPACITY_MARGIN), ""
     except Exception as exc:  # a probe failure must not stop the board: 0, and why
         return 0, "the probe raised %r" % (exc,)
+
+
+def _stamped(payload, now, step):
+    """The probe's STREAMs: ``payload`` (a decoded STREAM) re-stamped ``step`` ms apart
+    from ``now`` and sealed, as wire frames (CRC and COBS in viper: a few ms for all)."""
+    n = len(payload)
+    frames = []
+    for k in range(PROBE_PERIODS + 4):
+        codec.put_header(payload, payload[1], 4 + k, ticks_add(now, step * (k + 1)))
+        codec.seal(payload, n, wire.crc16)
+        out = bytearray(n + 2)  # COBS adds one byte below 254, then the 0x00
+        m = wire.cobs_encode(payload, n, out)
+        out[m] = 0
+        frames.append(bytes(out[: m + 1]))
+    return frames
 
 
 class _ProbeFirmware(Firmware):

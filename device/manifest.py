@@ -28,6 +28,7 @@ FIRMWARE = (
     "device/kernel.py",
     "device/kernel_viper.py",
     "device/main.py",
+    "device/maps.py",
     "device/pd.py",
     "device/ticks.py",
     "device/wire.py",

@@ -18,9 +18,9 @@ were taken (the benchmark and the chip tests read it).
     r = wire.take_stream(sv, jl, sp, ff, sp_ms, meas, meas_ms, armed, delay, stamp)
     bits = wire.stale_bits(now, armed, meas_ms, sp_ms, stale_after, sp, meas, err)
     both = wire.order_outputs(pump, vent, out_pump, out_vent, mid_pump, mid_vent)
-    k = wire.read_line(poller, stream, one, buf, cap, at_start)
+    k = wire.read_line(ipoll, readinto, one, buf, cap, at_start)  # bound methods
     r = wire.stream_in(fw, src, k, now)     # a whole STREAM frame taken at once, or -1
-    wire.pwm_write(pwms, pump, vent, energised)  # pump PWMs, then valve PWMs
+    wire.pwm_write(duties, pump, vent, energised)  # pump PWMs' duty_u16, then valves'
 
 The arrays are ``array('i')``: the viper code reads them as 32-bit words.
 """
@@ -302,20 +302,20 @@ except (ImportError, SyntaxError):  # no native emitter here, or CPython
             sv, fw.jl, fw.sp, fw.ff, fw.sp_ms, fw.meas, fw.meas_ms, fw.armed, delay, stamp
         )
 
-    def pwm_write(pwms, pump, vent, energised):
-        n = len(pwms) >> 1
+    def pwm_write(duties, pump, vent, energised):
+        n = len(duties) >> 1
         for ch in range(n):
-            pwms[ch].duty_u16(pump[ch] * 65535 // 10000)
+            duties[ch](pump[ch] * 65535 // 10000)
             v = vent[ch]
-            pwms[n + ch].duty_u16((v if energised else 10000 - v) * 65535 // 10000)
+            duties[n + ch]((v if energised else 10000 - v) * 65535 // 10000)
 
-    def read_line(poller, stream, one, buf, cap, at_start):
+    def read_line(ipoll, readinto, one, buf, cap, at_start):
         n = 0
         while n < cap:
             got = False
-            for _ in poller.ipoll(0):  # ipoll reuses its result: no allocation
+            for _ in ipoll(0):  # ipoll reuses its result: no allocation
                 got = True
-            if not got or stream.readinto(one) != 1:
+            if not got or readinto(one) != 1:
                 break
             c = one[0]
             buf[n] = c

@@ -496,18 +496,22 @@ def order_outputs(pump, vent, out_pump, out_vent, mid_pump, mid_vent) -> int:
 
 
 @micropython.viper
-def read_line(poller, stream, one, buf, cap: int, at_start: int) -> int:
-    """``device.hal._Link.read_into``: bytes that have arrived, one per poll, up to a 0x00."""
+def read_line(ipoll, readinto, one, buf, cap: int, at_start: int) -> int:
+    """``device.hal._Link.read_into``: bytes that have arrived, one per poll, up to a 0x00.
+
+    ``ipoll`` and ``readinto`` are the poller's and the stream's methods, bound once by
+    the link: looked up per byte, they cost a third of the read on the RP2040.
+    """
     b = ptr8(buf)  # noqa: F821
     o = ptr8(one)  # noqa: F821
     n = 0
     while n < cap:
         got = 0
-        for _ in poller.ipoll(0):
+        for _ in ipoll(0):
             got = 1
         if not got:
             break
-        r = stream.readinto(one)  # None: a non-blocking stream (a UART) had nothing
+        r = readinto(one)  # None: a non-blocking stream (a UART) had nothing
         if not r or int(r) != 1:
             break
         c = o[0]
@@ -580,17 +584,18 @@ def stream_in(fw, src, k: int, now: int) -> int:
 
 
 @micropython.viper
-def pwm_write(pwms, pump, vent, energised: int):
-    """``device.hal.Hardware.write``: ``pwms`` are the pump PWMs then the valve PWMs, one
+def pwm_write(duties, pump, vent, energised: int):
+    """``device.hal.Hardware.write``: ``duties`` are the pump PWMs' then the valve PWMs'
+    ``duty_u16`` methods, bound once (a lookup per call costs a fifth of the write), one
     per channel; duties in 0.01 % (vents: how far open) become ``duty_u16`` values."""
     pu = ptr32(pump)  # noqa: F821
     ve = ptr32(vent)  # noqa: F821
-    n = int(len(pwms)) >> 1
+    n = int(len(duties)) >> 1
     ch = 0
     while ch < n:
-        pwms[ch].duty_u16(pu[ch] * 65535 // 10000)
+        duties[ch](pu[ch] * 65535 // 10000)
         v = ve[ch]
         if not energised:
             v = 10000 - v
-        pwms[n + ch].duty_u16(v * 65535 // 10000)
+        duties[n + ch](v * 65535 // 10000)
         ch += 1

@@ -208,8 +208,9 @@ def _num(v):
     return str(int(round(v * 10000)))
 
 
-def canonical_layout():
-    """The text that identifies the protocol: every layout fact, no doc string."""
+def _layout_lines():
+    # canonical_layout()'s lines: hashed one by one, so that the board never needs the
+    # whole text (4.5 KB) in one free block of a fragmented heap
     parts = [
         "v%d j%d c%d max%d %s"
         % (VERSION, table.N_JOINTS, table.N_CHANNELS, MAX_FRAME, table.CHECKSUM),
@@ -237,12 +238,16 @@ def canonical_layout():
             for f in (Field(*g) for g in fields)
         )
         parts.append("%d %s %s [%s]" % (t_id, name, direction, text))
-    return "\n".join(parts)
+    return parts
 
 
-def fnv1a32(data):
-    """32-bit FNV-1a of ``data`` (bytes)."""
-    h = 0x811C9DC5
+def canonical_layout():
+    """The text that identifies the protocol: every layout fact, no doc string."""
+    return "\n".join(_layout_lines())
+
+
+def fnv1a32(data, h=0x811C9DC5):
+    """32-bit FNV-1a of ``data`` (bytes), continued from ``h`` (a hash of what came before)."""
     for b in data:
         h = ((h ^ b) * 0x01000193) & 0xFFFFFFFF
     return h
@@ -255,7 +260,10 @@ def protocol_hash():
     """The 32-bit hash of ``canonical_layout()``, exchanged in HELLO."""
     global _HASH
     if _HASH is None:
-        _HASH = fnv1a32(canonical_layout().encode())
+        h = 0x811C9DC5
+        for i, line in enumerate(_layout_lines()):  # the hash of canonical_layout().encode()
+            h = fnv1a32(line.encode(), fnv1a32(b"\n", h) if i else h)
+        _HASH = h
     return _HASH
 
 

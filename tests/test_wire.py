@@ -334,7 +334,7 @@ def test_pwm_write(pump, vent, energised) -> None:
     logs = []
     for f in (V.pwm_write, P.pwm_write):
         log: list = []
-        f([FakePWM(log, k) for k in range(2 * NC)], pump, vent, energised)
+        f([FakePWM(log, k).duty_u16 for k in range(2 * NC)], pump, vent, energised)
         logs.append(log)
     assert logs[0] == logs[1]
     assert len(logs[0]) == 2 * NC
@@ -373,7 +373,7 @@ def test_read_line(data, gaps, short, cap, at_start) -> None:
     for f in (V.read_line, P.read_line):
         link = FakeLink(data, set(gaps), set(short))
         buf, one = bytearray(48), bytearray(1)
-        n = f(link, link, one, buf, cap, at_start)
+        n = f(link.ipoll, link.readinto, one, buf, cap, at_start)
         res.append((n, bytes(buf), link.i, link.polls))
     assert res[0] == res[1]
 
