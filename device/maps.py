@@ -5,8 +5,8 @@ grows only when it is full (``py/map.c``: ``mp_map_lookup`` rehashes to the next
 ``hash_allocation_sizes`` when it finds no empty slot). A lookup that misses the
 instance -- every ``self.method()``, every class constant read through ``self`` --
 probes slot by slot until it meets an empty one, so a table filled to the brim makes
-each of them scan most of it. On the RP2040 (``bench/bench_rp2040.py``'s chip) a method
-getattr of a method on the firmware's 92 attributes in 97 slots took 35 us, and 21 us once 98
+each of them scan most of it. On the RP2040 (``bench/bench_rp2040.py``'s chip) a getattr
+of a method on the firmware's 92 attributes in 97 slots took 35 us, and 21 us once 98
 attributes had grown the table to 127 slots.
 
     make_room(self)    # last in __init__: pads with _room0, _room1, ... when needed
