@@ -306,12 +306,10 @@ class _ProbeBoard:
 
     def __init__(self, board):
         self.board = board
-
-    def ticks_us(self):
-        return self.board.ticks_us()
-
-    def ticks_ms(self):
-        return self.board.ticks_ms()
+        # the board's own clock functions, as Board holds them: the probe's loop must
+        # cost what the real one does (a Python method here cost 20 us a call)
+        self.ticks_us = board.ticks_us
+        self.ticks_ms = board.ticks_ms
 
     def start_watchdog(self):
         return self
