@@ -21,6 +21,8 @@ from host.imu import metawear as mw
 from host.imu.ble import MetaWearFeed, check_address, open_metawear_source, parse_macs
 from tests.rigs import start_calibrated_rig
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 START_FUSION = bytes([0x19, 0x01, 0x01])
 STOP_FUSION = bytes([0x19, 0x01, 0x00])
 MAC = "C4:7A:61:0D:7E:01"

@@ -5,9 +5,13 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 import host.experiment.lockstep as lockstep
 from host.cli import main
 from host.experiment.campaign import CampaignOptions, run_campaign
+
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
 
 def _opts(out, **kw):

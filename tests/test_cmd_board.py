@@ -5,9 +5,13 @@ from __future__ import annotations
 import json
 import os
 
+import pytest
+
 from host.cli import main
 from host.emulator import start_emulator
 from protocol import codec
+
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
 
 def test_status_json_and_disarm(tmp_path, capsys):

@@ -366,5 +366,6 @@ def test_the_campaign_compares_both_on_the_same_seeds_and_on_a_perturbed_arm(tmp
     assert err["improved"] < 0.5 * err["paper"]
     with pytest.raises(UserError, match="lockstep and rp2040 engines only"):
         run_campaign(
+            # not realtime: refused before any board starts
             CampaignOptions(out=str(tmp_path / "e"), engine="emulator", plant_error=(0.3, 0.3))
         )

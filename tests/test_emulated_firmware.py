@@ -24,6 +24,8 @@ from host.experiment.faults import fuzzed_frames
 from host.rig import load_rig
 from protocol import codec
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 PUMPS = (2, 3, 4, 5)
 VENTS = (6, 7, 8, 9)  # normally-open: duty 0 = vent open
 

@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 import serial
 
 from host.board.configure import config_fields
@@ -21,6 +22,8 @@ from host.emulator import rp2, start_emulator
 from host.emulator.usb_cdc import CdcRx, CdcTx
 from host.rig import load_rig
 from protocol import codec
+
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
 
 def test_rx_is_bounded_by_the_usb_fifo_and_the_stdin_ringbuffer_and_keeps_order():

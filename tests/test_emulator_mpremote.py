@@ -17,7 +17,10 @@ import pytest
 from host.emulator import REPO, start_emulator
 from tests.emulator_fixtures import MPREMOTE, read_csv, run_mpremote
 
-pytestmark = pytest.mark.skipif(not MPREMOTE.exists(), reason="mpremote not installed")
+pytestmark = [
+    pytest.mark.realtime,  # against the wall clock: tests/conftest.py
+    pytest.mark.skipif(not MPREMOTE.exists(), reason="mpremote not installed"),
+]
 
 
 @pytest.fixture(scope="module")

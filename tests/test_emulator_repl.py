@@ -25,6 +25,8 @@ from host.emulator.vfs import populate_flash
 from protocol import codec
 from tests.emulator_fixtures import RawRepl, read_csv, wait_for_rows
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 
 @pytest.fixture(scope="module")
 def emu(tmp_path_factory):

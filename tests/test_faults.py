@@ -9,9 +9,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from host.experiment.faultproxy import LineFault
 from host.experiment.faults import ALL_FAULTS, Pins, Trace
 from host.rig import load_rig
+
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from serial.tools import list_ports
 from serial.tools.list_ports_common import ListPortInfo
 
 from host.cli import main
 from host.emulator import start_emulator
 from tests.test_host_run import make_flash
+
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
 
 def test_disarm_on_a_board_left_at_the_repl_starts_the_firmware_and_confirms(tmp_path, capsys):

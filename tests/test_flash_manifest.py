@@ -23,6 +23,8 @@ from protocol import codec
 from tests.emulator_fixtures import run_mpremote
 from tests.test_host_run import make_flash
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 
 def expected_files(compiled: bool) -> set[str]:
     """The board paths the manifest says a flash holds (main.py always as source)."""

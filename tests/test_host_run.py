@@ -9,10 +9,14 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from host.board.flash import flash_files
 from host.emulator import start_emulator
 from host.experiment.run import RunOptions, run
 from protocol import codec
+
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
 
 def make_flash(folder: Path, patches: dict[str, tuple[str, str]] | None = None) -> Path:

@@ -31,6 +31,8 @@ from host.sim.imu import _wxyz
 from protocol import codec
 from tests.emulator_fixtures import read_csv
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data" / "metabase"
 REPLAY = f"replay:{DATA / 'android.csv'},{DATA / 'ios_legacy.csv'}"

@@ -11,7 +11,11 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from host.emulator import start_emulator
+
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
 ROOT = Path(__file__).resolve().parents[1]
 PUMPS = (2, 3, 4, 5)

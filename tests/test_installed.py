@@ -22,6 +22,8 @@ import pytest
 
 from device import manifest
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 REPO = Path(__file__).resolve().parents[1]
 
 

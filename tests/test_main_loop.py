@@ -16,6 +16,8 @@ from host.rig import load_rig
 from protocol import codec
 from tests.fake_board import LoopEnv, TxPoller
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 PERIOD_MS = 10
 STREAM = {"meas": (0.5, 0.2), "valid": 3, "setpoint": (0.6, 0.4), "ff": (0, 0)}
 

@@ -24,6 +24,8 @@ from host.board.link import open_serial
 from host.board.transport import exclusive_tty, port_holder
 from host.errors import UserError
 
+pytestmark = pytest.mark.realtime  # a real pseudo-terminal: tests/conftest.py
+
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux tty ioctls")
 _TIOCGEXCL = 0x80045440  # Linux: _IOR('T', 0x40, int), the tty's exclusive flag
 _NOBODY = 65534

@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from host.board.link import Link
 from host.board.session import Session
 from host.emulator import start_emulator
 from host.rig import load_rig
 from protocol import codec
 from tests.firmware_bench import Bench
+
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
 
 def _errors(frames: list) -> list:

@@ -22,6 +22,8 @@ from host.experiment.runread import read_run
 from host.rig import load_rig
 from protocol import table
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 BITS = {name: bit for bit, name, _doc in table.FAULTS}
 

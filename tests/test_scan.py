@@ -28,6 +28,8 @@ from host.imu.scan import FOUND_KEYS, METABOOT_SERVICE_UUID, scan
 from host.rig import DEFAULT_RIG, load_rig
 from tests.fake_bluez import Advertiser, FakeBlueZ, have_dbus_daemon, private_system_bus
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 bleak = pytest.importorskip("bleak")  # the optional extra; installed in the dev environment
 from bleak.backends.device import BLEDevice  # noqa: E402
 from bleak.backends.scanner import AdvertisementData  # noqa: E402

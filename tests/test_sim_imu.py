@@ -19,6 +19,8 @@ from host.rig import Rig, load_rig, parse_rig
 from host.sim.imu import FOREARM, SAMPLE_PERIOD_S, UPPER_ARM, SimulatedImus
 from host.sim.imu_server import ImuServer, RecordDecoder, encode_record, slots
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 # MetaWear-SDK-Cpp test/test_sensor_fusion.py, test_received_data 'quaternion':
 # Quaternion(w=0.940, x=-0.050, y=-0.154, z=-0.301).
 SDK_QUATERNION_NOTIFICATION = (

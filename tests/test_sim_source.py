@@ -30,6 +30,8 @@ from host.sim.imu import SAMPLE_PERIOD_S
 from host.sim.imu_server import ImuServer
 from tests.rigs import start_calibrated_rig
 
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
+
 
 @pytest.fixture(scope="module")
 def rig() -> Rig:

@@ -5,10 +5,14 @@ from __future__ import annotations
 import csv
 import json
 
+import pytest
+
 from host.emulator import start_emulator
 from host.experiment.sysid import ModelSpec, deviations, fit_records, read_record
 from host.experiment.sysid_record import RecordOptions, record
 from host.rig import load_rig
+
+pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
 PUMP_PINS = (2, 3, 4, 5)  # device/board_config.py
 

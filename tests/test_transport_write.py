@@ -12,6 +12,8 @@ import serial
 
 from host.board.transport import SerialTransport
 
+pytestmark = pytest.mark.realtime  # real pseudo-terminals and sleeps: tests/conftest.py
+
 
 @pytest.fixture
 def pty_port():
