@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from host.experiment.faultproxy import LineFault
-from host.experiment.faults import ALL_FAULTS, Pins, Trace
+from host.experiment.faults import ALL_FAULTS, OutputTrace, Pins
 from host.rig import load_rig
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
@@ -46,12 +46,12 @@ def test_quick_suite_writes_a_complete_table_and_every_fault_passes(tmp_path):
     assert not failing
 
 
-def _trace(tmp_path: Path, pwm: list[tuple[float, int, float]]) -> Trace:
-    lines = ["t_s,event,dir,pin,value,msg,seq,detail", "0.0,start,,,,,,t0_monotonic=5.0"]
+def _trace(tmp_path: Path, pwm: list[tuple[float, int, float]]) -> OutputTrace:
+    lines = ["t_s,event,dir,pin,value,msg,seq,detail", '0.0,start,,,,,,"{""t0_monotonic"": 5.0}"']
     lines += ["%f,pwm,,%d,%f,,," % (t, pin, v) for t, pin, v in pwm]
     path = tmp_path / "trace.csv"
     path.write_text("\n".join(lines) + "\n")
-    return Trace(path, Pins.of(load_rig()))
+    return OutputTrace(path, Pins.of(load_rig()))
 
 
 def test_the_trace_reader_finds_the_lasting_safe_state_and_chamber_overlaps(tmp_path):

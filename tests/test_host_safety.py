@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from host.cli import main
 from host.emulator import start_emulator
+from host.emulator.trace import read_trace
 from host.experiment.lockstep import LockstepRig, run_lockstep
 from host.experiment.run import RunOptions, run
 from host.geometry.kinematics import link_frames
@@ -108,8 +109,7 @@ def test_sigkill_of_the_host_loses_no_log_row_and_leaves_an_identified_sidecar(t
     assert len(logged) - len(seen) <= 1
     meta = json.loads((folder / "run.json").read_text())
     assert meta["exit_reason"] == "running"  # killed: never finished
-    start = next(r for r in read_csv(trace) if r["event"] == "start")
-    assert meta["t0_monotonic"] > float(start["detail"].split("t0_monotonic=")[1].split()[0])
+    assert meta["t0_monotonic"] > read_trace(trace).t0
     assert meta["trajectory_start_s"] > 0 and meta["board"]["boot_id"].startswith("0x")
     assert meta["git_commit"] is not None and meta["software_version"] and meta["rig"]
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from host.emulator import start_emulator
+from host.emulator.trace import read_trace
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
@@ -23,11 +24,8 @@ VENTS = (6, 7, 8, 9)
 
 
 def _trace(path: Path) -> tuple[float, list[dict[str, str]]]:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    start = next(r for r in rows if r["event"] == "start")
-    t0 = float(start["detail"].split("t0_monotonic=")[1].split()[0])
-    return t0, rows
+    rec = read_trace(path)
+    return rec.t0, rec.rows
 
 
 def _safe_after(rows, t_from: float) -> float:

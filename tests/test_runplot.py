@@ -15,6 +15,7 @@ import pytest
 import scipy.io
 
 from host.cli import main
+from host.emulator.trace import read_trace
 from host.experiment.campaign import CampaignOptions, run_campaign
 from host.experiment.runlog import RunLog
 from host.experiment.runplot import run_figure
@@ -296,15 +297,10 @@ def test_a_run_on_the_emulated_board_takes_its_true_arm_from_the_trace(tmp_path,
     assert f"true arm from {trace}" in capsys.readouterr().out
     _assert_png(png)
     # the trace's plant rows, read here, on the log's clock through run.json's t0_monotonic
-    t0_trace = t_plant = None
-    plant = []
-    with open(trace, newline="") as f:
-        for r in csv.DictReader(f):
-            if r["event"] == "start" and "t0_monotonic=" in r["detail"]:
-                t0_trace = float(r["detail"].split("t0_monotonic=")[1].split()[0])
-            elif r["event"] == "plant":
-                plant.append((float(r["t_s"]), *map(float, r["value"].split())))
-    assert t0_trace is not None and plant
+    rec_trace = read_trace(trace)
+    t0_trace = rec_trace.t0
+    plant = [(float(r["t_s"]), *map(float, r["value"].split())) for r in rec_trace.events("plant")]
+    assert plant
     t0_run = json.loads((folder / "run.json").read_text())["t0_monotonic"]
     p = np.array(plant)
     t_plant = p[:, 0] + t0_trace - t0_run
@@ -333,6 +329,13 @@ def test_a_run_on_the_emulated_board_takes_its_true_arm_from_the_trace(tmp_path,
     np.testing.assert_allclose(v["elbow_estimate_deg"], est, atol=1e-9)
     # a trace of another session holds nothing of this run
     other = tmp_path / "other.csv"
-    other.write_text(trace.read_text().replace("t0_monotonic=", "t0_monotonic=9e6 x="))
+    with open(trace, newline="") as f:
+        cells = list(csv.reader(f))
+    for row in cells:
+        if row[1] == "start":  # the same trace, its clock origin 9e6 s later
+            start = json.loads(row[7])
+            row[7] = json.dumps({**start, "t0_monotonic": start["t0_monotonic"] + 9e6})
+    with open(other, "w", newline="") as f:
+        csv.writer(f).writerows(cells)
     assert main(["plot", str(folder), "--trace", str(other)]) == 2
     assert "holds no sample of this run" in capsys.readouterr().err

@@ -46,7 +46,7 @@ from host.emulator import rp2, stubs
 from host.emulator.mpy import mpy_source
 from host.emulator.pty_port import PtyPort
 from host.emulator.repl import FORCED_EXIT, Repl, format_exception
-from host.emulator.trace import FrameSniffer, Trace
+from host.emulator.trace import FrameSniffer, TraceWriter
 from host.emulator.usb_cdc import CdcRx, CdcTx
 from host.emulator.vfs import Vfs
 
@@ -85,7 +85,7 @@ def _async_raise(thread_id: int, exc: type[BaseException] | None) -> None:
 class Hardware:
     """Output and input state of the emulated RP2040 pins, traced on every change."""
 
-    def __init__(self, trace: Trace) -> None:
+    def __init__(self, trace: TraceWriter) -> None:
         self._trace = trace
         self.lock = threading.RLock()
         self.pwm_duty: dict[int, int] = {}
@@ -572,7 +572,7 @@ class Board:
         held_low: Sequence[int] = (),
         unique_id: bytes = b"\xe6\x61\x38\x97\x13\x2f\x52\x2c",
     ) -> None:
-        self.trace = Trace(trace_path)
+        self.trace = TraceWriter(trace_path)
         self.vfs = Vfs(flash)
         self.hw = Hardware(self.trace)
         for pin in held_low:
@@ -623,12 +623,7 @@ class Board:
 
     # lifecycle -------------------------------------------------------------
     def start(self) -> Board:
-        # t0_monotonic lets other processes (the host, tests) put their clocks on the trace's
-        self.trace.event(
-            "start",
-            detail="port=%s flash=%s t0_monotonic=%.6f"
-            % (self.port_path, self.vfs.root, self.trace.t0),
-        )
+        self.trace.start(port=str(self.port_path), flash=str(self.vfs.root))
         self._port.start()
         for target, name in (
             (self._firmware_thread, "firmware"),

@@ -1,24 +1,34 @@
-"""The emulator's event trace: the ground truth for safety measurements.
+"""The emulator's event trace: the ground truth for safety measurements, written and read.
 
 One CSV row per event, stamped with the emulator's own clock (monotonic
 seconds since start, 6 decimals): frames in both directions (sniffed from the
 serial byte streams with ``protocol.codec``), PWM duty changes per pin, digital
-output changes, resets and boots, board state changes and faults.
+output changes, resets and boots, board state changes and faults. The first
+event is ``start``, whose ``detail`` is a JSON object: ``t0_monotonic`` (the
+emulator's clock origin on this machine's monotonic clock, so that other
+processes can lay their clocks on the trace's), ``port`` and ``flash``.
 
-    trace = Trace(Path("run.csv"))
+    trace = TraceWriter(Path("run.csv"))
+    trace.start(port="/dev/pts/3", flash="/tmp/flash")
     trace.event("pwm", pin=2, value="0.500000")
     sniff = FrameSniffer(trace, "rx")          # host -> board
     sniff.feed(b"...")                         # frames become rows
     trace.close()
 
-Columns: ``t_s,event,dir,pin,value,msg,seq,detail``.
+    rec = read_trace(Path("run.csv"))          # rows, rec.t0 (its t0_monotonic)
+
+Columns: ``t_s,event,dir,pin,value,msg,seq,detail``. The reader takes a trace
+that is still being written: its last row may be cut (the writer flushes once a
+second), and is left out; a cut or garbled row before the last is an error.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,8 +39,8 @@ STATE_FIELDS = ("state",)
 FAULT_FIELDS = ("faults", "fault_flags", "fault")
 
 
-class Trace:
-    """A thread-safe CSV event log; a ``Trace(None)`` records nothing."""
+class TraceWriter:
+    """A thread-safe CSV event log; a ``TraceWriter(None)`` records nothing."""
 
     def __init__(self, path: Path | None, t0: float | None = None) -> None:
         self.t0 = time.monotonic() if t0 is None else t0
@@ -44,6 +54,10 @@ class Trace:
     @property
     def enabled(self) -> bool:
         return self._writer is not None
+
+    def start(self, **fields: Any) -> None:
+        """The ``start`` event: ``fields`` and ``t0_monotonic`` as its JSON ``detail``."""
+        self.event("start", detail=json.dumps({**fields, "t0_monotonic": self.t0}, sort_keys=True))
 
     def now_s(self) -> float:
         """Emulator time: monotonic seconds since the emulator started."""
@@ -105,7 +119,7 @@ class FrameSniffer:
     those fields change. Without ``protocol.codec`` the sniffer is inert.
     """
 
-    def __init__(self, trace: Trace, direction: str) -> None:
+    def __init__(self, trace: TraceWriter, direction: str) -> None:
         self._trace = trace
         self._dir = direction
         self._codec = _load_codec() if trace.enabled else None
@@ -208,3 +222,64 @@ def _first(fields: dict[str, Any], names: tuple[str, ...]) -> Any:
 
 def _fields_text(fields: dict[str, Any]) -> str:
     return " ".join("%s=%s" % (k, fields[k]) for k in sorted(fields))
+
+
+class TraceError(ValueError):
+    """A file that is not a readable emulator trace; the message says where and why."""
+
+
+@dataclass
+class TraceRecord:
+    """A trace as read: its rows (dicts by column, strings), the start event's fields."""
+
+    path: Path
+    rows: list[dict[str, str]]
+    start: dict[str, Any]
+
+    @property
+    def t0(self) -> float:
+        """The emulator's clock origin (monotonic s): a row at t_s is at t0 + t_s."""
+        return float(self.start["t0_monotonic"])
+
+    def events(self, name: str) -> list[dict[str, str]]:
+        return [r for r in self.rows if r["event"] == name]
+
+
+def _start_fields(detail: str) -> dict[str, Any]:
+    if detail.startswith("{"):
+        fields = json.loads(detail)
+        if not isinstance(fields, dict):
+            raise ValueError("not a JSON object")
+        return fields
+    # a trace from before the JSON start record: "port=... flash=... t0_monotonic=..."
+    return dict(part.split("=", 1) for part in detail.split() if "=" in part)
+
+
+def read_trace(path: Path) -> TraceRecord:
+    """The trace at ``path`` (see the module doc); TraceError if it is not one."""
+    try:
+        with open(path, newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            if header is None or tuple(header) != COLUMNS:
+                raise TraceError(f"{path}: not an emulator trace (its header is {header!r})")
+            raw = list(reader)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise TraceError(f"{path}: cannot be read as a trace ({exc})") from None
+    rows = []
+    for i, cells in enumerate(raw):
+        if len(cells) != len(COLUMNS):
+            if i == len(raw) - 1:
+                break  # the last row, cut by a writer that had not flushed it whole
+            raise TraceError(f"{path}: row {i + 2} has {len(cells)} cells, not {len(COLUMNS)}")
+        rows.append(dict(zip(COLUMNS, cells, strict=True)))
+    start = next((r for r in rows if r["event"] == "start"), None)
+    if start is None:
+        raise TraceError(f"{path}: no start event (not an emulator trace, or an empty one)")
+    try:
+        fields = _start_fields(start["detail"])
+        float(fields["t0_monotonic"])
+    except (ValueError, KeyError, TypeError):
+        detail = start["detail"]
+        raise TraceError(f"{path}: its start event has no clock origin ({detail!r})") from None
+    return TraceRecord(Path(path), rows, fields)

@@ -52,6 +52,7 @@ import numpy as np
 from tqdm import tqdm
 
 from host import __version__
+from host.emulator.trace import TraceError, read_trace
 from host.errors import UserError
 from host.experiment.controllers import rig_for
 from host.experiment.metrics import (
@@ -259,19 +260,16 @@ def _emulator(opts: CampaignOptions, keys: list[RunKey], out: Path) -> Iterator[
 
 def truth_from_trace(trace: Path) -> tuple[np.ndarray, np.ndarray]:
     """(monotonic time (N,), joint angles (N, 2)) of the emulated arm, from the trace."""
-    t0 = None
-    times, angles = [], []
-    with open(trace, newline="") as f:
-        for r in csv.DictReader(f):
-            if r["event"] == "start" and "t0_monotonic=" in r["detail"]:
-                t0 = float(r["detail"].split("t0_monotonic=")[1].split()[0])
-            elif r["event"] == "plant" and t0 is not None:
-                a, b = r["value"].split()
-                times.append(t0 + float(r["t_s"]))
-                angles.append((float(a), float(b)))
-    if not times:
+    try:
+        rec = read_trace(trace)
+    except TraceError as exc:
+        raise UserError(str(exc)) from None
+    rows = rec.events("plant")
+    if not rows:
         raise UserError(f"{trace}: no simulated joint angles in the trace")
-    return np.asarray(times), np.asarray(angles)
+    times = np.array([rec.t0 + float(r["t_s"]) for r in rows])
+    angles = np.array([tuple(map(float, r["value"].split())) for r in rows])
+    return times, angles
 
 
 def _board(opts: CampaignOptions, keys: list[RunKey], out: Path) -> Iterator[RunOutcome]:

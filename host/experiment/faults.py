@@ -52,6 +52,7 @@ from host.board.link import Link
 from host.board.session import Session
 from host.emulator import EmulatorHandle, start_emulator
 from host.emulator.board import load_board_config
+from host.emulator.trace import read_trace
 from host.experiment.faultproxy import ImuProxy, JunkWriter, LineProxy, _open_raw, _write_all
 from host.rig import Rig, load_rig
 from protocol import codec
@@ -85,14 +86,13 @@ class Pins:
         return cls(list(cfg["PUMP_PINS"]), list(cfg["VALVE_PINS"]), pairs)
 
 
-class Trace:
-    """An emulator trace: rows, the clock origin, and the outputs over time."""
+class OutputTrace:
+    """An emulator trace (``read_trace``) as the suite judges it: the outputs over time."""
 
     def __init__(self, path: Path, pins: Pins) -> None:
-        with open(path, newline="") as f:
-            self.rows = list(csv.DictReader(f))
-        start = next(r for r in self.rows if r["event"] == "start")
-        self.t0 = float(start["detail"].split("t0_monotonic=")[1].split()[0])
+        rec = read_trace(path)
+        self.rows = rec.rows
+        self.t0 = rec.t0
         self.pins = pins
         self.end = float(self.rows[-1]["t_s"]) if self.rows else 0.0
         duty: dict[int, float] = {}
@@ -360,7 +360,7 @@ def _run_host_rep(fault: Fault, tmp: Path, rig: Rig, seed: int) -> Rep:
             line.close()  # it reads the board's port too: the HELLO reply must reach us
         hello = _hello_ms(emu.port, rig)
         emu.stop()
-    trace = Trace(trace_path, pins)
+    trace = OutputTrace(trace_path, pins)
     return judge(fault, trace, t_fault, host.returncode, folder, hello, rig)
 
 
@@ -375,7 +375,7 @@ def _reason(meta: dict[str, Any], folder: Path) -> str:
     return runs[-1][5:] if runs else (lines[-1] if lines else "")
 
 
-def _loss_time(fault: Fault, trace: Trace, t_fault: float, streams: list[float]) -> float:
+def _loss_time(fault: Fault, trace: OutputTrace, t_fault: float, streams: list[float]) -> float:
     """When valid data stopped reaching the board (trace time)."""
     if fault.imu_hold or fault.sample_loss:
         return t_fault  # the proxy passed the last valid sample then
@@ -399,7 +399,7 @@ _IDENTITY = ("t0_monotonic", "trajectory_start_s", "board", "rig", "software_ver
 
 def judge(
     fault: Fault,
-    trace: Trace,
+    trace: OutputTrace,
     t_fault_mono: float,
     host_exit: int | None,
     folder: Path,
@@ -805,7 +805,7 @@ def _fuzz_board(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
                 tel = Session(link, rig).status().fields
         t_answer = time.monotonic()
         alive = emu.proc.poll() is None
-    trace = Trace(trace_path, Pins.of(rig))
+    trace = OutputTrace(trace_path, Pins.of(rig))
     ok = alive and hello is not None and hello <= HELLO_BOUND_MS
     if not alive:
         notes.append("the emulator died")
@@ -874,7 +874,7 @@ def _non_finite_target(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
             if res.returncode == 0 or "Traceback" in res.stderr or len(err) != 1:
                 ok = False
                 notes.append("--target %s: exit %d, %r" % (target, res.returncode, err[-1:]))
-    trace = Trace(tmp / "trace.csv", Pins.of(rig))
+    trace = OutputTrace(tmp / "trace.csv", Pins.of(rig))
     if trace.frames("rx", "ARM") or trace.pumping_after(0.0) is not None:
         ok = False
         notes.append("the board was armed")
