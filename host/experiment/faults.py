@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import csv
 import json
 import math
 import os
@@ -53,7 +52,9 @@ from host.board.session import Session
 from host.emulator import EmulatorHandle, start_emulator
 from host.emulator.board import load_board_config
 from host.emulator.trace import read_trace
+from host.errors import UserError
 from host.experiment.faultproxy import ImuProxy, JunkWriter, LineProxy, _open_raw, _write_all
+from host.experiment.runread import read_rows
 from host.rig import Rig, load_rig
 from protocol import codec
 
@@ -282,8 +283,11 @@ def _hello_ms(port: str, rig: Rig) -> float | None:
 def _log_rows(folder: Path | None) -> tuple[set[int], dict[str, Any], list[dict[str, str]]]:
     if folder is None:
         return set(), {}, []
-    with open(folder / "telemetry.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
+    try:  # the log alone: a full disk may have cut run.json, not the rows before it
+        header, body, _cut = read_rows(folder)
+        rows = [dict(zip(header, r, strict=True)) for r in body]
+    except UserError:  # a host killed before it wrote the header
+        rows = []
     seqs = {int(r["seq"]) for r in rows if r.get("seq")}
     try:
         meta = json.loads((folder / "run.json").read_text())

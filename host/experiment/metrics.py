@@ -35,9 +35,6 @@ Definitions (the README's metrics table says the same):
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from host.errors import UserError
+from host.experiment.runread import read_run
 from host.geometry.kinematics import forward
 from host.rig import JOINT_NAMES, N_CHANNELS, Rig
 from protocol import codec
@@ -78,31 +76,27 @@ class RunSeries:
         return (self.t_s >= self.t_traj_s) & (self.t_s <= self.t_end_s)
 
 
-def _float(text: str | None) -> float:
-    return float(text) if text not in (None, "") else math.nan
-
-
 def load_series(
     folder: Path, truth: tuple[np.ndarray, np.ndarray] | None = None, t0: float | None = None
 ) -> RunSeries:
-    """Read a run folder; ``truth`` = (time on the run's clock (N,), true angles (N, 2))."""
-    try:
-        meta = json.loads((folder / "run.json").read_text())
-        with open(folder / "telemetry.csv", newline="") as f:
-            text = f.read()
-        rows = list(csv.DictReader(io.StringIO(text)))
-        # a host killed mid-write leaves its last row cut: a number cut short is wrong
-        if rows and (not text.endswith("\n") or None in rows[-1].values()):
-            rows.pop()
-    except (OSError, ValueError) as exc:
-        raise UserError(f"{folder}: not a readable run log ({exc})") from None
-    if not rows or "trajectory_start_s" not in meta:
+    """Read a run folder; ``truth`` = (time on the run's clock (N,), true angles (N, 2)).
+
+    Through :func:`host.experiment.runread.read_run`, the one reader of a run log (a
+    last row cut by a killed host is left out there).
+    """
+    rec = read_run(folder)
+    meta = rec.meta
+    if "trajectory_start_s" not in meta:
         raise UserError(f"{folder}: the run ended before its trajectory")
-    t = np.array([_float(r["t_host_s"]) for r in rows])
-    sp = np.array([[_float(r["setpoint_s_rad"]), _float(r["setpoint_e_rad"])] for r in rows])
-    est = np.array([[_float(r["measured_s_rad"]), _float(r["measured_e_rad"])] for r in rows])
-    pump = np.array([[_float(r.get(f"pump{c}_pct")) for c in range(N_CHANNELS)] for r in rows])
-    vent = np.array([[_float(r.get(f"vent{c}_pct")) for c in range(N_CHANNELS)] for r in rows])
+
+    def col(name: str) -> np.ndarray:
+        return rec.column(name) if rec.has(name) else np.full(len(rec), math.nan)
+
+    t = col("t_host_s")
+    sp = np.column_stack([col("setpoint_s_rad"), col("setpoint_e_rad")])
+    est = np.column_stack([col("measured_s_rad"), col("measured_e_rad")])
+    pump = np.column_stack([col(f"pump{c}_pct") for c in range(N_CHANNELS)])
+    vent = np.column_stack([col(f"vent{c}_pct") for c in range(N_CHANNELS)])
     t_traj = float(meta["trajectory_start_s"])
     t_hold = t_traj + float(meta["trajectory_duration_s"])
     t_end = min(t_hold + float(meta["hold_s"]), float(t[-1]))
@@ -112,9 +106,8 @@ def load_series(
         true = np.column_stack([np.interp(t, tt, qq[:, j]) for j in range(2)])
     i0 = int(np.searchsorted(t, t_traj))
     faults: set[str] = set()
-    for r in rows:
-        if r.get("faults") not in (None, "", "0"):
-            faults.update(codec.fault_names(int(r["faults"])))
+    for bits in set(rec.faults.tolist()) - {0}:
+        faults.update(codec.fault_names(int(bits)))
     summary = meta.get("summary", {})
     faults.update(summary.get("faults", []) if isinstance(summary, dict) else [])
     return RunSeries(

@@ -2,9 +2,9 @@
 
 :mod:`host.experiment.runlog` writes a folder per run (``telemetry.csv``,
 ``run.json`` and, in simulation, the campaign's ``truth.csv``); this module
-reads one back whole, for the figure of a run (:mod:`host.experiment.runplot`)
-and the MATLAB export (:mod:`host.experiment.matexport`). The metrics read
-their own window of it (:func:`host.experiment.metrics.load_series`).
+reads one back whole: the one reader of a run log, for the figure of a run
+(:mod:`host.experiment.runplot`), the MATLAB export (:mod:`host.experiment.matexport`),
+the metrics (:func:`host.experiment.metrics.load_series`) and the fault suite.
 
 A host killed mid-run leaves a log whose last row may be cut short (the
 row reaches the operating system as one write, but a power cut or a full
@@ -106,7 +106,8 @@ def _read_meta(folder: Path) -> dict[str, Any]:
     return meta
 
 
-def _read_rows(folder: Path) -> tuple[tuple[str, ...], list[tuple[str, ...]], int]:
+def read_rows(folder: Path) -> tuple[tuple[str, ...], list[tuple[str, ...]], int]:
+    """``telemetry.csv`` alone: (header, rows, cut rows); UserError if it is not a run log."""
     path = folder / "telemetry.csv"
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
@@ -169,7 +170,7 @@ def read_run(folder: str | Path) -> RunRecord:
         example = next(iter(sorted((folder / "runs").glob("*/*/rep*"))), None)
         hint = f", e.g. {example}" if example else ""
         raise UserError(f"{folder}: is a campaign folder; give one of its runs{hint}")
-    header, body, cut = _read_rows(folder)
+    header, body, cut = read_rows(folder)
     meta = _read_meta(folder)
     if not body:
         raise UserError(f"{folder}: the run log has no rows (the run ended before its first tick)")
