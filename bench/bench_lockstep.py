@@ -1,6 +1,6 @@
 """Cost of a lockstep run: wall time per simulated second, the whole host and board in process.
 
-Runs one target in lockstep (host/experiment/lockstep.py: the firmware, the
+Runs one target in lockstep (host/run/lockstep.py: the firmware, the
 host's run loop and codec, the plant and the simulated IMUs on a virtual
 clock) several times and prints the median wall time per simulated second,
 and what a campaign of the paper's 64 runs would take on one core. Each run
@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from host.experiment.lockstep import run_lockstep  # noqa: E402
+from host.run.lockstep import run_lockstep  # noqa: E402
 
 
 def main() -> None:

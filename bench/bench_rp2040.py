@@ -49,8 +49,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from host.board.configure import config_fields  # noqa: E402
+from host.campaign.controllers import rig_for  # noqa: E402
 from host.chip import Chip, ChipError, RawRepl, build_image, check_setup, manifest_files  # noqa: E402
-from host.experiment.controllers import rig_for  # noqa: E402
 from host.rig import load_rig  # noqa: E402
 from protocol import codec  # noqa: E402
 
@@ -64,7 +64,7 @@ FIGURES = (
     "gc_collect_us",
     "free_heap_bytes",
 )
-LAWS = ("paper", "improved")  # controller names (host.experiment.controllers)
+LAWS = ("paper", "improved")  # controller names (host.campaign.controllers)
 KINDS = ("py", "mpy")
 _NS = 1_000_000  # ns per ms
 _T0 = time.perf_counter()

@@ -20,8 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from host.experiment.runlog import _COLUMNS, RunLog, Tick, _fmt  # noqa: E402
 from host.imu.source import AngleSample  # noqa: E402
+from host.runlog.write import _COLUMNS, RunLog, Tick, _fmt  # noqa: E402
 from protocol import codec  # noqa: E402
 
 TELEMETRY = {

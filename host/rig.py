@@ -528,3 +528,26 @@ def load_rig(path: str | Path | None = None) -> Rig:
         return parse_rig(data, str(p))
     except RigError as exc:
         raise RigError(f"{p}: {exc}") from None
+
+
+def reachable_ranges(rig: Rig) -> dict[str, tuple[float, float]]:
+    """Per joint, the angles (rad) its model reaches in steady state at full duty.
+
+    The plant's DC gain times the actuator's ``max_duty_pct``, both ways for
+    each channel direction, around the rest angle, within the joint's stops.
+    On the paper rig the elbow reaches 43.7 deg (16.11/36.88 x 100 %).
+    """
+    out: dict[str, tuple[float, float]] = {}
+    for name in JOINT_NAMES:
+        plant, act, joint = rig.plant[name], rig.actuators[name], rig.joints[name]
+        dc = plant.num[-1] / plant.den[-1]
+        full = 1.0 if plant.input_unit == "fraction" else 100.0
+        span = dc * full * act.max_duty_pct / 100.0
+        if plant.output_unit == "deg":
+            span = math.radians(span)
+        ups = sum(d for d in plant.channel_directions if d > 0)
+        downs = sum(d for d in plant.channel_directions if d < 0)
+        lo = plant.rest_rad + min(downs * span, 0.0) if span >= 0 else plant.rest_rad + ups * span
+        hi = plant.rest_rad + max(ups * span, 0.0) if span >= 0 else plant.rest_rad + downs * span
+        out[name] = (max(joint.min_rad, lo), min(joint.max_rad, hi))
+    return out

@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-import host.experiment.lockstep as lockstep
+import host.run.lockstep as lockstep
+from host.campaign.runner import CampaignOptions, run_campaign
 from host.cli import main
-from host.experiment.campaign import CampaignOptions, run_campaign
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 

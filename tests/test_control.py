@@ -14,9 +14,9 @@ import pytest
 
 from device.control import FULL, Improved, PressureEstimate
 from host.board.configure import config_fields
-from host.experiment.controllers import rig_for
-from host.experiment.lockstep import perturbed_plant, run_lockstep
+from host.campaign.controllers import rig_for
 from host.rig import load_rig, parse_rig
+from host.run.lockstep import perturbed_plant, run_lockstep
 from host.sim.plant import PlantSim
 from protocol import codec
 from tests.firmware_bench import Bench
@@ -79,8 +79,8 @@ def _closed_loop(c, setpoints_rad, ff_pct, seconds):
 def test_anti_windup_a_long_saturation_stores_no_integral_and_no_overshoot_after():
     # 40 s asking for pi/2 (the elbow reaches 43.7 deg at full pressure), then a quintic
     # back into reach, to 30 deg, with the model's feedforward along it
-    from host.experiment.feedforward import Feedforward
     from host.geometry.trajectory import QuinticTrajectory
+    from host.run.feedforward import Feedforward
 
     top, back = math.radians(43.68), math.radians(30.0)
     down = QuinticTrajectory(np.array([0.0, top]), np.array([0.0, back]), 1.0)
@@ -317,8 +317,8 @@ print("modes", [m for m in range(8) if modes[m]])
 def test_the_feedforward_inverts_the_identified_model():
     # Driven open loop by the feedforward, the paper's elbow model (exactly discretised)
     # follows the quintic it was computed for.
-    from host.experiment.feedforward import Feedforward
     from host.geometry.trajectory import QuinticTrajectory
+    from host.run.feedforward import Feedforward
     from host.sim.plant import JointModel
 
     rig = load_rig()
@@ -341,8 +341,8 @@ def test_the_feedforward_inverts_the_identified_model():
 
 
 def test_the_campaign_compares_both_on_the_same_seeds_and_on_a_perturbed_arm(tmp_path):
+    from host.campaign.runner import CampaignOptions, run_campaign
     from host.errors import UserError
-    from host.experiment.campaign import CampaignOptions, run_campaign
 
     def camp(name, **kw):
         opts = CampaignOptions(

@@ -20,7 +20,7 @@ from host.board.link import Link
 from host.board.reset import reset_board
 from host.board.session import Session
 from host.emulator import start_emulator
-from host.experiment.faults import fuzzed_frames
+from host.faultsuite.suite import fuzzed_frames
 from host.rig import load_rig
 from protocol import codec
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from host.experiment.faultproxy import LineFault
-from host.experiment.faults import ALL_FAULTS, OutputTrace, Pins
+from host.faultsuite.proxy import LineFault
+from host.faultsuite.suite import ALL_FAULTS, OutputTrace, Pins
 from host.rig import load_rig
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py

@@ -13,7 +13,7 @@ import pytest
 
 from host.board.flash import flash_files
 from host.emulator import start_emulator
-from host.experiment.run import RunOptions, run
+from host.run.supervisor import RunOptions, run
 from protocol import codec
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
@@ -171,7 +171,7 @@ def test_a_failed_run_reports_no_final_error_not_the_previous_runs(tmp_path, cap
     import io
 
     from host.cli import main
-    from host.experiment.run import print_summary
+    from host.run.supervisor import print_summary
 
     with start_emulator(tmp_path) as emu:
         first = run(_opts(emu, tmp_path, "P3"))
@@ -186,7 +186,7 @@ def test_a_failed_run_reports_no_final_error_not_the_previous_runs(tmp_path, cap
     assert code != 0 and out["exit_code"] == code
     assert out["final_error_rad"] is None
     assert {"exit_reason", "frames_sent", "faults", "disarm_confirmed"} <= set(out)
-    from host.experiment.run import RunResult
+    from host.run.supervisor import RunResult
 
     text = io.StringIO()
     print_summary(RunResult(code, out["exit_reason"], None, out), text)

@@ -22,12 +22,12 @@ from scipy.spatial.transform import Rotation
 from host.cli import main
 from host.emulator import start_emulator
 from host.emulator.trace import read_trace
-from host.experiment.lockstep import LockstepRig, run_lockstep
-from host.experiment.run import RunOptions, run
 from host.geometry.kinematics import link_frames
 from host.imu import angles
 from host.imu.angles import JointAngleEstimator, MountingError
 from host.rig import load_rig
+from host.run.lockstep import LockstepRig, run_lockstep
+from host.run.supervisor import RunOptions, run
 from host.sim.imu import _wxyz
 from protocol import codec
 from tests.emulator_fixtures import read_csv

@@ -32,7 +32,7 @@ from hypothesis import strategies as st
 
 from device.firmware import IMPROVED, NC, NJ, STREAMING
 from host.board.configure import config_fields, wire_config
-from host.experiment.controllers import rig_for
+from host.campaign.controllers import rig_for
 from host.rig import load_rig
 from protocol import codec
 from tests.firmware_bench import Bench

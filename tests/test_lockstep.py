@@ -12,10 +12,10 @@ from host.board.clock import VirtualClock
 from host.board.link import Link
 from host.board.session import Session
 from host.board.watch import FAULTED, HEALTHY, REBOOTED, SILENT, BoardWatch
-from host.experiment.lockstep import Latencies, LockstepRig, run_lockstep
 from host.geometry.kinematics import forward
 from host.geometry.targets import get_target
 from host.rig import load_rig
+from host.run.lockstep import Latencies, LockstepRig, run_lockstep
 
 
 def _rows(result):

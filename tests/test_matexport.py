@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import scipy.io
 
+from host.campaign.runner import CampaignOptions, run_campaign
 from host.cli import main
-from host.experiment.campaign import CampaignOptions, run_campaign
-from host.experiment.matexport import MAX_NAME, identifier
+from host.runlog.matlab import MAX_NAME, identifier
 from protocol import table
 
 MATLAB_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from host.experiment.metrics import (
+from host.campaign.metrics import (
     RunSeries,
     aggregate,
     reachable_ranges,
@@ -139,8 +139,8 @@ def test_rms_ignores_nan_and_is_nan_for_nothing():
 
 
 def test_a_last_row_cut_by_a_killed_host_is_not_read_as_data(tmp_path):
-    from host.experiment.lockstep import run_lockstep
-    from host.experiment.metrics import load_series
+    from host.campaign.metrics import load_series
+    from host.run.lockstep import run_lockstep
 
     res = run_lockstep("P4", seed=3, log_folder=tmp_path / "run", settle_s=0.3, hold_s=0.3)
     assert res.run.exit_code == 0

@@ -11,7 +11,6 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from host.errors import UserError
-from host.experiment.sources import open_source
 from host.geometry.kinematics import link_frames
 from host.imu.replay import (
     RecordingError,
@@ -20,6 +19,7 @@ from host.imu.replay import (
     load_metabase,
     split_replay_paths,
 )
+from host.run.sources import open_source
 from tests.rigs import start_calibrated_rig
 
 DATA = Path(__file__).parent / "data" / "metabase"

@@ -8,8 +8,8 @@ import types
 
 import numpy as np
 
-from host.experiment.metrics import RunSeries, aggregate, reachable_ranges, run_metrics
-from host.experiment.report import write_report
+from host.campaign.metrics import RunSeries, aggregate, reachable_ranges, run_metrics
+from host.campaign.report import write_report
 from host.geometry.targets import get_target
 from host.rig import load_rig
 
@@ -97,7 +97,7 @@ def test_report_from_two_controllers(tmp_path):
 def test_a_run_stopped_before_its_trajectory_is_left_out_of_the_figures(tmp_path):
     from dataclasses import replace
 
-    from host.experiment.figures import joint_error, wrist_paths
+    from host.campaign.figures import joint_error, wrist_paths
 
     rig = load_rig()
     whole = synthetic_run("P1", 0.1, 0)
@@ -122,7 +122,7 @@ def test_a_run_that_ended_before_its_trajectory_draws_no_point_and_no_traceback(
     # a failed run of a campaign (the board faulted at once): its window holds no sample
     import numpy as np
 
-    from host.experiment import figures
+    from host.campaign import figures
 
     empty = types.SimpleNamespace(
         truth_rad=np.zeros((0, 2)), estimate_rad=np.zeros((0, 2)), window=lambda: slice(0, 0)

@@ -5,8 +5,8 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 from host.board.session import RTT_KEPT, SENT_KEPT, Session
-from host.experiment.run import _summary
 from host.rig import load_rig
+from host.run.supervisor import _summary
 
 
 def _link():

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from host.errors import UserError
-from host.experiment.runlog import COLUMNS, RunLog
+from host.runlog.write import COLUMNS, RunLog
 
 
 class _FailingAfter:

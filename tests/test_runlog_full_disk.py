@@ -23,9 +23,9 @@ from pathlib import Path
 import pytest
 
 from host.errors import UserError
-from host.experiment import runlog
-from host.experiment.runlog import RunLog
-from host.experiment.runread import read_run
+from host.runlog import write as runlog
+from host.runlog.read import read_run
+from host.runlog.write import RunLog
 
 REPO = Path(__file__).resolve().parents[1]
 _KEPT = re.compile(r"it keeps its first (\d+) rows?, (\d+) rows? not written")
@@ -116,7 +116,7 @@ _CHILD = """
 import json, os, resource, sys
 from pathlib import Path
 from host.errors import UserError
-from host.experiment.runlog import RunLog
+from host.runlog.write import RunLog
 
 log = RunLog.at(Path(sys.argv[1]), {"target": "P5"})
 limit = os.path.getsize(log.csv_path) + int(sys.argv[2])

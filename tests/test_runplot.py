@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 import scipy.io
 
+from host.campaign.runner import CampaignOptions, run_campaign
 from host.cli import main
 from host.emulator.trace import read_trace
-from host.experiment.campaign import CampaignOptions, run_campaign
-from host.experiment.runlog import RunLog
-from host.experiment.runplot import run_figure
-from host.experiment.runread import read_run
 from host.rig import load_rig
+from host.runlog.plot import run_figure
+from host.runlog.read import read_run
+from host.runlog.write import RunLog
 from protocol import table
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
@@ -275,7 +275,7 @@ def test_the_output_must_be_a_png_in_an_existing_folder(run_dir, tmp_path, capsy
 
 def test_a_run_on_the_emulated_board_takes_its_true_arm_from_the_trace(tmp_path, capsys):
     from host.emulator import start_emulator
-    from host.experiment.run import RunOptions, run
+    from host.run.supervisor import RunOptions, run
 
     trace = tmp_path / "trace.csv"
     with start_emulator(tmp_path, trace=trace) as emu:

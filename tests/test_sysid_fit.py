@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from host.experiment.sysid import ModelSpec, StepRecord, fit_percent, fit_records
+from host.ident.fit import ModelSpec, StepRecord, fit_percent, fit_records
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -8,8 +8,8 @@ import json
 import pytest
 
 from host.emulator import start_emulator
-from host.experiment.sysid import ModelSpec, deviations, fit_records, read_record
-from host.experiment.sysid_record import RecordOptions, record
+from host.ident.fit import ModelSpec, deviations, fit_records, read_record
+from host.ident.record import RecordOptions, record
 from host.rig import load_rig
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py

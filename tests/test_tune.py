@@ -11,7 +11,7 @@ import pytest
 import scipy.signal
 
 from host.cli import main
-from host.experiment.tune import tune
+from host.ident.tune import tune
 from host.rig import DEFAULT_RIG, load_rig
 
 

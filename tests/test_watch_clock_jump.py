@@ -17,8 +17,8 @@ from host.board.clock import VirtualClock
 from host.board.link import Link
 from host.board.session import Session
 from host.board.watch import AGED, CLOCK_JUMP, HEALTHY, SILENT, BoardWatch
-from host.experiment.lockstep import LockstepRig
 from host.rig import load_rig
+from host.run.lockstep import LockstepRig
 
 _JUMP = re.compile(r"this host's clock jumped ahead by (\d+\.\d+) s")
 

@@ -25,8 +25,8 @@ from host.board.reset import await_firmware, reset_board
 from host.board.session import Session
 from host.cli.argtypes import seconds
 from host.errors import BoardError, UserError, command_hint
-from host.experiment.run import RunOptions, print_summary, run, summary_json
 from host.rig import load_rig
+from host.run.supervisor import RunOptions, print_summary, run, summary_json
 from protocol import codec
 
 # USB vendor ids of boards that usually run MicroPython.

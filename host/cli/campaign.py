@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from host.campaign.controllers import CONTROLLERS, parse_controllers
+from host.campaign.runner import ENGINES, CampaignOptions, run_campaign, summary_lines
 from host.cli.argtypes import integer, seconds
 from host.errors import UserError
-from host.experiment.campaign import ENGINES, CampaignOptions, run_campaign, summary_lines
-from host.experiment.controllers import CONTROLLERS, parse_controllers
 from host.geometry.targets import get_target
 
 ALL_TARGETS = "P1,P2,P3,P4,P5,P6,P7,P8"

@@ -22,9 +22,9 @@ import numpy as np
 
 from host.cli.argtypes import check_output, rate_hz
 from host.errors import UserError
-from host.experiment.sources import split_spec
 from host.imu.replay import angles_from_recordings, load_metabase, split_replay_paths
 from host.rig import load_rig
+from host.run.sources import split_spec
 
 ANGLE_COLUMNS = ("time_s", "theta_s_rad", "theta_e_rad", "valid_s", "valid_e")
 

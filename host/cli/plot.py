@@ -21,7 +21,7 @@ def _with_trace(rec: Any, trace: str | None) -> Any:
     """The run with the true arm from an emulator trace (``softwear emulate --trace``)."""
     if not trace:
         return rec
-    from host.experiment.campaign import truth_from_trace
+    from host.campaign.runner import truth_from_trace
 
     t0 = rec.meta.get("t0_monotonic")
     if not isinstance(t0, int | float):
@@ -40,8 +40,8 @@ def _with_trace(rec: Any, trace: str | None) -> Any:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from host.experiment.runplot import exit_faults, fault_summary, save_run_plot
-    from host.experiment.runread import read_run
+    from host.runlog.plot import exit_faults, fault_summary, save_run_plot
+    from host.runlog.read import read_run
 
     rec = _with_trace(read_run(args.run_dir), args.trace)
     out = Path(args.out) if args.out else Path(args.run_dir) / "run.png"
@@ -65,8 +65,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from host.experiment.matexport import export, export_record
-    from host.experiment.runread import read_run
+    from host.runlog.matlab import export, export_record
+    from host.runlog.read import read_run
 
     if args.trace:
         res = export_record(_with_trace(read_run(args.folder), args.trace), Path(args.mat))

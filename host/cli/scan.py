@@ -8,7 +8,7 @@
 A scan cannot tell which sensor sits on which segment, so ``--write-rig``
 never guesses: both sensors are named, each must have been heard in this scan,
 and the two addresses are written into the rig's ``[imu]`` section with its
-comments kept (:func:`host.experiment.rigwrite.write_rig_values`).
+comments kept (:func:`host.rigwrite.write_rig_values`).
 """
 
 from __future__ import annotations
@@ -19,10 +19,10 @@ import sys
 from typing import Any
 
 from host.errors import UserError
-from host.experiment.rigwrite import write_rig_values
 from host.imu.ble import ClientFactory, check_address, is_placeholder
 from host.imu.scan import BLINK_PERIOD_S, Discover, Found, blink, scan, table
 from host.rig import load_rig
+from host.rigwrite import write_rig_values
 
 TELL_APART = (
     "a scan cannot tell which sensor is on which segment: to tell them apart, blink one "

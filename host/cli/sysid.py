@@ -86,7 +86,7 @@ def register(sub: Any) -> None:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from host.experiment.sysid_record import RecordOptions, record
+    from host.ident.record import RecordOptions, record
 
     opts = RecordOptions(
         port=args.port, imu=args.imu, joint=args.joint, duties=args.duties, out_dir=args.out,
@@ -112,7 +112,7 @@ def _reference(records: list, joint: str | None) -> tuple[str | None, Any]:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    from host.experiment.sysid import ModelSpec, describe, fit_records, plot_fit, read_record
+    from host.ident.fit import ModelSpec, describe, fit_records, plot_fit, read_record
 
     records = [read_record(f) for f in args.files]
     spec = ModelSpec(order=args.order, input_lag_s=args.input_lag, delay_s=args.delay)
@@ -122,7 +122,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         d = fit.as_dict()
         d["joint"] = joint
         if ref is not None:
-            from host.experiment.sysid import deviations
+            from host.ident.fit import deviations
 
             d["deviation_from_recording_rig"] = deviations(fit, ref)
         print(json.dumps(d, indent=1, allow_nan=False, default=_nan_none))
@@ -133,7 +133,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if args.write_rig:
         if joint is None:
             raise UserError("--write-rig: which joint? give --joint (the records have no sidecar)")
-        from host.experiment.rigwrite import write_rig_values
+        from host.rigwrite import write_rig_values
 
         rig = load_rig(args.write_rig)
         plant = rig.plant[joint]
@@ -156,7 +156,7 @@ def _nan_none(v: Any) -> Any:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    from host.experiment.tune import describe, plot, tune
+    from host.ident.tune import describe, plot, tune
 
     rig = load_rig(args.rig)
     result = tune(
@@ -172,7 +172,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if args.plot:
         plot(rig, result, args.step, args.plot)
     if args.write_rig:
-        from host.experiment.rigwrite import write_rig_values
+        from host.rigwrite import write_rig_values
 
         write_rig_values(
             args.write_rig,

@@ -30,7 +30,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import subprocess
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -95,16 +94,6 @@ _COLUMNS: tuple[tuple[str, Callable[[Tick], Any]], ...] = (
     ("rtt_ms", lambda k: k.rtt_ms),
 )
 COLUMNS = [name for name, _get in _COLUMNS]
-
-
-def git_commit(root: Path) -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None
 
 
 class RunLog:

@@ -43,9 +43,9 @@ from typing import Any
 import numpy as np
 
 from host.errors import UserError
-from host.experiment.runread import read_run
 from host.geometry.kinematics import forward
-from host.rig import JOINT_NAMES, N_CHANNELS, Rig
+from host.rig import JOINT_NAMES, N_CHANNELS, Rig, reachable_ranges  # noqa: F401 -- re-exported: what a run is judged against
+from host.runlog.read import read_run
 from protocol import codec
 
 FINAL_WINDOW_S = 0.25
@@ -81,7 +81,7 @@ def load_series(
 ) -> RunSeries:
     """Read a run folder; ``truth`` = (time on the run's clock (N,), true angles (N, 2)).
 
-    Through :func:`host.experiment.runread.read_run`, the one reader of a run log (a
+    Through :func:`host.runlog.read.read_run`, the one reader of a run log (a
     last row cut by a killed host is left out there).
     """
     rec = read_run(folder)
@@ -124,29 +124,6 @@ def load_series(
         target_rad=sp[-1],
         faults=tuple(sorted(faults)),
     )
-
-
-def reachable_ranges(rig: Rig) -> dict[str, tuple[float, float]]:
-    """Per joint, the angles (rad) its model reaches in steady state at full duty.
-
-    The plant's DC gain times the actuator's ``max_duty_pct``, both ways for
-    each channel direction, around the rest angle, within the joint's stops.
-    On the paper rig the elbow reaches 43.7 deg (16.11/36.88 x 100 %).
-    """
-    out: dict[str, tuple[float, float]] = {}
-    for name in JOINT_NAMES:
-        plant, act, joint = rig.plant[name], rig.actuators[name], rig.joints[name]
-        dc = plant.num[-1] / plant.den[-1]
-        full = 1.0 if plant.input_unit == "fraction" else 100.0
-        span = dc * full * act.max_duty_pct / 100.0
-        if plant.output_unit == "deg":
-            span = math.radians(span)
-        ups = sum(d for d in plant.channel_directions if d > 0)
-        downs = sum(d for d in plant.channel_directions if d < 0)
-        lo = plant.rest_rad + min(downs * span, 0.0) if span >= 0 else plant.rest_rad + ups * span
-        hi = plant.rest_rad + max(ups * span, 0.0) if span >= 0 else plant.rest_rad + downs * span
-        out[name] = (max(joint.min_rad, lo), min(joint.max_rad, hi))
-    return out
 
 
 def rms(x: np.ndarray) -> float:

@@ -1,7 +1,7 @@
 """The rp2040 engine: one tracked run with the board on the emulated RP2040, on a virtual clock.
 
-As in :mod:`host.experiment.lockstep`, the unchanged host ``run()`` tracks a target on
-a simulated arm and its IMUs (:class:`~host.experiment.lockstep.SimulatedArm`), but
+As in :mod:`host.run.lockstep`, the unchanged host ``run()`` tracks a target on
+a simulated arm and its IMUs (:class:`~host.run.lockstep.SimulatedArm`), but
 the board is :mod:`host.chip`'s emulated RP2040: the committed MicroPython image
 booting the files ``softwear flash`` puts on a board (``.mpy`` by default, as
 ``flash`` installs them), the real ``main.py`` and ``hal.py`` on the Cortex-M0+
@@ -24,7 +24,7 @@ chip's own:
   vents open, as on a board.
 
 The IMU slots, their latency and phase are the lockstep engine's
-(:class:`~host.experiment.lockstep.Latencies`); the board's tick phase is whatever the
+(:class:`~host.run.lockstep.Latencies`); the board's tick phase is whatever the
 chip's boot makes it. Pressure sensors are not emulated: a rig that caps pressure is
 refused. The chip runs 5 to 10 times slower than its own clock on this kind of machine.
 
@@ -49,8 +49,8 @@ from host.board.configure import config_fields
 from host.chip import Chip, ChipError, DutyChange, build_image, check_setup, manifest_files
 from host.chip.driver import DEFAULT_UF2
 from host.errors import UserError
-from host.experiment.lockstep import Latencies, LockstepResult, SimulatedArm, run_in_world
 from host.rig import Rig, load_rig
+from host.run.lockstep import Latencies, LockstepResult, SimulatedArm, run_in_world
 from protocol import codec
 
 _N_CHANNELS = len(board_config.PUMP_PINS)

@@ -13,11 +13,11 @@ timeout keeps it safe whatever happens here.
 The seams: ``clock`` (real time by default; a :class:`~host.board.clock.VirtualClock`
 runs a simulated world while the loop sleeps), ``transport`` (the port's
 bytes; an in-process pipe to a board), and ``source`` (the IMUs). The lockstep
-engine (:mod:`host.experiment.lockstep`) drives this very function through them.
+engine (:mod:`host.run.lockstep`) drives this very function through them.
 Each tick of :class:`TickLoop` does five things, each owned elsewhere: the
 setpoint (:class:`Schedule`), the STREAM and its round trip (the session), the
 board's health (:class:`~host.board.watch.BoardWatch`), the log row
-(:class:`~host.experiment.runlog.RunLog`) and the status line.
+(:class:`~host.runlog.write.RunLog`) and the status line.
 """
 
 from __future__ import annotations
@@ -42,12 +42,12 @@ from host.board.session import Session
 from host.board.transport import Transport
 from host.board.watch import BoardWatch
 from host.errors import BoardError, LinkLost, UserError
-from host.experiment.feedforward import Feedforward
-from host.experiment.metrics import reachable_ranges
-from host.experiment.runlog import RunLog, Tick, git_commit
 from host.geometry.trajectory import QuinticTrajectory, plan
 from host.imu.source import AngleSource
-from host.rig import Rig, load_rig
+from host.provenance import git_commit
+from host.rig import Rig, load_rig, reachable_ranges
+from host.run.feedforward import Feedforward
+from host.runlog.write import RunLog, Tick
 from protocol import codec
 
 REPO = Path(__file__).resolve().parents[2]
@@ -138,7 +138,7 @@ def run(
     trajectory = plan(opts.target, rig, opts.duration)
     label = opts.target if isinstance(opts.target, str) else "xyz"
     if source is None:
-        from host.experiment.sources import check_closed_loop, open_source
+        from host.run.sources import check_closed_loop, open_source
 
         check_closed_loop(opts.imu, opts.open_loop_replay)
         source = open_source(opts.imu, rig)

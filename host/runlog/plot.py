@@ -1,7 +1,7 @@
 """One run as a person reads it: joint tracking, PWM duties and the board's state over time.
 
 The figure of ``softwear plot RUN_DIR``, drawn from the run's own folder
-(:func:`host.experiment.runread.read_run`), on the log's clock (``t_host_s``):
+(:func:`host.runlog.read.read_run`), on the log's clock (``t_host_s``):
 
 - per joint, the setpoint, the angle the controller saw (the IMU estimate;
   gaps where a sample was invalid) and, in simulation, the true arm
@@ -33,9 +33,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 from matplotlib.ticker import FuncFormatter
 
-from host.experiment.runread import RunRecord
 from host.figure import save_figure
 from host.rig import JOINT_NAMES, N_CHANNELS
+from host.runlog.read import RunRecord
 from protocol import codec
 
 _JOINT_SUFFIX = {"shoulder": "s", "elbow": "e"}

@@ -3,8 +3,8 @@
 Each fault is one :class:`Fault`: how to provoke it while ``host run`` tracks
 a trajectory on the emulated board (plant and simulated IMUs through the real
 pseudo-terminal), and what it must do. Line faults go through
-:class:`~host.experiment.faultproxy.LineProxy`, IMU faults through
-:class:`~host.experiment.faultproxy.ImuProxy`; SIGKILL and SIGSTOP hit the
+:class:`~host.faultsuite.proxy.LineProxy`, IMU faults through
+:class:`~host.faultsuite.proxy.ImuProxy`; SIGKILL and SIGSTOP hit the
 real host process; a board reset and a slow tick use the emulator's own hooks
 (SIGUSR1, SIGUSR2 of ``host emulate``). The ground truth is the emulator's
 trace: its clock, every PWM change, every frame it received.
@@ -53,9 +53,9 @@ from host.emulator import EmulatorHandle, start_emulator
 from host.emulator.board import load_board_config
 from host.emulator.trace import read_trace
 from host.errors import UserError
-from host.experiment.faultproxy import ImuProxy, JunkWriter, LineProxy, _open_raw, _write_all
-from host.experiment.runread import read_rows
+from host.faultsuite.proxy import ImuProxy, JunkWriter, LineProxy, _open_raw, _write_all
 from host.rig import Rig, load_rig
+from host.runlog.read import read_rows
 from protocol import codec
 
 REPO = Path(__file__).resolve().parents[2]

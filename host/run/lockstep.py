@@ -1,7 +1,7 @@
 """Lockstep: one tracked run on a virtual clock, the real code on every side of the wire.
 
 An in-process rig stands in for the board, the arm and the sensors, and the
-unchanged :func:`host.experiment.run.run` drives it through its seams:
+unchanged :func:`host.run.supervisor.run` drives it through its seams:
 
 - the board is ``device/firmware.py``'s :class:`Firmware` itself (its PD,
   channel map, safety and link code), ticked every configured control period
@@ -53,9 +53,9 @@ from device.firmware import Firmware
 from host.board.clock import VirtualClock
 from host.board.configure import config_fields
 from host.board.transport import PipeTransport, Transport
-from host.experiment.run import RunOptions, RunResult, run
 from host.imu.paired import PairedQuaternionSource
 from host.rig import Rig, load_rig
+from host.run.supervisor import RunOptions, RunResult, run
 from host.sim.client import NotificationFeed
 from host.sim.imu import SAMPLE_PERIOD_S, SENSOR_NAMES, SimulatedImus
 from host.sim.plant import PlantSim

@@ -1,18 +1,18 @@
 """The paper's campaign: every controller x target x repetition, measured and reported.
 
 For each run the host returns the arm to the start pose P0, lets it settle,
-runs the quintic to the target and holds it (:func:`host.experiment.run.run`,
+runs the quintic to the target and holds it (:func:`host.run.supervisor.run`,
 the same code for every engine); the campaign judges the run
-(:mod:`host.experiment.metrics`), writes it to the campaign folder as it
+(:mod:`host.campaign.metrics`), writes it to the campaign folder as it
 goes, and at the end (or at Ctrl-C) writes ``metrics.json`` and the report.
 
 Engines, one host code path:
 
 - ``lockstep``: the firmware, the plant and the simulated IMUs in process on
-  a virtual clock (:mod:`host.experiment.lockstep`), one process per run,
+  a virtual clock (:mod:`host.run.lockstep`), one process per run,
   ``jobs`` at a time; deterministic for a seed.
 - ``rp2040``: as ``lockstep``, with the board on the emulated RP2040
-  (:mod:`host.experiment.chip_rig`): stock MicroPython running the ``.mpy``
+  (:mod:`host.run.chip_lockstep`): stock MicroPython running the ``.mpy``
   files ``flash`` installs, its USB CDC the link, its PWM registers the plant's
   inputs, on the chip's clock; deterministic for a seed, about 5 to 10 times
   slower than the runs' duration.
@@ -52,21 +52,21 @@ import numpy as np
 from tqdm import tqdm
 
 from host import __version__
-from host.emulator.trace import TraceError, read_trace
-from host.errors import UserError
-from host.experiment.controllers import rig_for
-from host.experiment.metrics import (
+from host.campaign.controllers import rig_for
+from host.campaign.metrics import (
     RunSeries,
     aggregate,
     load_series,
     reachable_ranges,
     run_metrics,
 )
-from host.experiment.report import write_report
-from host.experiment.runlog import git_commit
-from host.experiment.runread import TRUTH_COLUMNS, read_truth
+from host.campaign.report import write_report
+from host.emulator.trace import TraceError, read_trace
+from host.errors import UserError
 from host.geometry.targets import get_target
+from host.provenance import git_commit
 from host.rig import Rig, load_rig
+from host.runlog.read import TRUTH_COLUMNS, read_truth
 
 ENGINES = ("lockstep", "rp2040", "emulator", "board")
 _SIGNALLED = (130, 143)  # run()'s exit codes after SIGINT / SIGTERM
@@ -163,7 +163,7 @@ def _lockstep_job(
 ) -> RunOutcome:
     """One lockstep (or rp2040) run in a worker process; everything it needs travels as
     plain values."""
-    from host.experiment.lockstep import perturbed_plant, run_lockstep
+    from host.run.lockstep import perturbed_plant, run_lockstep
 
     folder = key.folder(Path(out))
     rig = rig_for(key.controller, load_rig(rig_path))
@@ -171,7 +171,7 @@ def _lockstep_job(
     seed_k = run_seed(seed, key.rep)
     run_one: Callable[..., Any] = run_lockstep
     if engine == "rp2040":
-        from host.experiment.chip_rig import run_chip
+        from host.run.chip_lockstep import run_chip
 
         run_one = run_chip  # the same signature and result: the board on the emulated chip
     res = run_one(
@@ -191,7 +191,7 @@ def _ignore_sigint() -> None:
 def _lockstep(opts: CampaignOptions, keys: list[RunKey], out: Path) -> Iterator[RunOutcome]:
     jobs = opts.jobs or os.cpu_count() or 1
     if opts.engine == "rp2040":
-        from host.experiment.chip_rig import check_engine
+        from host.run.chip_lockstep import check_engine
 
         check_engine()
     args = (opts.rig, opts.seed, opts.settle_s, opts.hold_s, opts.plant_error, opts.engine)
@@ -210,8 +210,8 @@ def _lockstep(opts: CampaignOptions, keys: list[RunKey], out: Path) -> Iterator[
 
 def _emulator(opts: CampaignOptions, keys: list[RunKey], out: Path) -> Iterator[RunOutcome]:
     from host.emulator import start_emulator
-    from host.experiment.run import RunOptions, run
-    from host.experiment.sources import open_source
+    from host.run.sources import open_source
+    from host.run.supervisor import RunOptions, run
 
     base = load_rig(opts.rig)
     trace = out / "emulator-trace.csv"
@@ -273,8 +273,8 @@ def truth_from_trace(trace: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _board(opts: CampaignOptions, keys: list[RunKey], out: Path) -> Iterator[RunOutcome]:
-    from host.experiment.run import RunOptions, run
-    from host.experiment.sources import open_source
+    from host.run.sources import open_source
+    from host.run.supervisor import RunOptions, run
 
     if not opts.port or not opts.imu:
         raise UserError("--engine board needs --port PORT and --imu SRC (e.g. metawear:)")

@@ -44,8 +44,8 @@ import numpy as np
 import scipy.io
 
 from host.errors import UserError
-from host.experiment.runread import RunRecord, is_run_folder, read_run
 from host.rig import JOINT_NAMES, N_CHANNELS
+from host.runlog.read import RunRecord, is_run_folder, read_run
 from protocol import table
 
 MAX_NAME = 63  # MATLAB's namelengthmax

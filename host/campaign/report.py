@@ -2,7 +2,7 @@
 
 Both say what was run (rig, controllers, seed, engine, version, wall time),
 give the metrics table (mean +- sample standard deviation over repetitions),
-show the figures drawn from the runs (:mod:`host.experiment.figures`) and
+show the figures drawn from the runs (:mod:`host.campaign.figures`) and
 state which of the paper's findings the runs reproduce, with the numbers.
 The HTML embeds its figures, so it can be mailed or archived as one file.
 
@@ -17,8 +17,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from host.experiment import figures
-from host.experiment.figures import Runs
+from host.campaign import figures
+from host.campaign.figures import Runs
 from host.geometry.targets import get_target
 from host.rig import JOINT_NAMES, Rig
 

@@ -1,10 +1,10 @@
 """A run folder read back for a person: the log's columns as arrays, its sidecar, its true arm.
 
-:mod:`host.experiment.runlog` writes a folder per run (``telemetry.csv``,
+:mod:`host.runlog.write` writes a folder per run (``telemetry.csv``,
 ``run.json`` and, in simulation, the campaign's ``truth.csv``); this module
 reads one back whole: the one reader of a run log, for the figure of a run
-(:mod:`host.experiment.runplot`), the MATLAB export (:mod:`host.experiment.matexport`),
-the metrics (:func:`host.experiment.metrics.load_series`) and the fault suite.
+(:mod:`host.runlog.plot`), the MATLAB export (:mod:`host.runlog.matlab`),
+the metrics (:func:`host.campaign.metrics.load_series`) and the fault suite.
 
 A host killed mid-run leaves a log whose last row may be cut short (the
 row reaches the operating system as one write, but a power cut or a full

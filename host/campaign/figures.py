@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from host.experiment.metrics import RunSeries, wrist_path
+from host.campaign.metrics import RunSeries, wrist_path
 from host.figure import save_figure
 from host.rig import JOINT_NAMES, Rig
 

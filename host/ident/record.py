@@ -40,10 +40,10 @@ from host.board.faults import face_faults
 from host.board.link import Link
 from host.board.session import Session
 from host.errors import BoardError, LinkLost, UserError
-from host.experiment.run import StopRequest
-from host.experiment.runlog import git_commit
 from host.imu.source import AngleSource
+from host.provenance import git_commit
 from host.rig import JOINT_NAMES, N_CHANNELS, Rig, load_rig
+from host.run.supervisor import StopRequest
 from protocol import codec
 
 REPO = Path(__file__).resolve().parents[2]
@@ -124,7 +124,7 @@ def record(opts: RecordOptions, source: AngleSource | None = None, out: Any = No
         raise UserError(f"cannot create {folder}: {exc.strerror}") from None
     own_source = source is None
     if source is None:
-        from host.experiment.sources import open_source
+        from host.run.sources import open_source
 
         source = open_source(opts.imu, rig)
     stop = StopRequest()

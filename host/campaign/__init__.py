@@ -1,0 +1,2 @@
+"""The paper's experiments: many runs over targets, laws and repetitions, their
+metrics, figures and report."""

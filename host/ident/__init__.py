@@ -1,0 +1,1 @@
+"""Identification and tuning: record open-loop steps, fit the plant models, tune gains."""
