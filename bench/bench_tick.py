@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests.golden.make_frames import SAMPLES  # noqa: E402
-from tests.mpy_runner import ensure_micropython, run_micropython  # noqa: E402
+from tests.support.mpy_runner import ensure_micropython, run_micropython  # noqa: E402
 
 SCRIPT = r"""
 import time

@@ -13,7 +13,7 @@ its coefficients. Imported only through ``device.kernel``, which says whether it
 compiled (the WebAssembly port has no native emitter; CPython has no ``micropython``).
 
 The reference is the classes: each section repeats its method's operations in the same
-order, so every result is the same bit for bit (``tests/test_kernel.py`` compares them
+order, so every result is the same bit for bit (``tests/device/test_kernel.py`` compares them
 under CPython, every intermediate checked against 32 bits, and on the emulated RP2040).
 Viper ints are 32-bit words that wrap where a MicroPython int would grow; the classes
 keep their values within small ints (2**30) but one, Improved's derivative filter

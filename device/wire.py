@@ -3,7 +3,7 @@
 ``device.wire_viper`` holds them as ``@micropython.viper`` functions (the RP2040,
 and any port with a native emitter); where that module cannot be compiled (the
 WebAssembly port has no native emitter) or under CPython, the plain twins below
-stand in, with the same signatures and results (``tests/test_wire.py`` holds
+stand in, with the same signatures and results (``tests/device/test_wire.py`` holds
 each pair to the same bytes, on the emulated RP2040 too). ``FAST`` says which
 were taken (the benchmark and the chip tests read it).
 

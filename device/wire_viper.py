@@ -4,7 +4,7 @@ Imported only through ``device.wire``, which falls back to the plain twins in
 ``device.wire_plain`` where MicroPython has no native emitter (the WebAssembly
 port: ``SyntaxError: invalid micropython decorator``) or under CPython. Each
 function has the twin's signature and gives the same result byte for byte
-(``tests/test_wire.py`` compares them on golden vectors and fuzzed frames, on
+(``tests/device/test_wire.py`` compares them on golden vectors and fuzzed frames, on
 the emulated RP2040 too). On the RP2040 a CRC over a STREAM costs about 13 us
 here against 331 us through the table in Python (``bench/bench_rp2040.py``).
 

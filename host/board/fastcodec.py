@@ -11,7 +11,7 @@ range-checks every element inline; the checksum is ``binascii.crc_hqx``
 Only the accepting path is fast. Anything the fast path does not accept
 outright (a missing field, a value out of range, a bad checksum, an unusual
 type) is handed to ``protocol.codec``, which gives the answer, error or not,
-so both codecs agree on every input; ``tests/test_fastcodec.py`` checks that
+so both codecs agree on every input; ``tests/protocol/test_fastcodec.py`` checks that
 against the golden vectors and random frames.
 
     wire = encode_frame("STREAM", seq, t_ms, {"meas": (0.1, 0.2), "valid": 3, ...})

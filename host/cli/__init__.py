@@ -22,7 +22,7 @@ from protocol.codec import ProtocolError
 
 # Each module and the commands it registers. A command line naming one command imports
 # only its module (``emulate`` starts in a fifth of the time of importing them all);
-# tests/test_cli_errors.py checks this table against what each module registers.
+# tests/host/test_cli_errors.py checks this table against what each module registers.
 COMMANDS = {
     "host.cli.geometry": ("points", "workspace", "singularities", "trajectory"),
     "host.cli.imu": ("angles",),

@@ -3,7 +3,7 @@
     python tests/golden/make_frames.py
 
 The vectors pin the wire: a codec change that alters any byte fails
-tests/test_codec.py until this file is regenerated and the diff reviewed.
+tests/protocol/test_codec.py until this file is regenerated and the diff reviewed.
 """
 
 import json

@@ -1,0 +1,1 @@
+"""What the tests share: boards and links in process, fixtures, runners, the realtime check."""
