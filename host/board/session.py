@@ -175,7 +175,7 @@ class Session:
         return raw
 
     def clear_faults(self, mask: int) -> str:
-        """CLEAR_FAULTS for exactly ``mask`` (see :mod:`host.board.faults` for who may);
+        """CLEAR_FAULTS for exactly ``mask`` (see :mod:`host.board.fault_plan` for who may);
         returns the board's state after it."""
         ack = self.link.request("CLEAR_FAULTS", {"mask": mask}, "ACK")
         return codec.STATE_NAMES.get(ack.fields["state"], str(ack.fields["state"]))

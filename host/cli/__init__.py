@@ -41,7 +41,7 @@ COMMANDS = {
     "host.cli.campaign": ("campaign", "demo"),
     "host.cli.rig": ("rig-keys", "rig-init"),
     "host.cli.sysid": ("sysid", "tune"),
-    "host.cli.faults": ("faults",),
+    "host.cli.faultsuite": ("faults",),
     "host.cli.plot": ("plot", "export"),
 }
 COMMAND_MODULES = tuple(COMMANDS)

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from host.board.faults import describe, sort_faults
+from host.board.fault_plan import describe, sort_faults
 from host.board.flash import copy_with_mpremote, flash_files, wait_for_port
 from host.board.link import Link
 from host.board.repl import at_repl, escape_to_repl, start_main

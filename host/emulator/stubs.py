@@ -38,7 +38,7 @@ from host.emulator.rp2 import (
     WDT_RESET,
     WDT_SCRATCH0_ADDR,
 )
-from host.emulator.services import BoardServices as Board
+from host.emulator.services import BoardServices
 from host.emulator.vfs import mp_oserror
 
 # CPython modules MicroPython also has, close enough to pass straight through.
@@ -87,7 +87,7 @@ def _int_arg(value: Any, what: str) -> int:
 class StdoutBuffer:
     """``sys.stdout.buffer``: raw bytes to the serial line."""
 
-    def __init__(self, board: Board) -> None:
+    def __init__(self, board: BoardServices) -> None:
         self._board = board
 
     def write(self, buf: Any, n: int | None = None) -> int:
@@ -104,7 +104,7 @@ class StdoutBuffer:
 class StdoutText:
     """``sys.stdout``: text, with MicroPython's ``\\n`` -> ``\\r\\n``."""
 
-    def __init__(self, board: Board) -> None:
+    def __init__(self, board: BoardServices) -> None:
         self._board = board
         self.buffer = StdoutBuffer(board)
 
@@ -123,7 +123,7 @@ class StdoutText:
 class StdinBuffer:
     """``sys.stdin.buffer``: blocking reads of raw bytes from the serial line."""
 
-    def __init__(self, board: Board) -> None:
+    def __init__(self, board: BoardServices) -> None:
         self._board = board
 
     def read(self, n: int = -1) -> bytes:
@@ -151,7 +151,7 @@ class StdinBuffer:
 class StdinText:
     """``sys.stdin``: text reads; MicroPython turns a received ``\\r`` into ``\\n``."""
 
-    def __init__(self, board: Board) -> None:
+    def __init__(self, board: BoardServices) -> None:
         self._board = board
         self.buffer = StdinBuffer(board)
 
@@ -183,7 +183,7 @@ def _is_stdin(obj: Any) -> bool:
 class Poll:
     """``select.poll()`` over the console streams and Python-level streams."""
 
-    def __init__(self, board: Board) -> None:
+    def __init__(self, board: BoardServices) -> None:
         self._board = board
         self._objs: dict[int, tuple[Any, int]] = {}
 
@@ -239,7 +239,7 @@ class Poll:
         return iter(self.poll(timeout))
 
 
-def _select(board: Board) -> Callable[..., tuple[list[Any], list[Any], list[Any]]]:
+def _select(board: BoardServices) -> Callable[..., tuple[list[Any], list[Any], list[Any]]]:
     def select(
         rlist: list[Any], wlist: list[Any], xlist: list[Any], timeout: float | None = None
     ) -> tuple[list[Any], list[Any], list[Any]]:
@@ -259,7 +259,7 @@ def _select(board: Board) -> Callable[..., tuple[list[Any], list[Any], list[Any]
 # --- machine ------------------------------------------------------------------
 
 
-def _pin_id(board: Board, pin: Any) -> int:
+def _pin_id(board: BoardServices, pin: Any) -> int:
     if isinstance(pin, Pin):
         return pin.id
     if isinstance(pin, str):
@@ -292,7 +292,7 @@ class Pin:
     IRQ_FALLING = 4
     IRQ_RISING = 8
 
-    _board: Board  # set on the per-board subclass
+    _board: BoardServices  # set on the per-board subclass
 
     def __init__(self, id: Any, mode: int = -1, pull: int = -1, *, value: Any = None, **kw: Any):
         self.id = _pin_id(self._board, id)
@@ -352,7 +352,7 @@ class Pin:
 class PWM:
     """``machine.PWM`` (rp2): per-pin duty, frequency shared by the two pins of a slice."""
 
-    _board: Board
+    _board: BoardServices
 
     def __init__(
         self,
@@ -431,7 +431,7 @@ class ADC:
     """``machine.ADC``: GPIO26..29 or channels 0..4; readings come from the plant."""
 
     CORE_TEMP = 4
-    _board: Board
+    _board: BoardServices
 
     def __init__(self, pin: Any) -> None:
         if isinstance(pin, Pin):
@@ -452,7 +452,7 @@ class ADC:
 class WDT:
     """``machine.WDT``: an unfed watchdog hard-resets the board (outputs safe, then boot)."""
 
-    _board: Board
+    _board: BoardServices
 
     def __init__(self, id: int = 0, timeout: int = 5000) -> None:
         timeout = _int_arg(timeout, "timeout")
@@ -471,7 +471,7 @@ class Timer:
 
     ONE_SHOT = 0
     PERIODIC = 1
-    _board: Board
+    _board: BoardServices
 
     def __init__(self, id: int = -1, **kwargs: Any) -> None:
         self._handle: Any = None
@@ -507,7 +507,7 @@ class Timer:
 class UART:
     """``machine.UART``, minimal: writes are kept, nothing is ever received."""
 
-    _board: Board
+    _board: BoardServices
 
     def __init__(self, id: int, baudrate: int = 115200, **kwargs: Any) -> None:
         self.id = id
@@ -548,7 +548,7 @@ class UART:
 class RTC:
     """``machine.RTC``: host wall clock plus a settable offset."""
 
-    _board: Board
+    _board: BoardServices
 
     def datetime(self, dt: tuple[int, ...] | None = None) -> tuple[int, ...] | None:
         if dt is not None:
@@ -563,7 +563,7 @@ class RTC:
 class Mem32:
     """``machine.mem32``, for the registers the emulated board models: the watchdog's scratch."""
 
-    def __init__(self, board: Board) -> None:
+    def __init__(self, board: BoardServices) -> None:
         self._board = board
 
     def _index(self, addr: Any) -> int:
@@ -579,12 +579,12 @@ class Mem32:
         self._board.wdt_scratch[self._index(addr)] = _int_arg(value, "mem32") & 0xFFFFFFFF
 
 
-def _bind(cls: type, board: Board) -> type:
+def _bind(cls: type, board: BoardServices) -> type:
     # A subclass per board so class attributes (the board) are not shared.
     return type(cls.__name__, (cls,), {"_board": board, "__module__": "machine"})
 
 
-def _machine(board: Board) -> types.ModuleType:
+def _machine(board: BoardServices) -> types.ModuleType:
     def reset() -> None:
         board.request_hard_reset("machine.reset")
 
@@ -647,7 +647,7 @@ def _machine(board: Board) -> types.ModuleType:
 # --- micropython ----------------------------------------------------------------
 
 
-def _micropython(board: Board) -> types.ModuleType:
+def _micropython(board: BoardServices) -> types.ModuleType:
     state = {"heap_lock": 0}
 
     def kbd_intr(chr: int) -> None:
@@ -713,7 +713,7 @@ def ticks_add(t: int, delta: int) -> int:
     return (t + delta) & TICKS_MAX
 
 
-def _time_module(board: Board) -> types.ModuleType:
+def _time_module(board: BoardServices) -> types.ModuleType:
     def sleep_ms(ms: int) -> None:
         ms = _int_arg(ms, "sleep_ms")
         if ms > 0:
@@ -761,7 +761,7 @@ def _time_module(board: Board) -> types.ModuleType:
 # --- sys, os, gc ------------------------------------------------------------------
 
 
-def print_exception_to(board: Board, exc: BaseException, file: Any = None) -> None:
+def print_exception_to(board: BoardServices, exc: BaseException, file: Any = None) -> None:
     text = format_exception(exc, board.is_emulated_file)
     if file is None:
         board.stdout_text(text)
@@ -769,7 +769,7 @@ def print_exception_to(board: Board, exc: BaseException, file: Any = None) -> No
         file.write(text)
 
 
-def _sys(board: Board, modules: dict[str, Any]) -> types.ModuleType:
+def _sys(board: BoardServices, modules: dict[str, Any]) -> types.ModuleType:
     stdout = StdoutText(board)
     stdin = StdinText(board)
     impl = types.SimpleNamespace(
@@ -803,7 +803,7 @@ def _sys(board: Board, modules: dict[str, Any]) -> types.ModuleType:
     )
 
 
-def _os(board: Board) -> types.ModuleType:
+def _os(board: BoardServices) -> types.ModuleType:
     fs = board.vfs
     uname = _Uname(("rp2", "rp2", MP_VERSION_STR, MP_BUILD + " (emulated)", MACHINE_NAME))
     return _module(
@@ -834,7 +834,7 @@ class VfsLfs2:
         return "<VfsLfs2>"
 
 
-def _vfs(board: Board) -> types.ModuleType:
+def _vfs(board: BoardServices) -> types.ModuleType:
     flash = VfsLfs2()
 
     def mount(fs: Any = None, mount_point: str | None = None, **kw: Any) -> Any:
@@ -863,7 +863,7 @@ class _Uname(tuple[str, str, str, str, str]):
         return "(%s)" % ", ".join("%s=%r" % (k, v) for k, v in zip(self._fields, self, strict=True))
 
 
-def _gc(board: Board) -> types.ModuleType:
+def _gc(board: BoardServices) -> types.ModuleType:
     state = {"enabled": True}
 
     def collect() -> None:
@@ -883,7 +883,7 @@ def _gc(board: Board) -> types.ModuleType:
     )
 
 
-def make_modules(board: Board, modules: dict[str, Any]) -> dict[str, types.ModuleType]:
+def make_modules(board: BoardServices, modules: dict[str, Any]) -> dict[str, types.ModuleType]:
     """Fresh stand-in modules for one soft-reset lifetime, by import name."""
     select_mod = _module(
         "select",

@@ -44,6 +44,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -199,7 +200,7 @@ class World:
     folder: Path | None = None  # the host's run folder (its telemetry.csv)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Rep:
     figure_ms: float | None
     ok: bool
@@ -213,13 +214,24 @@ class Rep:
     both_chambers: list[float] = field(default_factory=list)  # each overlap, s
 
 
+class Kind(Enum):
+    """The rule a fault is judged by (each has its judge: ``JUDGES``)."""
+
+    SAFE = "safe"  # the board goes safe within the bound and stays safe
+    RESET = "reset"  # the board resets: safe at once, the host exits non-zero
+    RIDE = "ride"  # the board stays STREAMING through it
+    REFUSE = "refuse"  # the board answers with ERROR and stays STREAMING
+    FRESH = "fresh"  # the board never acts on data older than the bound
+    OFFLINE = "offline"  # judged by its own function, without a run
+
+
 @dataclass
 class Fault:
     """One fault: how to provoke it, which rule it is judged by, and the figure."""
 
     key: str
     what: str
-    kind: str  # "safe" | "ride" | "refuse" | "reset" | "fresh" | "offline"
+    kind: Kind
     inject: Callable[[World], None] = lambda w: None
     line: bool = False
     imu: bool = False
@@ -237,17 +249,15 @@ class Fault:
 
     def bound_text(self, rig: Rig) -> str:
         b = self.bound_ms(rig)
-        if self.kind == "safe":
-            return "safe <= %.0f ms and stays safe" % b
-        if self.kind == "reset":
-            return "safe at once, stays safe, host exits non-zero"
-        if self.kind == "ride":
-            return "stays STREAMING, gap < %.0f ms" % (b - 1000 / rig.control.loop_hz)
-        if self.kind == "refuse":
-            return "ERROR reply, stays STREAMING"
-        if self.kind == "fresh":
-            return "never acts on data > %.0f ms old" % (b - 1000 / rig.control.loop_hz)
-        return "see detail"
+        tick = 1000 / rig.control.loop_hz
+        return {
+            Kind.SAFE: "safe <= %.0f ms and stays safe" % b,
+            Kind.RESET: "safe at once, stays safe, host exits non-zero",
+            Kind.RIDE: "stays STREAMING, gap < %.0f ms" % (b - tick),
+            Kind.REFUSE: "ERROR reply, stays STREAMING",
+            Kind.FRESH: "never acts on data > %.0f ms old" % (b - tick),
+            Kind.OFFLINE: "see detail",
+        }[self.kind]
 
 
 def _wait_streaming(log_dir: Path, host: subprocess.Popen[bytes], timeout_s: float = 40.0) -> Path:
@@ -309,7 +319,7 @@ def run_rep(fault: Fault, tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
         if fault.offline is not None:
             return fault.offline(tmp, rig, seed, long)
         rep = _run_host_rep(fault, tmp, rig, seed)
-        if not rep.ok and fault.kind in ("ride", "refuse"):
+        if not rep.ok and fault.kind in (Kind.RIDE, Kind.REFUSE):
             # on a loaded machine the host or the emulator may starve past the timeout: the
             # board is then right to go safe and the ride-through went untested; once more
             again = _run_host_rep(fault, tmp.with_name(tmp.name + "-again"), rig, seed + 100)
@@ -320,7 +330,9 @@ def run_rep(fault: Fault, tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
             return again
         return rep
     except Exception as exc:
-        return Rep(None, False, ["suite error: %s: %s" % (type(exc).__name__, exc)])
+        return Rep(
+            figure_ms=None, ok=False, notes=["suite error: %s: %s" % (type(exc).__name__, exc)]
+        )
 
 
 def _run_host_rep(fault: Fault, tmp: Path, rig: Rig, seed: int) -> Rep:
@@ -401,6 +413,135 @@ def _loss_time(fault: Fault, trace: OutputTrace, t_fault: float, streams: list[f
 _IDENTITY = ("t0_monotonic", "trajectory_start_s", "board", "rig", "software_version")
 
 
+@dataclass
+class Evidence:
+    """What one repetition left, as every judge reads it (times on the trace's clock, s)."""
+
+    fault: Fault
+    trace: OutputTrace
+    rig: Rig
+    t_fault: float  # when the fault was injected
+    bound_ms: float  # the fault's bound (Fault.bound_ms)
+    streams: list[float]  # each STREAM the board received
+    t_loss: float  # when the data was lost (the safe bound counts from here)
+    faulted: bool  # the board faulted while the host still streamed
+    rows: list[dict[str, str]]  # the host's log
+    meta: dict[str, Any]  # its run.json
+    seqs: set[int]  # the STREAM seqs the log holds
+
+
+@dataclass
+class Verdict:
+    """A judge's findings: pass unless a note says why not; the fault's figure."""
+
+    figure_ms: float | None = None
+    ok: bool = True
+    notes: list[str] = field(default_factory=list)
+
+    def fail(self, note: str) -> None:
+        self.ok = False
+        self.notes.append(note)
+
+
+def _judge_safe(e: Evidence, v: Verdict, limit_ms: float | None = None) -> None:
+    """Safe within the bound (``limit_ms``: a tighter one) from the loss, and safe after."""
+    t_safe = e.trace.first_safe_after(e.t_loss)
+    if t_safe is None:
+        v.fail("never safe")
+    else:
+        v.figure_ms = 1000 * (t_safe - e.t_loss)
+        limit = e.bound_ms if limit_ms is None else limit_ms
+        if v.figure_ms > limit + SCHED_ALLOWANCE_MS:
+            v.fail("safe %.1f ms after the loss" % v.figure_ms)
+    late = e.trace.closed_pump_after(e.t_loss + e.bound_ms / 1000)
+    if late is not None:
+        v.fail("a pump on with its vent closed %.0f ms past the bound" % (1000 * late))
+
+
+def _judge_reset(e: Evidence, v: Verdict) -> None:
+    """Safe at once from the reset itself (the emulator's fault hook marks it)."""
+    resets = [float(r["t_s"]) for r in e.trace.events("fault_hook") if "reset" in r["detail"]]
+    e.t_loss = resets[0] if resets else e.t_fault
+    _judge_safe(e, v, limit_ms=0.0)
+
+
+def _stream_gap_ms(e: Evidence) -> float | None:
+    """The longest gap between STREAMs from the fault to the host's DISARM, ms."""
+    host_end = [float(r["t_s"]) for r in e.trace.frames("rx", "DISARM")]
+    t_end = host_end[0] if host_end else e.trace.end
+    after = [t for t in e.streams if e.t_fault - 0.05 <= t <= t_end]
+    gaps = [b - a for a, b in zip(after, after[1:], strict=False)]
+    return 1000 * max(gaps) if gaps else None
+
+
+def _judge_ride(e: Evidence, v: Verdict) -> None:
+    """STREAMING throughout, the STREAMs never further apart than the bound allows."""
+    v.figure_ms = _stream_gap_ms(e)
+    tick_ms = 1000 / e.rig.control.loop_hz
+    if e.faulted or v.figure_ms is None or v.figure_ms >= e.bound_ms - tick_ms:
+        v.fail("left STREAMING" if e.faulted else "gap %.0f ms" % (v.figure_ms or 0))
+
+
+def _judge_refuse(e: Evidence, v: Verdict) -> None:
+    """Riding through, with an ERROR reply: its delay is the figure."""
+    _judge_ride(e, v)
+    errors = [r for r in e.trace.frames("tx", "ERROR") if float(r["t_s"]) >= e.t_fault]
+    if not errors:
+        v.fail("no ERROR reply")
+    else:
+        v.figure_ms = 1000 * (float(errors[0]["t_s"]) - e.t_fault)
+
+
+def _judge_fresh(e: Evidence, v: Verdict) -> None:
+    """The oldest data the board acted on after the fault (the log's round trips), ms."""
+    streaming = [r for r in e.rows if r.get("rtt_ms") and r.get("state") == "STREAMING"]
+    rtts = [float(r["rtt_ms"]) for r in streaming if float(r["t_host_s"]) > 0]
+    t_run0 = float(e.meta.get("t0_monotonic", 0.0)) - e.trace.t0
+    late_rows = [
+        float(r["rtt_ms"]) for r in streaming if t_run0 + float(r["t_host_s"]) >= e.t_fault
+    ]
+    v.figure_ms = max(late_rows) if late_rows else (max(rtts) if rtts else None)
+    if v.figure_ms is not None and v.figure_ms > e.bound_ms - 1000 / e.rig.control.loop_hz:
+        v.fail("acted on data %.0f ms old" % v.figure_ms)
+
+
+JUDGES: dict[Kind, Callable[[Evidence, Verdict], None]] = {
+    Kind.SAFE: _judge_safe,
+    Kind.RESET: _judge_reset,
+    Kind.RIDE: _judge_ride,
+    Kind.REFUSE: _judge_refuse,
+    Kind.FRESH: _judge_fresh,
+}
+
+
+def _judge_host(e: Evidence, v: Verdict, host_exit: int | None, folder: Path) -> tuple[str, int]:
+    """What every run's host must have done: no row lost, its sidecar, its exit.
+
+    Returns why the host ended and how many of the board's STREAMs its log lacks."""
+    board_seqs = {int(r["seq"]) for r in e.trace.frames("rx", "STREAM") if r["seq"]}
+    lost = len(board_seqs - e.seqs)
+    if lost:
+        v.fail("%d rows lost" % lost)
+    if host_exit is not None and host_exit < 0:  # killed by a signal: no sidecar to finish;
+        missing = [k for k in _IDENTITY if k not in e.meta]  # what names the run is there
+        if missing:
+            v.fail("run.json of the killed host lacks %s" % ", ".join(missing))
+    elif e.meta.get("exit_reason") in (None, "running") or "rows" not in e.meta:
+        v.fail("run.json incomplete (exit_reason %r)" % e.meta.get("exit_reason"))
+    reason = _reason(e.meta, folder)
+    err = (folder.parent.parent / "host.err").read_text(errors="replace")
+    if "Traceback" in err:
+        reason = err.strip().splitlines()[-1][:120]
+        v.fail("the host crashed: %s" % reason)
+    if e.faulted and host_exit == 0:
+        v.fail("the board went safe but the host exited 0 (%s)" % reason)
+    if not e.faulted and e.fault.kind in (Kind.RIDE, Kind.REFUSE) and host_exit != 0:
+        v.fail("the board rode through but the host exited %s" % host_exit)
+    if e.fault.kind is Kind.RESET and host_exit == 0:
+        v.fail("host exited 0 after a board reset")
+    return reason, lost
+
+
 def judge(
     fault: Fault,
     trace: OutputTrace,
@@ -412,113 +553,50 @@ def judge(
 ) -> Rep:
     """The verdict of one repetition, from the trace first and the host's log second."""
     t_fault = trace.at(t_fault_mono)
-    bound = fault.bound_ms(rig)
-    notes: list[str] = []
-    ok = True
-    figure: float | None = None
     streams = [float(r["t_s"]) for r in trace.frames("rx", "STREAM")]
-    t_loss = _loss_time(fault, trace, t_fault, streams)
     disarms = [float(r["t_s"]) for r in trace.frames("rx", "DISARM") if float(r["t_s"]) > t_fault]
     t_disarm = disarms[0] if disarms else math.inf
     # control must go on while the host streams; a fault after its last STREAM (a late
     # DISARM) is the run's end, noted but not the fault's doing
     last_stream = max(streams, default=t_fault)
     faulted = "FAULT" in trace.states_between(t_fault, min(t_disarm, last_stream + 0.05))
+    seqs, meta, rows = _log_rows(folder)
+    e = Evidence(
+        fault=fault,
+        trace=trace,
+        rig=rig,
+        t_fault=t_fault,
+        bound_ms=fault.bound_ms(rig),
+        streams=streams,
+        t_loss=_loss_time(fault, trace, t_fault, streams),
+        faulted=faulted,
+        rows=rows,
+        meta=meta,
+        seqs=seqs,
+    )
+    v = Verdict()
     if not faulted and "FAULT" in trace.states_between(t_fault, t_disarm):
-        notes.append(
+        v.notes.append(
             "the board faulted STALE after the last STREAM, before a DISARM %.0f ms later"
             % (1000 * (t_disarm - last_stream) if disarms else -1)
         )
-    if fault.kind in ("safe", "reset"):
-        if fault.kind == "reset":
-            resets = [float(r["t_s"]) for r in trace.events("fault_hook") if "reset" in r["detail"]]
-            t_loss = resets[0] if resets else t_fault
-        t_safe = trace.first_safe_after(t_loss)
-        if t_safe is None:
-            ok = False
-            notes.append("never safe")
-        else:
-            figure = 1000 * (t_safe - t_loss)
-            limit = 0.0 if fault.kind == "reset" else bound
-            if figure > limit + SCHED_ALLOWANCE_MS:
-                ok = False
-                notes.append("safe %.1f ms after the loss" % figure)
-    elif fault.kind in ("ride", "refuse", "fresh"):
-        host_end = [float(r["t_s"]) for r in trace.frames("rx", "DISARM")]
-        t_end = host_end[0] if host_end else trace.end
-        after = [t for t in streams if t_fault - 0.05 <= t <= t_end]
-        gaps = [b - a for a, b in zip(after, after[1:], strict=False)]
-        figure = 1000 * max(gaps) if gaps else None
-        if fault.kind != "fresh":
-            if faulted or figure is None or figure >= bound - 1000 / rig.control.loop_hz:
-                ok = False
-                notes.append("left STREAMING" if faulted else "gap %.0f ms" % (figure or 0))
-        if fault.kind == "refuse":
-            errors = [r for r in trace.frames("tx", "ERROR") if float(r["t_s"]) >= t_fault]
-            if not errors:
-                ok = False
-                notes.append("no ERROR reply")
-            else:
-                figure = 1000 * (float(errors[0]["t_s"]) - t_fault)
-    late = trace.closed_pump_after(t_loss + bound / 1000) if fault.kind != "ride" else None
-    if fault.kind in ("safe", "reset") and late is not None:
-        ok = False
-        notes.append("a pump on with its vent closed %.0f ms past the bound" % (1000 * late))
-    seqs, meta, rows = _log_rows(folder)
-    if fault.kind == "fresh":
-        rtts = [
-            float(r["rtt_ms"])
-            for r in rows
-            if r.get("rtt_ms") and r.get("state") == "STREAMING" and float(r["t_host_s"]) > 0
-        ]
-        t_run0 = float(meta.get("t0_monotonic", 0.0)) - trace.t0
-        late_rows = [
-            float(r["rtt_ms"])
-            for r in rows
-            if r.get("rtt_ms")
-            and r.get("state") == "STREAMING"
-            and t_run0 + float(r["t_host_s"]) >= t_fault
-        ]
-        figure = max(late_rows) if late_rows else (max(rtts) if rtts else None)
-        if figure is not None and figure > bound - 1000 / rig.control.loop_hz:
-            ok = False
-            notes.append("acted on data %.0f ms old" % figure)
-    board_seqs = {int(r["seq"]) for r in trace.frames("rx", "STREAM") if r["seq"]}
-    lost = len(board_seqs - seqs)
-    if lost:
-        ok = False
-        notes.append("%d rows lost" % lost)
-    killed = host_exit is not None and host_exit < 0  # a host killed by a signal
-    if killed:  # it cannot finish its sidecar; what identifies the run must be there already
-        missing = [k for k in _IDENTITY if k not in meta]
-        if missing:
-            ok = False
-            notes.append("run.json of the killed host lacks %s" % ", ".join(missing))
-    elif meta.get("exit_reason") in (None, "running") or "rows" not in meta:
-        ok = False
-        notes.append("run.json incomplete (exit_reason %r)" % meta.get("exit_reason"))
-    reason = _reason(meta, folder)
-    err = (folder.parent.parent / "host.err").read_text(errors="replace")
-    if "Traceback" in err:
-        ok = False
-        reason = err.strip().splitlines()[-1][:120]
-        notes.append("the host crashed: %s" % reason)
-    if faulted and host_exit == 0:
-        ok = False
-        notes.append("the board went safe but the host exited 0 (%s)" % reason)
-    if not faulted and fault.kind in ("ride", "refuse") and host_exit != 0:
-        ok = False
-        notes.append("the board rode through but the host exited %s" % host_exit)
-    if fault.kind == "reset" and host_exit == 0:
-        ok = False
-        notes.append("host exited 0 after a board reset")
+    JUDGES[fault.kind](e, v)
+    reason, lost = _judge_host(e, v, host_exit, folder)
     if hello_ms is None or hello_ms > HELLO_BOUND_MS:
-        ok = False
-        notes.append("HELLO %s" % ("unanswered" if hello_ms is None else "%.0f ms" % hello_ms))
+        v.fail("HELLO %s" % ("unanswered" if hello_ms is None else "%.0f ms" % hello_ms))
     ticks = sorted(float(r["t_host_s"]) for r in rows if r.get("t_host_s"))
     stall = 1000 * max((b - a for a, b in zip(ticks, ticks[1:], strict=False)), default=0.0)
     return Rep(
-        figure, ok, notes, host_exit, reason, lost, hello_ms, True, stall, trace.both_chambers()
+        figure_ms=v.figure_ms,
+        ok=v.ok,
+        notes=v.notes,
+        host_exit=host_exit,
+        host_reason=reason,
+        rows_lost=lost,
+        hello_ms=hello_ms,
+        hello_checked=True,
+        host_stall_ms=stall,
+        both_chambers=trace.both_chambers(),
     )
 
 
@@ -825,7 +903,7 @@ def _fuzz_board(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
         ok = False
         notes.append("outputs not safe once the line was quiet")
     notes.append("%d frames" % n)
-    return Rep(hello, ok, notes, hello_ms=hello, hello_checked=True)
+    return Rep(figure_ms=hello, ok=ok, notes=notes, hello_ms=hello, hello_checked=True)
 
 
 def _fuzz_dump(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
@@ -856,7 +934,7 @@ def _fuzz_dump(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
             "dump says %s good %s bad, the codec %d good %d bad"
             % (summary.get("good"), summary.get("bad"), len(items) - bad, bad)
         )
-    return Rep(elapsed_ms, ok, notes, host_exit=res.returncode)
+    return Rep(figure_ms=elapsed_ms, ok=ok, notes=notes, host_exit=res.returncode)
 
 
 def _non_finite_target(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
@@ -882,60 +960,64 @@ def _non_finite_target(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
     if trace.frames("rx", "ARM") or trace.pumping_after(0.0) is not None:
         ok = False
         notes.append("the board was armed")
-    return Rep(None, ok, notes, host_exit=max(codes), host_reason="refused")
+    return Rep(figure_ms=None, ok=ok, notes=notes, host_exit=max(codes), host_reason="refused")
 
 
 ALL_FAULTS: tuple[Fault, ...] = (
-    Fault("host_sigkill", "host SIGKILL", "safe", _kill),
-    Fault("host_sigstop", "host SIGSTOP 0.6 s, SIGCONT", "safe", _freeze),
-    Fault("link_cut", "link cut 0.6 s and reopened", "safe", _cut, line=True),
-    Fault("link_stall", "link stalled 0.5 s, backlog released", "safe", _stall, line=True),
-    Fault("bytes_dropped", "bytes dropped at 0.1 %", "ride", _rate("drop", 0.001), line=True),
+    Fault("host_sigkill", "host SIGKILL", Kind.SAFE, _kill),
+    Fault("host_sigstop", "host SIGSTOP 0.6 s, SIGCONT", Kind.SAFE, _freeze),
+    Fault("link_cut", "link cut 0.6 s and reopened", Kind.SAFE, _cut, line=True),
+    Fault("link_stall", "link stalled 0.5 s, backlog released", Kind.SAFE, _stall, line=True),
+    Fault("bytes_dropped", "bytes dropped at 0.1 %", Kind.RIDE, _rate("drop", 0.001), line=True),
     Fault(
         "bytes_duplicated",
         "bytes duplicated at 0.1 %",
-        "ride",
+        Kind.RIDE,
         _rate("duplicate", 0.001),
         line=True,
     ),
     Fault(
-        "bits_flipped", "bits flipped at 0.1 % of bytes", "ride", _rate("flip", 0.001), line=True
+        "bits_flipped", "bits flipped at 0.1 % of bytes", Kind.RIDE, _rate("flip", 0.001), line=True
     ),
-    Fault("junk_second_writer", "junk from a second writer, 200 kB/s 1.5 s", "fresh", _junk),
+    Fault("junk_second_writer", "junk from a second writer, 200 kB/s 1.5 s", Kind.FRESH, _junk),
     Fault(
-        "escape_in_noise", "REPL escape bytes in line noise while armed", "ride", _escape, line=True
+        "escape_in_noise",
+        "REPL escape bytes in line noise while armed",
+        Kind.RIDE,
+        _escape,
+        line=True,
     ),
-    Fault("board_reset", "board reset mid-run", "reset", _signal_emu(signal.SIGUSR1)),
+    Fault("board_reset", "board reset mid-run", Kind.RESET, _signal_emu(signal.SIGUSR1)),
     Fault(
         "gc_pause_50",
         "board loop stalled 50 ms (GC pause)",
-        "ride",
+        Kind.RIDE,
         _signal_emu(signal.SIGUSR2),
         emu_args=("--stall-ms", "50"),
     ),  # fmt: skip
     Fault(
         "slow_tick_150",
         "board loop stalled 150 ms (slow tick)",
-        "ride",
+        Kind.RIDE,
         _signal_emu(signal.SIGUSR2),
         emu_args=("--stall-ms", "150"),
     ),  # fmt: skip
     Fault(
-        "imu_one_stalled", "forearm IMU stalled", "safe", _imu("stall1"), imu=True, imu_hold=True
+        "imu_one_stalled", "forearm IMU stalled", Kind.SAFE, _imu("stall1"), imu=True, imu_hold=True
     ),
     Fault(
         "imu_garbage",
         "forearm IMU sends garbage",
-        "safe",
+        Kind.SAFE,
         _imu("garbage1"),
         imu=True,
         imu_hold=True,
     ),
-    Fault("imu_both_gone", "both IMUs gone", "safe", _imu("gone"), imu=True, imu_hold=True),
+    Fault("imu_both_gone", "both IMUs gone", Kind.SAFE, _imu("gone"), imu=True, imu_hold=True),
     Fault(
         "imu_clock_jump",
         "IMU stream jumps 0.3 s back",
-        "safe",
+        Kind.SAFE,
         _imu("delay"),
         imu=True,
         imu_hold=True,
@@ -943,7 +1025,7 @@ ALL_FAULTS: tuple[Fault, ...] = (
     Fault(
         "meas_nan",
         "measurement NaN (forearm quaternion)",
-        "safe",
+        Kind.SAFE,
         _imu("nan1"),
         imu=True,
         imu_hold=True,
@@ -951,7 +1033,7 @@ ALL_FAULTS: tuple[Fault, ...] = (
     Fault(
         "meas_inf",
         "measurement inf (forearm quaternion)",
-        "safe",
+        Kind.SAFE,
         _imu("inf1"),
         imu=True,
         imu_hold=True,
@@ -959,7 +1041,7 @@ ALL_FAULTS: tuple[Fault, ...] = (
     Fault(
         "meas_out_of_range",
         "measurement out of range on the wire",
-        "safe",
+        Kind.SAFE,
         _rewrite_stream("meas", 32000),
         line=True,
         refused=True,
@@ -967,39 +1049,42 @@ ALL_FAULTS: tuple[Fault, ...] = (
     Fault(
         "setpoint_out_of_range",
         "setpoint out of range on the wire",
-        "safe",
+        Kind.SAFE,
         _rewrite_stream("setpoint", -20000),
         line=True,
         refused=True,
     ),  # fmt: skip
-    Fault("setpoint_non_finite", "NaN and inf targets", "offline", offline=_non_finite_target),
+    Fault("setpoint_non_finite", "NaN and inf targets", Kind.OFFLINE, offline=_non_finite_target),
     Fault(
         "bad_config",
         "bad CONFIG while streaming",
-        "refuse",
+        Kind.REFUSE,
         _inject_frame("CONFIG", _bad_config),
         line=True,
     ),  # fmt: skip
     Fault(
         "open_loop_too_long",
         "OPEN_LOOP longer than open_loop_max_s",
-        "refuse",
+        Kind.REFUSE,
         _inject_frame("OPEN_LOOP", _long_open_loop),
         line=True,
     ),  # fmt: skip
     Fault(
         "second_writer",
         "a second writer's CLEAR_FAULTS, ARM and STREAM",
-        "refuse",
+        Kind.REFUSE,
         _second_writer,
     ),
     Fault(
-        "replayed_session", "a recorded session replayed, HELLO first", "refuse", _replayed_session
+        "replayed_session",
+        "a recorded session replayed, HELLO first",
+        Kind.REFUSE,
+        _replayed_session,
     ),
     Fault(
         "stale_sample",
         "a stale sample inside fresh STREAMs",
-        "safe",
+        Kind.SAFE,
         _rewrite_streams(_stale_sample),
         line=True,
         sample_loss=True,
@@ -1007,33 +1092,37 @@ ALL_FAULTS: tuple[Fault, ...] = (
     Fault(
         "future_t_ms",
         "one STREAM stamped 10 s ahead",
-        "refuse",
+        Kind.REFUSE,
         _rewrite_streams(_future_t_ms),
         line=True,
     ),
     Fault(
-        "clock_ahead_150ms", "host clock steps 150 ms ahead", "ride", _clock_step(150), line=True
+        "clock_ahead_150ms", "host clock steps 150 ms ahead", Kind.RIDE, _clock_step(150), line=True
     ),
-    Fault("clock_ahead_10s", "host clock steps 10 s ahead", "ride", _clock_step(10_000), line=True),
-    Fault("clock_back_150ms", "host clock steps 150 ms back", "safe", _clock_step(-150), line=True),
+    Fault(
+        "clock_ahead_10s", "host clock steps 10 s ahead", Kind.RIDE, _clock_step(10_000), line=True
+    ),
+    Fault(
+        "clock_back_150ms", "host clock steps 150 ms back", Kind.SAFE, _clock_step(-150), line=True
+    ),
     Fault(
         "clock_back_10s",
         "host clock steps 10 s back",
-        "safe",
+        Kind.SAFE,
         _clock_step(-10_000),
         line=True,
         refused=True,
     ),
-    Fault("full_disk", "the log's disk fills mid-run", "safe", _full_disk),
-    Fault("fuzz_board", "fuzzed frames into the board", "offline", offline=_fuzz_board),
-    Fault("fuzz_dump", "fuzzed frames into protocol dump", "offline", offline=_fuzz_dump),
+    Fault("full_disk", "the log's disk fills mid-run", Kind.SAFE, _full_disk),
+    Fault("fuzz_board", "fuzzed frames into the board", Kind.OFFLINE, offline=_fuzz_board),
+    Fault("fuzz_dump", "fuzzed frames into protocol dump", Kind.OFFLINE, offline=_fuzz_dump),
 )
 
 
 # --- the suite ----------------------------------------------------------------------------
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Row:
     key: str
     what: str
@@ -1143,30 +1232,32 @@ def _across_runs(reps: list[Rep]) -> list[Row]:
     for r in reps:
         spans = r.both_chambers
         note = ["%d overlap(s), longest %.3f ms" % (len(spans), 1000 * max(spans))] if spans else []
-        both.append(Rep(1000 * max(spans, default=0.0), not spans, note))
+        both.append(Rep(figure_ms=1000 * max(spans, default=0.0), ok=not spans, notes=note))
         if r.hello_checked:
             ms = r.hello_ms
             ok = ms is not None and ms <= HELLO_BOUND_MS
             hello.append(
                 Rep(
-                    ms,
-                    ok,
-                    [] if ok else ["HELLO %s" % ("unanswered" if ms is None else "%.0f ms" % ms)],
+                    figure_ms=ms,
+                    ok=ok,
+                    notes=[]
+                    if ok
+                    else ["HELLO %s" % ("unanswered" if ms is None else "%.0f ms" % ms)],
                 )
             )
     return [
         Row(
-            "both_chambers",
-            "both chambers of a bidirectional actuator inflating (every run)",
-            "never",
-            both,
-        ),  # fmt: skip
+            key="both_chambers",
+            what="both chambers of a bidirectional actuator inflating (every run)",
+            bound="never",
+            reps=both,
+        ),
         Row(
-            "hello_after_quiet",
-            "HELLO %.0f ms after the line goes quiet (every run)" % (1000 * QUIET_S),
-            "reply <= %.0f ms" % HELLO_BOUND_MS,
-            hello,
-        ),  # fmt: skip
+            key="hello_after_quiet",
+            what="HELLO %.0f ms after the line goes quiet (every run)" % (1000 * QUIET_S),
+            bound="reply <= %.0f ms" % HELLO_BOUND_MS,
+            reps=hello,
+        ),
     ]
 
 
@@ -1201,7 +1292,9 @@ def run_suite(
                 progress(
                     "%-22s %s %s" % (f.key, "pass" if rep.ok else "FAIL", "; ".join(rep.notes))
                 )
-    rows = [Row(f.key, f.what, f.bound_text(rig), results[f.key]) for f in faults]
+    rows = [
+        Row(key=f.key, what=f.what, bound=f.bound_text(rig), reps=results[f.key]) for f in faults
+    ]
     rows += _across_runs([r for f in faults for r in results[f.key]])
     report = Report(rows, quick, time.monotonic() - t0)
     (out / "reliability.json").write_text(json.dumps(report.as_dict(), indent=2) + "\n")

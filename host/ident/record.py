@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from host import __version__
-from host.board.faults import face_faults
+from host.board.fault_plan import face_faults
 from host.board.link import Link
 from host.board.session import Session
 from host.errors import BoardError, LinkLost, UserError

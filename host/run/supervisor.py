@@ -36,7 +36,7 @@ import numpy as np
 
 from host import __version__
 from host.board.clock import REAL_CLOCK, Clock
-from host.board.faults import face_faults
+from host.board.fault_plan import face_faults
 from host.board.link import Link, describe_error
 from host.board.session import Session
 from host.board.transport import Transport

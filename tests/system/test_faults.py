@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from host.faultsuite.proxy import LineFault
-from host.faultsuite.suite import ALL_FAULTS, OutputTrace, Pins
+from host.faultsuite.suite import ALL_FAULTS, JUDGES, Kind, OutputTrace, Pins
 from host.rig import load_rig
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
@@ -81,3 +81,10 @@ def test_line_faults_hit_bytes_at_their_rate():
     dup = LineFault(duplicate=0.01, rng=random.Random(3))
     assert len(dup.apply(data)) == len(data) + dup.duplicated
     assert LineFault(cut=True).apply(data) == b""
+
+
+def test_every_kind_has_its_judge_and_every_fault_a_kind():
+    assert set(JUDGES) == set(Kind) - {Kind.OFFLINE}  # an offline fault judges itself
+    for f in ALL_FAULTS:
+        assert isinstance(f.kind, Kind), f.key
+        assert (f.kind is Kind.OFFLINE) == (f.offline is not None), f.key
