@@ -450,13 +450,13 @@ def poly(coeffs: Sequence[float], var: str = "s") -> str:
 
 def plot_fit(records: Sequence[StepRecord], fit: FitResult, path: str | Path) -> None:
     """Measured and fitted step responses, one colour per record (the paper's Fig. 6 top)."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from host.figure import save_figure
 
     b, a = fit.num[0], np.asarray(fit.den[1:])
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
     for i, rec in enumerate(records):
         color = f"C{i % 10}"
         t = rec.time_s - rec.time_s[0]
@@ -475,9 +475,4 @@ def plot_fit(records: Sequence[StepRecord], fit: FitResult, path: str | Path) ->
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=120)
-    except OSError as exc:
-        raise UserError(f"cannot write the plot {path}: {exc.strerror}") from None
-    finally:
-        plt.close(fig)
+    save_figure(fig, path)

@@ -383,10 +383,9 @@ def describe(r: TuneResult) -> str:
 
 def plot(rig: Rig, r: TuneResult, step_deg: float, path: str) -> None:
     """Closed-loop step with and without output saturation, and the command (Fig. 6 bottom)."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from host.figure import save_figure
 
     loop = Loop(np.asarray(r.plant_num), np.asarray(r.plant_den), 1.0 / r.loop_hz, r.delay_ticks)
     act = rig.actuators[r.joint]
@@ -395,7 +394,8 @@ def plot(rig: Rig, r: TuneResult, step_deg: float, path: str) -> None:
     window = _sim_window(loop, r.crossover_rad_s or 1.0)
     t, y, u = simulate(loop, r.kp_pct_per_deg, r.kd_pct_s_per_deg, step_deg, window)
     ts_, ys, us = simulate(loop, r.kp_pct_per_deg, r.kd_pct_s_per_deg, step_deg, window, u_lo, u_hi)
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    fig = Figure(figsize=(7, 5))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
     ax1.axhline(step_deg, color="k", lw=0.8, ls=":")
     ax1.plot(t, y, label="linear")
     ax1.plot(ts_, ys, label=f"output clipped to [{u_lo:g}, {u_hi:g}] %")
@@ -413,9 +413,4 @@ def plot(rig: Rig, r: TuneResult, step_deg: float, path: str) -> None:
     ax2.set_xlabel("time (s)")
     ax2.grid(True, alpha=0.3)
     fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=120)
-    except OSError as exc:
-        raise UserError(f"cannot write the plot {path}: {exc.strerror}") from None
-    finally:
-        plt.close(fig)
+    save_figure(fig, path)
