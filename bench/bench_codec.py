@@ -23,10 +23,10 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from host.board import fastcodec  # noqa: E402
-from protocol import cobs as pure_cobs  # noqa: E402
-from protocol import codec, table  # noqa: E402
-from tests.golden.make_frames import SAMPLES  # noqa: E402
+from host.board import fastcodec
+from protocol import cobs as pure_cobs
+from protocol import codec, table
+from tests.golden.make_frames import SAMPLES
 
 BITS_PER_BYTE = 10  # UART 8N1: start bit, 8 data bits, stop bit
 BAUDS = (115200, 921600)

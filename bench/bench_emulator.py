@@ -50,7 +50,7 @@ def main() -> None:
             link = Link(emu.port)
             s = Session(link, rig)
 
-            def on_tel(rec) -> None:  # noqa: ANN001
+            def on_tel(rec) -> None:
                 nonlocal acked
                 seq = rec.frame.fields["last_seq"]
                 if seq != acked:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from host.run.lockstep import run_lockstep  # noqa: E402
+from host.run.lockstep import run_lockstep
 
 
 def main() -> None:

@@ -20,9 +20,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from host.imu.source import AngleSample  # noqa: E402
-from host.runlog.write import _COLUMNS, RunLog, Tick, _fmt  # noqa: E402
-from protocol import codec  # noqa: E402
+from host.imu.source import AngleSample
+from host.runlog.write import _COLUMNS, RunLog, Tick, _fmt
+from protocol import codec
 
 TELEMETRY = {
     "last_seq": 7, "state": 3, "faults": 0, "armed_mask": 3, "pump": (12.5, 0.0, 80.0, 0.0),
@@ -38,7 +38,7 @@ def per_row_us(rows: int, flush: bool) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         log = RunLog(Path(tmp), {})
         if not flush:  # the same rows into a buffered file, as before
-            fh = open(Path(tmp) / "buffered.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
+            fh = open(Path(tmp) / "buffered.csv", "w", newline="", encoding="utf-8")
             writer = csv.writer(fh)
         t0 = time.perf_counter()
         for i in range(rows):

@@ -23,11 +23,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from device.channels import ChannelMap  # noqa: E402
-from device.pd import PD  # noqa: E402
-from host.board.configure import config_fields, wire_config  # noqa: E402
-from host.rig import Rig, load_rig  # noqa: E402
-from host.sim.plant import PlantSim  # noqa: E402
+from device.channels import ChannelMap
+from device.pd import PD
+from host.board.configure import config_fields, wire_config
+from host.rig import Rig, load_rig
+from host.sim.plant import PlantSim
 
 
 def simulate(rig: Rig, hz: int, delay_ticks: int, seconds: float, setpoint: tuple[float, float]):

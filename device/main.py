@@ -132,7 +132,7 @@ def _receive(fw, link, board, chunk, budget):
 def _internal(fw, board):
     try:
         fw.fault(F_INTERNAL, board.ticks_ms())
-    except Exception:  # noqa: S110 -- the loop must go on; outputs are written each tick
+    except Exception:
         pass
 
 
@@ -290,12 +290,12 @@ class _ProbeLine:
     def load(self, frames):
         self.readers = [io.BytesIO(f).readinto for f in frames]
         self.readinto = self.readers[0]
-        setattr(self.link, "rx_readinto", self.readinto)  # noqa: B010 -- (mypy: set later)
+        setattr(self.link, "rx_readinto", self.readinto)  # (setattr: self.link is set later)
 
     def next(self):
         self.k = (self.k + 1) % len(self.readers)
         self.readinto = self.readers[self.k]
-        setattr(self.link, "rx_readinto", self.readinto)  # noqa: B010
+        setattr(self.link, "rx_readinto", self.readinto)
 
     def ipoll(self, timeout_ms):
         return self.ready  # readinto says when the frame is over (it returns 0)

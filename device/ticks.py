@@ -14,7 +14,7 @@ except ImportError:  # CPython without the emulator's stand-ins
     _HALF = 1 << 29
 
     # The stubs type MicroPython's time module; these are CPython's stand-ins.
-    _ns = getattr(_time, "monotonic_ns")  # noqa: B009
+    _ns = getattr(_time, "monotonic_ns")
 
     def ticks_diff(a, b):  # type: ignore[no-redef]
         return ((a - b + _HALF) & (_PERIOD - 1)) - _HALF

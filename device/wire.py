@@ -64,7 +64,7 @@ try:
     FAST = True
 except (ImportError, SyntaxError):  # no native emitter here, or CPython
     from device.ticks import ticks_add, ticks_diff
-    from protocol.cobs import decode_into as cobs_decode  # noqa: F401 -- the twins
+    from protocol.cobs import decode_into as cobs_decode
     from protocol.cobs import encode_into as cobs_encode
     from protocol.codec import crc16
 

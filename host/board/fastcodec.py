@@ -101,7 +101,7 @@ def _make_encoder(m: codec.Message, raw: bool, check: bool) -> Encoder:
     )
     body.append("    return b + crc(b, 0xFFFF).to_bytes(2, 'little')")
     env: dict[str, Any] = {"pack": st.pack, "crc": binascii.crc_hqx}
-    exec("\n".join(body), env)  # noqa: S102 - source built above from the table only
+    exec("\n".join(body), env)
     fn: Encoder = env["encode"]
     return fn
 
@@ -124,7 +124,7 @@ def _make_decoder(m: codec.Message, raw: bool) -> Decoder:
         raw,
     )
     env: dict[str, Any] = {"Frame": codec.Frame}
-    exec(src, env)  # noqa: S102 - source built above from the table only
+    exec(src, env)
     fn: Decoder = env["decode"]
     return fn
 

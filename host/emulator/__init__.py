@@ -89,7 +89,7 @@ def start_emulator(
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env["PYTHONUNBUFFERED"] = "1"
-    log = open(log_path, "wb")  # noqa: SIM115 - closed by EmulatorHandle.stop
+    log = open(log_path, "wb")
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=log, env=env)
     assert proc.stdout is not None
     info: dict[str, str] = {}

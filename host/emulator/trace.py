@@ -45,7 +45,7 @@ class TraceWriter:
     def __init__(self, path: Path | None, t0: float | None = None) -> None:
         self.t0 = time.monotonic() if t0 is None else t0
         self._lock = threading.Lock()
-        self._file = open(path, "w", newline="") if path is not None else None  # noqa: SIM115
+        self._file = open(path, "w", newline="") if path is not None else None
         self._writer = csv.writer(self._file) if self._file is not None else None
         self._last_flush = time.monotonic()
         if self._writer is not None:

@@ -194,7 +194,7 @@ class Vfs:
             raise mp_oserror(errno.EISDIR)
         try:
             if "b" in mode:
-                return open(host, mode)  # noqa: SIM115 - the caller owns the file
+                return open(host, mode)
             # MicroPython neither translates newlines nor validates UTF-8.
             return open(host, mode, encoding="utf-8", errors="surrogateescape", newline="")
         except OSError as exc:

@@ -348,7 +348,7 @@ def _run_host_rep(fault: Fault, tmp: Path, rig: Rig, seed: int) -> Rep:
         if imu is not None:
             stack.callback(imu.close)
         port = line.path if line is not None else emu.port
-        out = open(tmp / "host.err", "wb")  # noqa: SIM115 - closed by the stack
+        out = open(tmp / "host.err", "wb")
         stack.callback(out.close)
         host = subprocess.Popen(
             _host_cmd(port, imu.address if imu else str(emu.imu), log_dir),

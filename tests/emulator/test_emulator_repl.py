@@ -343,7 +343,7 @@ class FakeSim:
         self.theta_rad = (0.1, 0.2)
         self.calls: list[tuple[list[float], list[float]]] = []
 
-    def step(self, dt_s, pump_duty, vent_open) -> None:  # noqa: ANN001
+    def step(self, dt_s, pump_duty, vent_open) -> None:
         self.calls.append((list(pump_duty), list(vent_open)))
 
 

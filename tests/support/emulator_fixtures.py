@@ -94,7 +94,7 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def wait_for_rows(path: Path, pred, timeout_s: float = 3.0) -> list[dict[str, str]]:  # noqa: ANN001
+def wait_for_rows(path: Path, pred, timeout_s: float = 3.0) -> list[dict[str, str]]:
     """Trace rows matching ``pred``, waiting for the once-a-second flush."""
     deadline = time.monotonic() + timeout_s
     while True:

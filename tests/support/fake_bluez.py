@@ -97,7 +97,7 @@ class _Device(ServiceInterface):  # type: ignore[misc]
         return self.adv.name
 
     @dbus_property(access=PropertyAccess.READ)
-    def UUIDs(self) -> "as":  # noqa: F821, F722
+    def UUIDs(self) -> "as":  # noqa: F722
         return self.adv.uuids
 
     @dbus_property(access=PropertyAccess.READ)
@@ -150,7 +150,7 @@ class _Adapter(ServiceInterface):  # type: ignore[misc]
         return False
 
     @dbus_property(access=PropertyAccess.READ)
-    def Roles(self) -> "as":  # noqa: F821, F722
+    def Roles(self) -> "as":  # noqa: F722
         return ["central", "peripheral"]
 
 

@@ -149,7 +149,7 @@ def test_a_host_that_stalls_names_its_own_stall_as_the_cause(tmp_path, hold_s):
         read = world.source.read
         t_freeze = world.clock.now() + 2.5
 
-        def stalling_read():  # noqa: ANN202
+        def stalling_read():
             if not frozen and world.clock.now() > t_freeze:
                 frozen.append(world.clock.now())
                 world.clock.sleep_until(world.clock.now() + 2.0)
@@ -284,7 +284,7 @@ def test_after_a_killed_host_run_refuses_until_a_person_clears_or_resets(tmp_pat
         assert "faults none" in said
 
 
-def _boot_id(main, port, capsys) -> str:  # noqa: ANN001
+def _boot_id(main, port, capsys) -> str:
     assert main(["status", "--port", port, "--json"]) == 0
     return json.loads(capsys.readouterr().out)["boot_id"]
 
