@@ -96,7 +96,7 @@ def _flash_dir(args: argparse.Namespace, cleanup: contextlib.ExitStack) -> Path:
 
 def make_plant(rig: Rig, flash: Path) -> Any:
     """The rig's plant behind the board's pins, or a trivial one if the pieces are missing."""
-    from host.emulator.board import ChannelAdapter, TrivialPlant, load_board_config
+    from host.emulator.plant_io import ChannelAdapter, TrivialPlant, load_board_config
 
     config: dict[str, Any] | None = None
     for candidate in (flash / "device" / "board_config.py", REPO / "device" / "board_config.py"):

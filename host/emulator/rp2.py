@@ -1,6 +1,6 @@
 """Facts of the rp2 port of MicroPython that the emulated board reproduces.
 
-Constants only, so the board (``board.py``) and its stand-in modules (``stubs.py``)
+Constants only, so the board (``board.py``) and its stand-in modules (``stubs/``)
 share them without importing each other.
 
     from host.emulator import rp2

@@ -1,4 +1,4 @@
-"""What the stand-in modules (``stubs.py``) need from an emulated board, as protocols.
+"""What the stand-in modules (``stubs/``) need from an emulated board, as protocols.
 
 :class:`host.emulator.board.Board` implements :class:`BoardServices`; the stubs
 depend only on these protocols, so ``stubs`` never imports ``board`` and a fake
@@ -9,6 +9,7 @@ board (a fault suite, a test) can serve them too.
 
 from __future__ import annotations
 
+import types
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -97,6 +98,9 @@ class BoardServices(Protocol):
     def set_interrupt_char(self, c: int) -> None: ...
 
     def is_emulated_file(self, filename: str) -> bool: ...
+
+    # the interpreter (host.emulator.imports)
+    def compile(self, source: bytes, filename: str, mode: str) -> types.CodeType: ...
 
     # resets, watchdog, timers, scheduler
     def request_hard_reset(self, cause: str) -> None: ...

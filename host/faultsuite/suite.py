@@ -51,7 +51,7 @@ from typing import Any
 from host.board.link import Link
 from host.board.session import Session
 from host.emulator import EmulatorHandle, start_emulator
-from host.emulator.board import load_board_config
+from host.emulator.plant_io import load_board_config
 from host.emulator.trace import read_trace
 from host.errors import UserError
 from host.faultsuite.proxy import ImuProxy, JunkWriter, LineProxy, _open_raw, _write_all

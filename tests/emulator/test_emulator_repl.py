@@ -18,7 +18,8 @@ import pytest
 import serial
 
 from host.emulator import start_emulator
-from host.emulator.board import Board, BoardIO, ChannelAdapter
+from host.emulator.board import Board
+from host.emulator.plant_io import BoardIO, ChannelAdapter
 from host.emulator.repl import continue_with_input, exception_line
 from host.emulator.stubs import TICKS_PERIOD, ticks_add, ticks_diff
 from host.emulator.vfs import populate_flash
