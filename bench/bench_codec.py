@@ -3,8 +3,8 @@
 Prints one table; not a test. Times are medians of several runs of N
 iterations each (per-frame time = run time / N), so one noisy run does not
 move them. The host codec is timed twice: the shared ``protocol.codec`` (what
-the board runs; the host used it until ``host.board.fastcodec``) and the
-host's precompiled ``host.board.fastcodec``, which gives the same bytes.
+the board runs; the host used it until ``host.link.fastcodec``) and the
+host's precompiled ``host.link.fastcodec``, which gives the same bytes.
 
     python bench/bench_codec.py
     python bench/bench_codec.py --iterations 5000 --runs 9
@@ -23,7 +23,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from host.board import fastcodec
+from host.link import fastcodec
 from protocol import cobs as pure_cobs
 from protocol import codec, table
 from tests.golden.make_frames import SAMPLES

@@ -29,9 +29,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from host.board.link import Link  # noqa: E402
-from host.board.session import Session  # noqa: E402
 from host.emulator import start_emulator  # noqa: E402
+from host.link.framing import Link  # noqa: E402
+from host.link.session import Session  # noqa: E402
 from host.rig import load_rig  # noqa: E402
 
 

@@ -48,9 +48,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from host.board.configure import config_fields  # noqa: E402
 from host.campaign.controllers import rig_for  # noqa: E402
 from host.chip import Chip, ChipError, RawRepl, build_image, check_setup, manifest_files  # noqa: E402
+from host.link.configure import config_fields  # noqa: E402
 from host.rig import load_rig  # noqa: E402
 from protocol import codec  # noqa: E402
 

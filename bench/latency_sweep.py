@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from device.channels import ChannelMap
 from device.pd import PD
-from host.board.configure import config_fields, wire_config
+from host.link.configure import config_fields, wire_config
 from host.rig import Rig, load_rig
 from host.sim.plant import PlantSim
 

@@ -17,14 +17,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from host.board.fault_plan import describe, sort_faults
-from host.board.flash import copy_with_mpremote, flash_files, wait_for_port
-from host.board.link import Link
-from host.board.repl import at_repl, escape_to_repl, start_main
-from host.board.reset import await_firmware, reset_board
-from host.board.session import Session
 from host.cli.argtypes import seconds
 from host.errors import BoardError, UserError, command_hint
+from host.link.fault_plan import describe, sort_faults
+from host.link.flash import copy_with_mpremote, flash_files, wait_for_port
+from host.link.framing import Link
+from host.link.repl import at_repl, escape_to_repl, start_main
+from host.link.reset import await_firmware, reset_board
+from host.link.session import Session
 from host.rig import load_rig
 from host.run.supervisor import RunOptions, print_summary, run, summary_json
 from protocol import codec

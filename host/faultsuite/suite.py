@@ -48,13 +48,13 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from host.board.link import Link
-from host.board.session import Session
 from host.emulator import EmulatorHandle, start_emulator
 from host.emulator.plant_io import load_board_config
 from host.emulator.trace import read_trace
 from host.errors import UserError
 from host.faultsuite.proxy import ImuProxy, JunkWriter, LineProxy, _open_raw, _write_all
+from host.link.framing import Link
+from host.link.session import Session
 from host.rig import Rig, load_rig
 from host.runlog.read import read_rows
 from protocol import codec
@@ -686,7 +686,7 @@ def _inject_frame(name: str, change: Callable[[dict[str, Any]], None]) -> Callab
 
 def _template(name: str, rig: Rig) -> dict[str, Any]:
     if name == "CONFIG":
-        from host.board.configure import config_fields, wire_config
+        from host.link.configure import config_fields, wire_config
 
         return wire_config(config_fields(rig))
     return {"pump": (0, 0, 50, 0), "vent": (0, 0, 0, 0), "duration_ms": 100}

@@ -36,11 +36,11 @@ from typing import Any
 import numpy as np
 
 from host import __version__
-from host.board.fault_plan import face_faults
-from host.board.link import Link
-from host.board.session import Session
 from host.errors import BoardError, LinkLost, UserError
 from host.imu.source import AngleSource
+from host.link.fault_plan import face_faults
+from host.link.framing import Link
+from host.link.session import Session
 from host.provenance import git_commit
 from host.rig import JOINT_NAMES, N_CHANNELS, Rig, load_rig
 from host.run.supervisor import StopRequest

@@ -43,12 +43,12 @@ from types import TracebackType
 
 from device import board_config
 from host import mpy
-from host.board import fastcodec
-from host.board.clock import Clock, VirtualClock
-from host.board.configure import config_fields
 from host.chip import Chip, ChipError, DutyChange, build_image, check_setup, manifest_files
 from host.chip.driver import DEFAULT_UF2
 from host.errors import UserError
+from host.link import fastcodec
+from host.link.clock import Clock, VirtualClock
+from host.link.configure import config_fields
 from host.rig import Rig, load_rig
 from host.run.lockstep import Latencies, LockstepResult, SimulatedArm, run_in_world
 from protocol import codec

@@ -16,9 +16,9 @@ unchanged :func:`host.run.supervisor.run` drives it through its seams:
   MetaMotionRL notifications every :data:`~host.sim.imu.SAMPLE_PERIOD_S`,
   which reach the host's parser, pairing and estimator (the ones ``--imu sim:``
   uses) after the BLE latency;
-- the host's link talks to the board over a :class:`~host.board.transport.PipeTransport`
+- the host's link talks to the board over a :class:`~host.link.transport.PipeTransport`
   with a one-way latency, pumped on the host's thread, and everything runs on one
-  :class:`~host.board.clock.VirtualClock`: the host's sleeps run the world.
+  :class:`~host.link.clock.VirtualClock`: the host's sleeps run the world.
 
 So the same seed gives the same log, row for row, and a run costs what its
 Python costs, not its duration.
@@ -50,10 +50,10 @@ from typing import Any
 import numpy as np
 
 from device.firmware import Firmware
-from host.board.clock import VirtualClock
-from host.board.configure import config_fields
-from host.board.transport import PipeTransport, Transport
 from host.imu.paired import PairedQuaternionSource
+from host.link.clock import VirtualClock
+from host.link.configure import config_fields
+from host.link.transport import PipeTransport, Transport
 from host.rig import Rig, load_rig
 from host.run.supervisor import RunOptions, RunResult, run
 from host.sim.client import NotificationFeed

@@ -10,13 +10,13 @@ timeout keeps it safe whatever happens here.
 
     result = run(RunOptions(port="/dev/ttyACM0", target="P5", imu="sim:127.0.0.1:7000"))
 
-The seams: ``clock`` (real time by default; a :class:`~host.board.clock.VirtualClock`
+The seams: ``clock`` (real time by default; a :class:`~host.link.clock.VirtualClock`
 runs a simulated world while the loop sleeps), ``transport`` (the port's
 bytes; an in-process pipe to a board), and ``source`` (the IMUs). The lockstep
 engine (:mod:`host.run.lockstep`) drives this very function through them.
 Each tick of :class:`TickLoop` does five things, each owned elsewhere: the
 setpoint (:class:`Schedule`), the STREAM and its round trip (the session), the
-board's health (:class:`~host.board.watch.BoardWatch`), the log row
+board's health (:class:`~host.link.watch.BoardWatch`), the log row
 (:class:`~host.runlog.write.RunLog`) and the status line.
 """
 
@@ -35,15 +35,15 @@ from typing import Any
 import numpy as np
 
 from host import __version__
-from host.board.clock import REAL_CLOCK, Clock
-from host.board.fault_plan import face_faults
-from host.board.link import Link, describe_error
-from host.board.session import Session
-from host.board.transport import Transport
-from host.board.watch import BoardWatch
 from host.errors import BoardError, LinkLost, UserError
 from host.geometry.trajectory import QuinticTrajectory, plan
 from host.imu.source import AngleSource
+from host.link.clock import REAL_CLOCK, Clock
+from host.link.fault_plan import face_faults
+from host.link.framing import Link, describe_error
+from host.link.session import Session
+from host.link.transport import Transport
+from host.link.watch import BoardWatch
 from host.provenance import git_commit
 from host.rig import Rig, load_rig, reachable_ranges
 from host.run.feedforward import Feedforward

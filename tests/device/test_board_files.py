@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from device import manifest
-from host.board.flash import flash_files
 from host.emulator.vfs import populate_flash
+from host.link.flash import flash_files
 from tests.support.mpy_runner import load_check_device
 
 REPO = Path(__file__).resolve().parents[2]

@@ -7,9 +7,9 @@ import tomllib
 
 import pytest
 
-from host.board.configure import check_ceilings
-from host.board.session import board_info
 from host.errors import BoardError
+from host.link.configure import check_ceilings
+from host.link.session import board_info
 from host.rig import DEFAULT_RIG, parse_rig
 from protocol import codec
 from tests.support.firmware_harness import Bench

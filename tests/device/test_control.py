@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from device.control import FULL, Improved, PressureEstimate
-from host.board.configure import config_fields
 from host.campaign.controllers import rig_for
+from host.link.configure import config_fields
 from host.rig import load_rig, parse_rig
 from host.run.lockstep import perturbed_plant, run_lockstep
 from host.sim.plant import PlantSim

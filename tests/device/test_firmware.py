@@ -48,7 +48,7 @@ def test_config_read_back_equals_what_was_sent():
     b = Bench()
     b.hello()
     reply = _one(b.configure(), "CONFIG_REPLY")
-    from host.board.configure import check_readback, config_fields
+    from host.link.configure import check_readback, config_fields
     from host.rig import load_rig
 
     check_readback(
@@ -137,7 +137,7 @@ def test_a_config_that_fails_midway_leaves_the_old_one_whole_and_internal_needs_
 
 
 def _bad_config(b, over):
-    from host.board.configure import config_fields
+    from host.link.configure import config_fields
     from host.rig import load_rig
 
     fields = config_fields(load_rig())

@@ -31,8 +31,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from device.firmware import IMPROVED, NC, NJ, STREAMING
-from host.board.configure import config_fields, wire_config
 from host.campaign.controllers import rig_for
+from host.link.configure import config_fields, wire_config
 from host.rig import load_rig
 from protocol import codec
 from tests.support.firmware_harness import Bench

@@ -11,7 +11,7 @@ from __future__ import annotations
 import pytest
 
 from device import firmware as fwm
-from host.board.configure import config_fields
+from host.link.configure import config_fields
 from host.rig import load_rig
 from protocol import codec
 from tests.support.fake_board import LoopEnv, TxPoller

@@ -20,7 +20,6 @@ from pathlib import Path
 import pytest
 
 from host import mpy
-from host.board import flash as flash_module
 from host.chip import (
     Chip,
     ChipError,
@@ -34,6 +33,7 @@ from host.chip import (
     read_image,
 )
 from host.chip.driver import DEFAULT_UF2
+from host.link import flash as flash_module
 
 try:
     check_setup()

@@ -16,11 +16,11 @@ import pytest
 import serial
 from cobs import cobs as ref_cobs
 
-from host.board.link import Link
-from host.board.reset import reset_board
-from host.board.session import Session
 from host.emulator import start_emulator
 from host.faultsuite.suite import fuzzed_frames
+from host.link.framing import Link
+from host.link.reset import reset_board
+from host.link.session import Session
 from host.rig import load_rig
 from protocol import codec
 

@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 import serial
 
-from host.board.configure import config_fields
 from host.emulator import rp2, start_emulator
 from host.emulator.usb_cdc import CdcRx, CdcTx
+from host.link.configure import config_fields
 from host.rig import load_rig
 from protocol import codec
 

@@ -13,11 +13,11 @@ from pathlib import Path
 import pytest
 
 from device import manifest
-from host.board import flash as flash_module
-from host.board.reset import await_firmware
 from host.cli import main
 from host.emulator import start_emulator
 from host.errors import BoardError
+from host.link import flash as flash_module
+from host.link.reset import await_firmware
 from host.rig import load_rig
 from protocol import codec
 from tests.support.emulator_fixtures import run_mpremote

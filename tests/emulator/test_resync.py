@@ -11,9 +11,9 @@ import time
 
 import pytest
 
-from host.board.link import Link
-from host.board.session import Session
 from host.emulator import start_emulator
+from host.link.framing import Link
+from host.link.session import Session
 from host.rig import load_rig
 from protocol import codec
 from tests.support.firmware_harness import Bench

@@ -34,9 +34,9 @@ import pytest
 
 from device import board_config
 from host import mpy
-from host.board.configure import check_readback, config_fields
 from host.chip import Chip, ChipSetupError, DutyChange, build_image, check_setup, manifest_files
 from host.chip.image import REPO
+from host.link.configure import check_readback, config_fields
 from host.rig import Rig, load_rig
 from protocol import codec
 from tests.support.sessions import fill

@@ -99,8 +99,8 @@ def test_a_missing_third_party_module_is_one_line(monkeypatch, capsys):
 def test_flash_mpy_without_mpy_cross_is_one_line(monkeypatch, tmp_path):
     import importlib.util
 
-    from host.board import flash
     from host.errors import UserError
+    from host.link import flash
 
     real = importlib.util.find_spec
     monkeypatch.setattr(

@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from host.board.clock import VirtualClock
-from host.board.link import Link
-from host.board.session import Session
-from host.board.watch import FAULTED, HEALTHY, REBOOTED, SILENT, BoardWatch
 from host.geometry.kinematics import forward
 from host.geometry.targets import get_target
+from host.link.clock import VirtualClock
+from host.link.framing import Link
+from host.link.session import Session
+from host.link.watch import FAULTED, HEALTHY, REBOOTED, SILENT, BoardWatch
 from host.rig import load_rig
 from host.run.lockstep import Latencies, LockstepRig, run_lockstep
 

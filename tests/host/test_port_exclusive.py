@@ -20,9 +20,9 @@ from pathlib import Path
 import pytest
 import serial
 
-from host.board.link import open_serial
-from host.board.transport import exclusive_tty, port_holder
 from host.errors import UserError
+from host.link.framing import open_serial
+from host.link.transport import exclusive_tty, port_holder
 
 pytestmark = pytest.mark.realtime  # a real pseudo-terminal: tests/conftest.py
 

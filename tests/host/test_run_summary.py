@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from host.board.session import RTT_KEPT, SENT_KEPT, Session
+from host.link.session import RTT_KEPT, SENT_KEPT, Session
 from host.rig import load_rig
 from host.run.supervisor import _summary
 

@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from host.board.link import Link
-from host.board.session import Session
 from host.cli import main
 from host.errors import UserError
+from host.link.framing import Link
+from host.link.session import Session
 from host.rig import load_rig
 
 

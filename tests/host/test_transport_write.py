@@ -10,7 +10,7 @@ import tty
 import pytest
 import serial
 
-from host.board.transport import SerialTransport
+from host.link.transport import SerialTransport
 
 pytestmark = pytest.mark.realtime  # real pseudo-terminals and sleeps: tests/conftest.py
 

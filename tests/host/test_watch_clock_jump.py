@@ -13,10 +13,10 @@ import re
 
 import pytest
 
-from host.board.clock import VirtualClock
-from host.board.link import Link
-from host.board.session import Session
-from host.board.watch import AGED, CLOCK_JUMP, HEALTHY, SILENT, BoardWatch
+from host.link.clock import VirtualClock
+from host.link.framing import Link
+from host.link.session import Session
+from host.link.watch import AGED, CLOCK_JUMP, HEALTHY, SILENT, BoardWatch
 from host.rig import load_rig
 from host.run.lockstep import LockstepRig
 

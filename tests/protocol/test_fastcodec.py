@@ -1,4 +1,4 @@
-"""host.board.fastcodec gives protocol.codec's bytes and frames, and its errors, on any input.
+"""host.link.fastcodec gives protocol.codec's bytes and frames, and its errors, on any input.
 
 The reference is protocol.codec itself (which the golden vectors pin); every comparison is
 outcome against outcome: the same bytes, or the same ProtocolError code and message.
@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from host.board import fastcodec
+from host.link import fastcodec
 from protocol import codec
 
 GOLDEN = json.loads((Path(__file__).parents[1] / "golden" / "frames.json").read_text())["frames"]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from device.firmware import Firmware
-from host.board.configure import config_fields
+from host.link.configure import config_fields
 from host.rig import load_rig
 from protocol import codec
 from tests.support.sessions import fill

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from host.board.flash import flash_files
 from host.emulator import start_emulator
+from host.link.flash import flash_files
 from host.run.supervisor import RunOptions, run
 from protocol import codec
 

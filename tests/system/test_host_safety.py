@@ -71,7 +71,7 @@ def test_a_second_program_on_the_port_is_refused_naming_the_holder(tmp_path, cap
 # a host holding the port: a Link, as `host run` opens it
 HOLD = """
 import sys, time
-from host.board.link import Link
+from host.link.framing import Link
 link = Link(sys.argv[1])
 print("open", flush=True)
 time.sleep(60)

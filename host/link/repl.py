@@ -12,8 +12,8 @@ import time
 
 import serial
 
-from host.board.link import Link, open_serial
 from host.errors import LinkLost
+from host.link.framing import Link, open_serial
 from protocol import codec, table
 
 ESCAPE = b"\r\x03"  # what mpremote sends first; the firmware's escape at a frame start

@@ -22,9 +22,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from host.board.configure import check_ceilings, check_readback, config_fields
-from host.board.link import Link, Received
 from host.errors import BoardError, command_hint
+from host.link.configure import check_ceilings, check_readback, config_fields
+from host.link.framing import Link, Received
 from host.rig import Rig
 from protocol import codec, table
 
@@ -175,7 +175,7 @@ class Session:
         return raw
 
     def clear_faults(self, mask: int) -> str:
-        """CLEAR_FAULTS for exactly ``mask`` (see :mod:`host.board.fault_plan` for who may);
+        """CLEAR_FAULTS for exactly ``mask`` (see :mod:`host.link.fault_plan` for who may);
         returns the board's state after it."""
         ack = self.link.request("CLEAR_FAULTS", {"mask": mask}, "ACK")
         return codec.STATE_NAMES.get(ack.fields["state"], str(ack.fields["state"]))

@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import time
 
-from host.board.flash import wait_for_port
-from host.board.link import Link
-from host.board.repl import boot_output
-from host.board.session import BoardInfo, Session
 from host.errors import BoardError, UserError, command_hint
+from host.link.flash import wait_for_port
+from host.link.framing import Link
+from host.link.repl import boot_output
+from host.link.session import BoardInfo, Session
 from host.rig import Rig
 from protocol import codec, table
 

@@ -1,6 +1,6 @@
 """What carries the link's bytes: a serial port (a reader thread waits on it) or an in-process pipe.
 
-A transport moves bytes and stamps their arrival; :class:`~host.board.link.Link`
+A transport moves bytes and stamps their arrival; :class:`~host.link.framing.Link`
 does the framing on top. A *blocking* transport's ``receive`` waits a little
 for bytes (the link runs it on a reader thread); a polled one returns at once
 with what has arrived by the clock's present, each chunk stamped with its own
@@ -30,7 +30,7 @@ try:  # POSIX only: a port on Windows is exclusive by itself
 except ImportError:  # pragma: no cover - Windows
     fcntl = termios = None  # type: ignore[assignment]
 
-from host.board.clock import Clock, VirtualClock
+from host.link.clock import Clock, VirtualClock
 
 
 class Transport(Protocol):

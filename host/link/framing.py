@@ -3,7 +3,7 @@
 Any port pyserial can open works the same way: a device path, a
 pseudo-terminal, or a URL (``loop://``, ``socket://``) through
 ``serial.serial_for_url``. The reader thread splits the byte stream on 0x00,
-decodes with ``host.board.fastcodec`` (``protocol.codec``'s bytes, precompiled), counts bad
+decodes with ``host.link.fastcodec`` (``protocol.codec``'s bytes, precompiled), counts bad
 frames and resynchronises at the next delimiter. A lone 0x00 is sent first,
 so whatever a REPL session left in the board's buffer ends there (the board
 drops what came before its first delimiter uncounted, and sends one at boot,
@@ -11,7 +11,7 @@ so its REPL's text never swallows its first frame). In the same way, one
 chunk that is not a frame before the first frame since the port opened (or
 since :meth:`Link.resync`) is the tail of the board's REPL or boot, not a bad
 frame: it is counted in ``sync_dropped``.
-The bytes travel over a :mod:`host.board.transport`; a polled one (an
+The bytes travel over a :mod:`host.link.transport`; a polled one (an
 in-process board on a virtual clock) has no reader thread, and what arrived
 is handed over by :meth:`Link.pump`, which every wait calls.
 
@@ -32,10 +32,10 @@ from typing import Any
 
 import serial
 
-from host.board import fastcodec
-from host.board.clock import REAL_CLOCK, Clock
-from host.board.transport import SerialTransport, Transport, exclusive_tty, port_holder
 from host.errors import BoardError, LinkLost, UserError, command_hint
+from host.link import fastcodec
+from host.link.clock import REAL_CLOCK, Clock
+from host.link.transport import SerialTransport, Transport, exclusive_tty, port_holder
 from protocol import codec, table
 from protocol.dump import error_target
 

@@ -37,9 +37,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from host.board.link import Received, describe_error
-from host.board.session import Session
 from host.errors import BoardError, command_hint
+from host.link.framing import Received, describe_error
+from host.link.session import Session
 from protocol import codec
 
 HEALTHY = "healthy"
