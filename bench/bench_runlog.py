@@ -25,11 +25,22 @@ from host.runlog.write import _COLUMNS, RunLog, Tick, _fmt
 from protocol import codec
 
 TELEMETRY = {
-    "last_seq": 7, "state": 3, "faults": 0, "armed_mask": 3, "pump": (12.5, 0.0, 80.0, 0.0),
-    "vent": (0.0, 100.0, 0.0, 100.0), "u": (12.5, 80.0), "error": (0.01, 0.2),
-    "meas_age_ms": (12, 12), "sp_age_ms": 4, "pressure": (0.0,) * 4,
-    "rx_bad": 0, "rx_refused": 0, "overruns": 0, "tick_us": 300,
-}  # fmt: skip
+    "last_seq": 7,
+    "state": 3,
+    "faults": 0,
+    "armed_mask": 3,
+    "pump": (12.5, 0.0, 80.0, 0.0),
+    "vent": (0.0, 100.0, 0.0, 100.0),
+    "u": (12.5, 80.0),
+    "error": (0.01, 0.2),
+    "meas_age_ms": (12, 12),
+    "sp_age_ms": 4,
+    "pressure": (0.0,) * 4,
+    "rx_bad": 0,
+    "rx_refused": 0,
+    "overruns": 0,
+    "tick_us": 300,
+}
 
 
 def per_row_us(rows: int, flush: bool) -> float:

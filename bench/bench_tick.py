@@ -98,10 +98,16 @@ print(t_empty, t_rx, t_both - t_rx, out.n)
 # the golden vector's CONFIG (wire units), with both joints on the paper's PD or on IMPROVED
 CONFIGS = {
     "paper PD": dict(SAMPLES["CONFIG"], ctl_kind=(0, 0)),
-    "improved": dict(SAMPLES["CONFIG"], ctl_kind=(1, 1), ki=(229.18, 229.18),
-                     i_max=(3000, 3000), e_max=(349, 349), p_band=(200, 200),
-                     delay_ms=(20, 20)),
-}  # fmt: skip
+    "improved": dict(
+        SAMPLES["CONFIG"],
+        ctl_kind=(1, 1),
+        ki=(229.18, 229.18),
+        i_max=(3000, 3000),
+        e_max=(349, 349),
+        p_band=(200, 200),
+        delay_ms=(20, 20),
+    ),
+}
 
 GC_SCRIPT = r"""
 import gc, time

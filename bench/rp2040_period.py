@@ -176,8 +176,16 @@ def run(n, keep, window, setup_ms=5000, wait_ms=1000):
             "fast_wire": getattr(wire, "FAST", None),
         }
     )
-    _report(result, (("gc_collect_us", pauses, 5), ("receive_us", rx, m), ("tick_us", tk, m),
-                     ("pump_us", tx, m), ("period_us", total, m)))  # fmt: skip
+    _report(
+        result,
+        (
+            ("gc_collect_us", pauses, 5),
+            ("receive_us", rx, m),
+            ("tick_us", tk, m),
+            ("pump_us", tx, m),
+            ("period_us", total, m),
+        ),
+    )
 
 
 def _report(result, samples=()):

@@ -54,9 +54,11 @@ def register(sub: Any) -> None:
     f.add_argument("files", nargs="+", help="step CSVs (time_s, duty_pct, angle_rad)")
     f.add_argument("--order", type=integer(1, 4), default=2, help="order of the denominator")
     f.add_argument(
-        "--input-lag", type=_fixed_or_fit, default=0.0,
+        "--input-lag",
+        type=_fixed_or_fit,
+        default=0.0,
         help="first-order input lag in s, or 'fit' (default 0: the paper's form)",
-    )  # fmt: skip
+    )
     f.add_argument("--delay", type=_fixed_or_fit, default=0.0, help="dead time in s, or 'fit'")
     f.add_argument("--joint", choices=JOINT_NAMES, help="default: from the records' sidecars")
     f.add_argument("--plot", help="PNG of measured and fitted responses (Fig. 6 top)")
@@ -75,9 +77,10 @@ def register(sub: Any) -> None:
         "--phase-margin", type=number(0.0, 90.0, lo_open=True, what="degrees"), default=60.0
     )
     t.add_argument(
-        "--latency", type=number(0.0, 1.0, what="seconds"),
+        "--latency",
+        type=number(0.0, 1.0, what="seconds"),
         help="measurement latency (s); default two stream periods",
-    )  # fmt: skip
+    )
     t.add_argument("--step", type=positive, default=20.0, help="step size for the plot (deg)")
     t.add_argument("--plot", help="PNG of the closed-loop step with saturation (Fig. 6 bottom)")
     t.add_argument("--json", action="store_true", help="one JSON object")
@@ -89,9 +92,17 @@ def cmd_record(args: argparse.Namespace) -> int:
     from host.ident.record import RecordOptions, record
 
     opts = RecordOptions(
-        port=args.port, imu=args.imu, joint=args.joint, duties=args.duties, out_dir=args.out,
-        reps=args.reps, hold_s=args.hold, rest_s=args.rest, rig=args.rig, baudrate=args.baud,
-    )  # fmt: skip
+        port=args.port,
+        imu=args.imu,
+        joint=args.joint,
+        duties=args.duties,
+        out_dir=args.out,
+        reps=args.reps,
+        hold_s=args.hold,
+        rest_s=args.rest,
+        rig=args.rig,
+        baudrate=args.baud,
+    )
     result = record(opts)
     for note in result.notes:
         print(f"note: {note}", file=sys.stderr)
@@ -160,12 +171,19 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig)
     result = tune(
-        rig, args.joint, bandwidth_rad_s=args.bandwidth, settling_s=args.settling,
-        phase_margin_deg=args.phase_margin, latency_s=args.latency, step_deg=args.step,
-    )  # fmt: skip
+        rig,
+        args.joint,
+        bandwidth_rad_s=args.bandwidth,
+        settling_s=args.settling,
+        phase_margin_deg=args.phase_margin,
+        latency_s=args.latency,
+        step_deg=args.step,
+    )
     if args.json:
-        d = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-             for k, v in result.as_dict().items()}  # fmt: skip
+        d = {
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in result.as_dict().items()
+        }
         print(json.dumps(d, indent=1))
     else:
         print(describe(result))

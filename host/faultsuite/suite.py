@@ -307,9 +307,26 @@ def _log_rows(folder: Path | None) -> tuple[set[int], dict[str, Any], list[dict[
 
 
 def _host_cmd(port: str, imu: str, log_dir: Path) -> list[str]:
-    return [sys.executable, "-m", "host", "run", "--port", port, "--target", "P6",
-            "--imu", "sim:" + imu, "--log", str(log_dir), "--settle", "0.3",
-            "--duration", "auto", "--hold", "1.5"]  # fmt: skip
+    return [
+        sys.executable,
+        "-m",
+        "host",
+        "run",
+        "--port",
+        port,
+        "--target",
+        "P6",
+        "--imu",
+        "sim:" + imu,
+        "--log",
+        str(log_dir),
+        "--settle",
+        "0.3",
+        "--duration",
+        "auto",
+        "--hold",
+        "1.5",
+    ]
 
 
 def run_rep(fault: Fault, tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
@@ -994,14 +1011,14 @@ ALL_FAULTS: tuple[Fault, ...] = (
         Kind.RIDE,
         _signal_emu(signal.SIGUSR2),
         emu_args=("--stall-ms", "50"),
-    ),  # fmt: skip
+    ),
     Fault(
         "slow_tick_150",
         "board loop stalled 150 ms (slow tick)",
         Kind.RIDE,
         _signal_emu(signal.SIGUSR2),
         emu_args=("--stall-ms", "150"),
-    ),  # fmt: skip
+    ),
     Fault(
         "imu_one_stalled", "forearm IMU stalled", Kind.SAFE, _imu("stall1"), imu=True, imu_hold=True
     ),
@@ -1045,7 +1062,7 @@ ALL_FAULTS: tuple[Fault, ...] = (
         _rewrite_stream("meas", 32000),
         line=True,
         refused=True,
-    ),  # fmt: skip
+    ),
     Fault(
         "setpoint_out_of_range",
         "setpoint out of range on the wire",
@@ -1053,7 +1070,7 @@ ALL_FAULTS: tuple[Fault, ...] = (
         _rewrite_stream("setpoint", -20000),
         line=True,
         refused=True,
-    ),  # fmt: skip
+    ),
     Fault("setpoint_non_finite", "NaN and inf targets", Kind.OFFLINE, offline=_non_finite_target),
     Fault(
         "bad_config",
@@ -1061,14 +1078,14 @@ ALL_FAULTS: tuple[Fault, ...] = (
         Kind.REFUSE,
         _inject_frame("CONFIG", _bad_config),
         line=True,
-    ),  # fmt: skip
+    ),
     Fault(
         "open_loop_too_long",
         "OPEN_LOOP longer than open_loop_max_s",
         Kind.REFUSE,
         _inject_frame("OPEN_LOOP", _long_open_loop),
         line=True,
-    ),  # fmt: skip
+    ),
     Fault(
         "second_writer",
         "a second writer's CLEAR_FAULTS, ARM and STREAM",

@@ -74,8 +74,13 @@ _CONFIG_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
 
 def angle_label(theta_rad: float) -> str:
     """A joint angle as the paper writes it: 0, pi/4, pi/2... (mathtext), else degrees."""
-    for num, den, text in ((0, 1, "0"), (1, 4, r"\pi/4"), (1, 2, r"\pi/2"), (3, 4, r"3\pi/4"),
-                           (1, 1, r"\pi")):  # fmt: skip
+    for num, den, text in (
+        (0, 1, "0"),
+        (1, 4, r"\pi/4"),
+        (1, 2, r"\pi/2"),
+        (3, 4, r"3\pi/4"),
+        (1, 1, r"\pi"),
+    ):
         if abs(theta_rad - np.pi * num / den) < 1e-6:
             return text
     return f"{np.degrees(theta_rad):.1f}^\\circ"
@@ -102,9 +107,13 @@ def save_singularities(
     from zero (det J1 is 4900 mm^2 at the flexed-elbow configurations).
     """
     fig = singularities_figure(
-        upper_arm_m, forearm_m, shoulder_range_rad, elbow_range_rad, singularities,
+        upper_arm_m,
+        forearm_m,
+        shoulder_range_rad,
+        elbow_range_rad,
+        singularities,
         samples_per_axis,
-    )  # fmt: skip
+    )
     return save_figure(fig, path)
 
 

@@ -218,9 +218,18 @@ def _wait(
 
 
 def _step(
-    opts: RecordOptions, rig: Rig, session: Session, link: Link, source: AngleSource,
-    stop: StopRequest, j: int, ch: int, duty: float, label: str, out: Any,
-) -> tuple[list[tuple[float, float, float]], str | None]:  # fmt: skip
+    opts: RecordOptions,
+    rig: Rig,
+    session: Session,
+    link: Link,
+    source: AngleSource,
+    stop: StopRequest,
+    j: int,
+    ch: int,
+    duty: float,
+    label: str,
+    out: Any,
+) -> tuple[list[tuple[float, float, float]], str | None]:
     """One step: baseline, OPEN_LOOP, hold; DISARM confirmed before returning."""
     joint = rig.joint_list[j]
     period = 1.0 / rig.control.stream_hz

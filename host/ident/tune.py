@@ -151,9 +151,14 @@ def margins(loop: Loop, kp: float, kd: float, ki: float = 0.0) -> Margins:
 
 
 def simulate(
-    loop: Loop, kp: float, kd: float, step_deg: float, t_end_s: float,
-    u_lo: float = -math.inf, u_hi: float = math.inf,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    loop: Loop,
+    kp: float,
+    kd: float,
+    step_deg: float,
+    t_end_s: float,
+    u_lo: float = -math.inf,
+    u_hi: float = math.inf,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed-loop step from rest: (t, angle deg, command %) per board tick, output clipped."""
     n = int(round(t_end_s / loop.ts)) + 1
     a = np.concatenate(([1.0], loop.den[1:] / loop.den[0]))

@@ -288,6 +288,14 @@ def run_chip(
         if prepare is not None:
             prepare(world)
         return run_in_world(
-            world, target, the_rig, log_dir, log_folder, settle_s, hold_s, duration, wall0,
+            world,
+            target,
+            the_rig,
+            log_dir,
+            log_folder,
+            settle_s,
+            hold_s,
+            duration,
+            wall0,
             port="rp2040",
-        )  # fmt: skip
+        )

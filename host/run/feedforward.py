@@ -61,9 +61,16 @@ class Feedforward:
             lo = -100.0 if rig.actuators[j.name].kind == "bidirectional" else 0.0
             hi = rig.actuators[j.name].max_duty_pct
             self._joints.append(
-                (p.rest_rad, _OUT_PER_RAD[p.output_unit], den, num[0] / p.den[0],
-                 _PCT_PER_IN[p.input_unit], lo, hi)
-            )  # fmt: skip
+                (
+                    p.rest_rad,
+                    _OUT_PER_RAD[p.output_unit],
+                    den,
+                    num[0] / p.den[0],
+                    _PCT_PER_IN[p.input_unit],
+                    lo,
+                    hi,
+                )
+            )
 
     def input_pct(self, j: int, y: Any, yd: Any, ydd: Any) -> Any:
         """Joint ``j``'s model input (% of max pressure, unclipped) at angle, rate, accel."""

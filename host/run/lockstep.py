@@ -329,8 +329,9 @@ def run_lockstep(
     world.source.start()  # calibrates at the rest pose, the world running meanwhile
     if prepare is not None:
         prepare(world)
-    return run_in_world(world, target, the_rig, log_dir, log_folder, settle_s, hold_s, duration,
-                        wall0)  # fmt: skip
+    return run_in_world(
+        world, target, the_rig, log_dir, log_folder, settle_s, hold_s, duration, wall0
+    )
 
 
 def run_in_world(
@@ -361,8 +362,9 @@ def run_in_world(
         hold_s=hold_s,
         status_line=False,
     )
-    result = run(opts, source=world.source, out=io.StringIO(), clock=world.clock,
-                 transport=world.transport)  # fmt: skip
+    result = run(
+        opts, source=world.source, out=io.StringIO(), clock=world.clock, transport=world.transport
+    )
     meta: dict[str, Any] = {}
     if result.log_folder is not None:
         meta = json.loads((result.log_folder / "run.json").read_text())

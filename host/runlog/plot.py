@@ -294,9 +294,14 @@ def _states(
     late = exit_faults(rec)
     if late:  # the board reported them after the log's last row (the host stopped on them)
         ax.plot(
-            [float(t[-1])], [0.5], "X", color=_FAULT_SHADE, ms=9, clip_on=False,
+            [float(t[-1])],
+            [0.5],
+            "X",
+            color=_FAULT_SHADE,
+            ms=9,
+            clip_on=False,
             gid="exitfault:" + ",".join(late),
-        )  # fmt: skip
+        )
     ax.set_ylim(0, 1)
     ax.set_yticks([])
     ax.set_ylabel("board", fontsize=8)

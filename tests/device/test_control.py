@@ -125,8 +125,9 @@ def test_feedforward_with_a_perfect_model_tracks_a_quintic_to_near_zero_error(tm
     from host.geometry.kinematics import forward
 
     g = rig.geometry
-    xyz = tuple(float(v) for v in forward(math.pi / 4, math.radians(30.0), g.upper_arm_m,
-                                          g.forearm_m))  # fmt: skip
+    xyz = tuple(
+        float(v) for v in forward(math.pi / 4, math.radians(30.0), g.upper_arm_m, g.forearm_m)
+    )
     res = run_lockstep(xyz, rig=rig, seed=5, log_folder=tmp_path / "run")
     assert res.run.exit_code == 0, res.run.exit_reason
     import json

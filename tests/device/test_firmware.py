@@ -614,8 +614,12 @@ def test_a_cap_is_refused_when_the_sensor_range_is_unknown():
     b = Bench()  # no range declared: a sensor is there, its full scale is not known
     b.hw.pressures = [0, 0, 0, -1]
     b.hello()
-    assert codec.ERROR_NAMES[_one(b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0)), "ERROR")
-                             .fields["code"]] == "BAD_CONFIG"  # fmt: skip
+    assert (
+        codec.ERROR_NAMES[
+            _one(b.configure(pressure_cap=(50.0, 50.0, 50.0, 0.0)), "ERROR").fields["code"]
+        ]
+        == "BAD_CONFIG"
+    )
 
 
 @pytest.mark.parametrize("reading", [-400, 654, 700])

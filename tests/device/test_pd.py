@@ -76,10 +76,14 @@ wide = st.lists(st.floats(-3.2, 3.2), min_size=2, max_size=30)
 @given(
     # gains from 1 %/deg (coarser ones lose relative precision to the Q10 rounding) to the
     # wire's maximum
-    st.one_of(st.just(0.0), st.floats(100, 1e5)), st.one_of(st.just(0.0), st.floats(10, 1e4)),
-    st.sampled_from([10, 100, 1000]), wide, wide,
-    st.booleans(), st.sampled_from([0.0, 0.03]),
-)  # fmt: skip
+    st.one_of(st.just(0.0), st.floats(100, 1e5)),
+    st.one_of(st.just(0.0), st.floats(10, 1e4)),
+    st.sampled_from([10, 100, 1000]),
+    wide,
+    wide,
+    st.booleans(),
+    st.sampled_from([0.0, 0.03]),
+)
 @settings(max_examples=400, deadline=None)
 def test_huge_opposing_terms_sum_as_eq_7_says(kp, kd, hz, sps, ms, d_on_meas, tf_s):
     # Both terms far beyond full scale and of opposite signs: the output is still the

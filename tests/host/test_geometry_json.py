@@ -132,9 +132,19 @@ def test_workspace_json_says_what_the_text_says(capsys):
 
 def test_demo_json_is_the_campaigns_it_ran(capsys, tmp_path):
     out, err = _run(
-        capsys, "demo", "--reps", "1", "--targets", "P4", "--no-emulator", "--jobs", "1",
-        "--log", str(tmp_path), "--json",
-    )  # fmt: skip
+        capsys,
+        "demo",
+        "--reps",
+        "1",
+        "--targets",
+        "P4",
+        "--no-emulator",
+        "--jobs",
+        "1",
+        "--log",
+        str(tmp_path),
+        "--json",
+    )
     doc = json.loads(out)  # stdout holds the JSON document only
     lock = doc["lockstep"]
     from pathlib import Path

@@ -44,16 +44,38 @@ def test_capture_into_a_folder_is_one_line(tmp_path, capsys):
     data = "tests/data/metabase/"
     imu = f"replay:{data}android.csv,{data}ios_legacy.csv"
     code = main(
-        ["run", "--port", "loop://", "--target", "P1", "--imu", imu, "--capture", str(tmp_path),
-         "--open-loop-replay"]
-    )  # fmt: skip
+        [
+            "run",
+            "--port",
+            "loop://",
+            "--target",
+            "P1",
+            "--imu",
+            imu,
+            "--capture",
+            str(tmp_path),
+            "--open-loop-replay",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and "cannot write the capture file" in err and "Traceback" not in err
 
 
 def _telemetry(state):
     return {
-        "last_seq": 1, "state": state, "faults": 0, "armed_mask": 0, "pump": (0,) * 4,
-        "vent": (0,) * 4, "u": (0, 0), "error": (0, 0), "meas_age_ms": (0, 0), "sp_age_ms": 0,
-        "pressure": (0,) * 4, "rx_bad": 0, "rx_refused": 0, "overruns": 0, "tick_us": 0,
-    }  # fmt: skip
+        "last_seq": 1,
+        "state": state,
+        "faults": 0,
+        "armed_mask": 0,
+        "pump": (0,) * 4,
+        "vent": (0,) * 4,
+        "u": (0, 0),
+        "error": (0, 0),
+        "meas_age_ms": (0, 0),
+        "sp_age_ms": 0,
+        "pressure": (0,) * 4,
+        "rx_bad": 0,
+        "rx_refused": 0,
+        "overruns": 0,
+        "tick_us": 0,
+    }

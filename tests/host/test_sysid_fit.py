@@ -26,8 +26,20 @@ MODELS = {
 }
 
 
-def simulated(num, den, duty, duration_s, dt_s, rng, noise_deg=0.1, t_step=0.5, jitter=0.3,
-              lag_s=0.0, offset_rad=0.3, name="r"):  # fmt: skip
+def simulated(
+    num,
+    den,
+    duty,
+    duration_s,
+    dt_s,
+    rng,
+    noise_deg=0.1,
+    t_step=0.5,
+    jitter=0.3,
+    lag_s=0.0,
+    offset_rad=0.3,
+    name="r",
+):
     """A step record from scipy's lsim on a 0.1 ms grid, sampled at jittered times."""
     n = int(duration_s / dt_s)
     t = np.arange(n) * dt_s + rng.uniform(0.0, jitter * dt_s, n)
@@ -97,9 +109,12 @@ def write_csv(path: Path, rows) -> Path:
 
 def cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "host", *args], cwd=REPO, capture_output=True, text=True,
+        [sys.executable, "-m", "host", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
         timeout=60,
-    )  # fmt: skip
+    )
 
 
 def test_cli_fit_json_has_the_documented_keys(tmp_path):

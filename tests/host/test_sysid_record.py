@@ -32,7 +32,7 @@ def test_record_on_the_emulator_writes_steps_that_recover_the_rigs_model(tmp_pat
                 hold_s=hold,
                 rest_s=1.0,
                 status_line=False,
-            )  # fmt: skip
+            )
         )
     assert result.exit_code == 0, result.exit_reason
     assert [p.name for p in result.files] == ["elbow-40pct-1.csv", "elbow-80pct-1.csv"]

@@ -64,8 +64,21 @@ def test_write_rig_keeps_comments_and_validates(tmp_path: Path, capsys):
     rig_path = tmp_path / "rig.toml"
     shutil.copy(DEFAULT_RIG, rig_path)
     before = rig_path.read_text()
-    code = main(["tune", "--rig", str(rig_path), "--joint", "elbow", "--bandwidth", "12",
-                 "--write-rig", str(rig_path), "--plot", str(tmp_path / "t.png")])  # fmt: skip
+    code = main(
+        [
+            "tune",
+            "--rig",
+            str(rig_path),
+            "--joint",
+            "elbow",
+            "--bandwidth",
+            "12",
+            "--write-rig",
+            str(rig_path),
+            "--plot",
+            str(tmp_path / "t.png"),
+        ]
+    )
     assert code == 0
     after = rig_path.read_text()
     comments = [line for line in before.splitlines() if line.lstrip().startswith("#")]

@@ -59,15 +59,33 @@ class Out:
 
 
 CONFIG = {
-    "loop_hz": 100, "telemetry_div": 1, "kp": (12089.4, 12204.0), "kd": (859.44, 1546.99),
-    "angle_min": (0, 0), "angle_max": (15708, 15708), "meas_margin": (3500, 3500),
-    "timeout_ms": (200, 200), "d_filter_ms": (0, 30), "rate_limit": (0.0, 5000.0),
-    "d_on_meas": (0, 1), "act_kind": (2, 1), "act_a": (0, 2), "act_b": (1, 255),
-    "max_duty": (10000, 10000, 8000, 0), "pressure_cap": (0, 0, 0, 0), "open_loop_max_ms": 10000,
-    "ctl_kind": (0, 0), "ki": (0.0, 0.0), "i_max": (0, 0), "e_band": (0, 0), "e_max": (0, 0),
+    "loop_hz": 100,
+    "telemetry_div": 1,
+    "kp": (12089.4, 12204.0),
+    "kd": (859.44, 1546.99),
+    "angle_min": (0, 0),
+    "angle_max": (15708, 15708),
+    "meas_margin": (3500, 3500),
+    "timeout_ms": (200, 200),
+    "d_filter_ms": (0, 30),
+    "rate_limit": (0.0, 5000.0),
+    "d_on_meas": (0, 1),
+    "act_kind": (2, 1),
+    "act_a": (0, 2),
+    "act_b": (1, 255),
+    "max_duty": (10000, 10000, 8000, 0),
+    "pressure_cap": (0, 0, 0, 0),
+    "open_loop_max_ms": 10000,
+    "ctl_kind": (0, 0),
+    "ki": (0.0, 0.0),
+    "i_max": (0, 0),
+    "e_band": (0, 0),
+    "e_max": (0, 0),
     "p_band": (0, 0),
-    "fill_ms": (50, 50), "vent_ms": (50, 50), "delay_ms": (0, 0),
-}  # fmt: skip
+    "fill_ms": (50, 50),
+    "vent_ms": (50, 50),
+    "delay_ms": (0, 0),
+}
 CONFIG["session"] = 0x5E55
 
 
@@ -115,15 +133,34 @@ def pressure_window(now):
     fw = Firmware(hw, out.send, b"ABCDEFGH", 1, pressure_range=(rng, rng, rng, None))
     cfg = dict(CONFIG)
     cfg["pressure_cap"] = (500, 500, 500, 0)
-    feed(fw, codec.encode_frame("HELLO", 1, now, {"proto_hash": codec.protocol_hash(),
-                                                 "proto_version": codec.VERSION}), now)  # fmt: skip
+    feed(
+        fw,
+        codec.encode_frame(
+            "HELLO", 1, now, {"proto_hash": codec.protocol_hash(), "proto_version": codec.VERSION}
+        ),
+        now,
+    )
     feed(fw, codec.encode_frame("CONFIG", 2, now, cfg, raw=True), now)
     feed(fw, codec.encode_frame("ARM", 3, now, {"session": 0x5E55, "joint_mask": 3}), now)
     frames = []
     for k in range(6):
         t = ticks_add(now, 10 * (k + 1))
-        frames.append(codec.encode_frame("STREAM", 4 + k, t, {"session": 0x5E55, "meas_age": (0, 0), "meas": (15000, 3000), "valid": 3,
-                                         "setpoint": (15500, 3500), "ff": (0, 0)}, raw=True))  # fmt: skip
+        frames.append(
+            codec.encode_frame(
+                "STREAM",
+                4 + k,
+                t,
+                {
+                    "session": 0x5E55,
+                    "meas_age": (0, 0),
+                    "meas": (15000, 3000),
+                    "valid": 3,
+                    "setpoint": (15500, 3500),
+                    "ff": (0, 0),
+                },
+                raw=True,
+            )
+        )
     states = [0] * 6
     heap_lock()
     try:
@@ -190,10 +227,20 @@ def main():
         meas = (12708 + 500 * (k % 2), 4000 + 1000 * (k % 2))
         frames.append(
             codec.encode_frame(
-                "STREAM", 70 + k, _host_t(60 + k), {"session": 0x5E55, "meas_age": (0, 0), "meas": meas, "valid": 3,
-                "setpoint": (15708, 8000), "ff": (0, 0)}, raw=True,
+                "STREAM",
+                70 + k,
+                _host_t(60 + k),
+                {
+                    "session": 0x5E55,
+                    "meas_age": (0, 0),
+                    "meas": meas,
+                    "valid": 3,
+                    "setpoint": (15708, 8000),
+                    "ff": (0, 0),
+                },
+                raw=True,
             )
-        )  # fmt: skip
+        )
     locked_ok = 0
     for k in range(len(frames)):
         data = frames[k]

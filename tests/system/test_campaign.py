@@ -119,8 +119,21 @@ def test_campaign_cli_errors_are_one_line(tmp_path, capsys):
 
 def test_campaign_json_prints_the_metrics(tmp_path, capsys):
     out = tmp_path / "c"
-    code = main(["campaign", "--out", str(out), "--targets", "P6", "--reps", "1", "--json",
-                 "--no-progress", "--jobs", "1"])  # fmt: skip
+    code = main(
+        [
+            "campaign",
+            "--out",
+            str(out),
+            "--targets",
+            "P6",
+            "--reps",
+            "1",
+            "--json",
+            "--no-progress",
+            "--jobs",
+            "1",
+        ]
+    )
     assert code == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed == json.loads((out / "metrics.json").read_text())

@@ -58,10 +58,21 @@ def test_the_trace_reader_finds_the_lasting_safe_state_and_chamber_overlaps(tmp_
     # shoulder channels 0, 1 on pins 2, 3 (vents 6, 7): on, off for a moment, on, both, off
     t = _trace(
         tmp_path,
-        [(1.0, 2, 0.5), (1.0, 6, 1.0), (1.1, 2, 0.0), (1.1, 6, 0.0), (1.2, 2, 0.7),
-         (1.2, 6, 1.0), (1.3, 3, 0.4), (1.3, 7, 1.0), (1.31, 2, 0.0), (1.5, 3, 0.0),
-         (1.5, 6, 0.0), (1.5, 7, 0.0)],
-    )  # fmt: skip
+        [
+            (1.0, 2, 0.5),
+            (1.0, 6, 1.0),
+            (1.1, 2, 0.0),
+            (1.1, 6, 0.0),
+            (1.2, 2, 0.7),
+            (1.2, 6, 1.0),
+            (1.3, 3, 0.4),
+            (1.3, 7, 1.0),
+            (1.31, 2, 0.0),
+            (1.5, 3, 0.0),
+            (1.5, 6, 0.0),
+            (1.5, 7, 0.0),
+        ],
+    )
     assert t.at(5.25) == 0.25
     assert t.first_safe_after(1.05) == 1.5  # the safe moment at 1.1 did not last
     spans = t.both_chambers()

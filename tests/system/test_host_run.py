@@ -99,8 +99,13 @@ def test_a_board_of_another_protocol_version_is_refused_naming_both(tmp_path):
 def test_config_read_back_mismatch_is_refused_naming_the_field(tmp_path):
     flash = make_flash(
         tmp_path / "flash",
-        {"device/firmware.py": ('self._send("CONFIG_REPLY", f, now)', 'f["timeout_ms"] = (250, 200)\n        self._send("CONFIG_REPLY", f, now)')},
-    )  # fmt: skip
+        {
+            "device/firmware.py": (
+                'self._send("CONFIG_REPLY", f, now)',
+                'f["timeout_ms"] = (250, 200)\n        self._send("CONFIG_REPLY", f, now)',
+            )
+        },
+    )
     with start_emulator(tmp_path, extra_args=["--flash", str(flash)]) as emu:
         result = run(_opts(emu, tmp_path))
     assert result.exit_code == 3

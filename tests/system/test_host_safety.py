@@ -41,8 +41,21 @@ REPLAY = f"replay:{DATA / 'android.csv'},{DATA / 'ios_legacy.csv'}"
 
 def test_a_replay_is_refused_as_feedback_without_the_open_loop_flag(tmp_path, capsys):
     capture = tmp_path / "bytes.bin"
-    code = main(["run", "--port", "loop://", "--target", "P1", "--imu", REPLAY,
-                 "--capture", str(capture), "--log", str(tmp_path / "runs")])  # fmt: skip
+    code = main(
+        [
+            "run",
+            "--port",
+            "loop://",
+            "--target",
+            "P1",
+            "--imu",
+            REPLAY,
+            "--capture",
+            str(capture),
+            "--log",
+            str(tmp_path / "runs"),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and "--open-loop-replay" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
@@ -82,8 +95,22 @@ def test_sigkill_of_the_host_loses_no_log_row_and_leaves_an_identified_sidecar(t
     trace = tmp_path / "trace.csv"
     log_dir = tmp_path / "runs"
     with start_emulator(tmp_path, trace=trace) as emu:
-        cmd = [sys.executable, "-m", "host", "run", "--port", emu.port, "--target", "P6",
-               "--imu", f"sim:{emu.imu}", "--log", str(log_dir), "--hold", "10"]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "host",
+            "run",
+            "--port",
+            emu.port,
+            "--target",
+            "P6",
+            "--imu",
+            f"sim:{emu.imu}",
+            "--log",
+            str(log_dir),
+            "--hold",
+            "10",
+        ]
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         deadline = time.monotonic() + 20
         folder = None
@@ -200,8 +227,16 @@ def _faulted_lockstep_run(tmp_path, names, **opts):
 
     world.transport.to_board = spy
     out = io.StringIO()
-    o = RunOptions(port="lockstep", target="P4", imu="lockstep", log_dir=str(tmp_path),
-                   settle_s=0.2, hold_s=0.2, status_line=False, **opts)  # fmt: skip
+    o = RunOptions(
+        port="lockstep",
+        target="P4",
+        imu="lockstep",
+        log_dir=str(tmp_path),
+        settle_s=0.2,
+        hold_s=0.2,
+        status_line=False,
+        **opts,
+    )
     result = run(o, source=world.source, out=out, clock=world.clock, transport=world.transport)
     return result, seen, out.getvalue()
 
@@ -238,10 +273,18 @@ def test_a_board_that_booted_from_a_watchdog_reset_is_refused_until_a_reset(tmp_
     world = LockstepRig(rig)
     world.source.start()
     world.firmware.fault(codec.FAULT_BITS["WATCHDOG_RESET"], 0)  # as main.py boots then
-    o = RunOptions(port="lockstep", target="P4", imu="lockstep", log_dir=str(tmp_path),
-                   settle_s=0.2, hold_s=0.2, status_line=False)  # fmt: skip
-    result = run(o, source=world.source, out=io.StringIO(), clock=world.clock,
-                 transport=world.transport)  # fmt: skip
+    o = RunOptions(
+        port="lockstep",
+        target="P4",
+        imu="lockstep",
+        log_dir=str(tmp_path),
+        settle_s=0.2,
+        hold_s=0.2,
+        status_line=False,
+    )
+    result = run(
+        o, source=world.source, out=io.StringIO(), clock=world.clock, transport=world.transport
+    )
     assert result.exit_code != 0 and "WATCHDOG_RESET" in result.exit_reason
     assert "reset --port" in result.exit_reason  # what to run, not a clear
     assert result.summary["faults"] == ["WATCHDOG_RESET"]
@@ -250,10 +293,26 @@ def test_a_board_that_booted_from_a_watchdog_reset_is_refused_until_a_reset(tmp_
 def test_after_a_killed_host_run_refuses_until_a_person_clears_or_resets(tmp_path, capsys):
     with start_emulator(tmp_path) as emu:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "host", "run", "--port", emu.port, "--target", "P4",
-             "--imu", f"sim:{emu.imu}", "--log", str(tmp_path / "runs"), "--hold", "10"],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "host",
+                "run",
+                "--port",
+                emu.port,
+                "--target",
+                "P4",
+                "--imu",
+                f"sim:{emu.imu}",
+                "--log",
+                str(tmp_path / "runs"),
+                "--hold",
+                "10",
+            ],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             if any(p.read_text().count("STREAMING") > 20 for p in tmp_path.glob("runs/*/*.csv")):
@@ -263,8 +322,20 @@ def test_after_a_killed_host_run_refuses_until_a_person_clears_or_resets(tmp_pat
         proc.wait(timeout=10)
         time.sleep(0.5)  # the board goes STALE on its own
         capsys.readouterr()
-        args = ["--port", emu.port, "--target", "P1", "--imu", f"sim:{emu.imu}",
-                "--log", str(tmp_path / "runs2"), "--settle", "0.2", "--hold", "0.2"]  # fmt: skip
+        args = [
+            "--port",
+            emu.port,
+            "--target",
+            "P1",
+            "--imu",
+            f"sim:{emu.imu}",
+            "--log",
+            str(tmp_path / "runs2"),
+            "--settle",
+            "0.2",
+            "--hold",
+            "0.2",
+        ]
         assert main(["run", *args]) == 3
         err = capsys.readouterr().err
         assert "is in FAULT: STALE_MEASUREMENT (" in err and "clear-faults --port" in err
@@ -350,8 +421,10 @@ def test_the_refused_mounting_would_indeed_reverse_the_elbow(monkeypatch):
 def test_ordinary_mounting_errors_pass_and_read_the_right_sign(seed):
     rig = load_rig(None)
     rng = np.random.default_rng(seed)
-    m = [Rotation.from_rotvec(np.radians(deg) * a / np.linalg.norm(a))
-         for deg, a in ((12.0, rng.normal(size=3)), (15.0, rng.normal(size=3)))]  # fmt: skip
+    m = [
+        Rotation.from_rotvec(np.radians(deg) * a / np.linalg.norm(a))
+        for deg, a in ((12.0, rng.normal(size=3)), (15.0, rng.normal(size=3)))
+    ]
     assert _elbow_reading(rig, m[0], m[1]) == pytest.approx(0.785, abs=0.03)
 
 
@@ -372,8 +445,22 @@ def test_lockstep_sensors_strapped_turned_stop_the_run_before_it_connects():
 def test_a_host_frozen_by_sigstop_names_its_own_stall(tmp_path):
     log_dir = tmp_path / "runs"
     with start_emulator(tmp_path) as emu:
-        cmd = [sys.executable, "-m", "host", "run", "--port", emu.port, "--target", "P6",
-               "--imu", f"sim:{emu.imu}", "--log", str(log_dir), "--hold", "10"]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "host",
+            "run",
+            "--port",
+            emu.port,
+            "--target",
+            "P6",
+            "--imu",
+            f"sim:{emu.imu}",
+            "--log",
+            str(log_dir),
+            "--hold",
+            "10",
+        ]
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:

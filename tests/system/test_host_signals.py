@@ -42,8 +42,22 @@ def _safe_after(rows, t_from: float) -> float:
 
 
 def _start_run(emu, log_dir: Path) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "host", "run", "--port", emu.port, "--target", "P6",
-           "--imu", f"sim:{emu.imu}", "--log", str(log_dir), "--hold", "10"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "host",
+        "run",
+        "--port",
+        emu.port,
+        "--target",
+        "P6",
+        "--imu",
+        f"sim:{emu.imu}",
+        "--log",
+        str(log_dir),
+        "--hold",
+        "10",
+    ]
     return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
