@@ -93,6 +93,7 @@ class OutputTrace:
 
     def __init__(self, path: Path, pins: Pins) -> None:
         rec = read_trace(path)
+        self.events = rec.events  # rows of one event, as the reader gives them
         self.rows = rec.rows
         self.t0 = rec.t0
         self.pins = pins
@@ -179,9 +180,6 @@ class OutputTrace:
 
     def faulted_after(self, t: float) -> bool:
         return "FAULT" in self.states_between(t, math.inf)
-
-    def events(self, name: str) -> list[dict[str, str]]:
-        return [r for r in self.rows if r["event"] == name]
 
 
 # --- one repetition -----------------------------------------------------------------------
