@@ -165,7 +165,13 @@ def _figures(out: Path, runs: Runs, rig: Rig) -> list[tuple[str, Path]]:
 def _header(metrics: dict[str, Any]) -> list[tuple[str, str]]:
     runs_done = metrics.get("runs_done")
     planned = metrics.get("runs_planned")
-    state = "complete" if metrics.get("complete", True) else "INTERRUPTED: partial results"
+    why = metrics.get("stopped") or "interrupted"
+    if metrics.get("complete", True):
+        state = "complete"
+    elif why == "interrupted":
+        state = "INTERRUPTED: partial results"
+    else:
+        state = f"STOPPED, partial results: {why}"
     return [
         ("engine", str(metrics["engine"])),
         ("rig", f"{metrics['rig']['name']} ({metrics['rig']['path']})"),

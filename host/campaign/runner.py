@@ -70,6 +70,7 @@ from host.runlog.read import TRUTH_COLUMNS, read_truth
 
 ENGINES = ("lockstep", "rp2040", "emulator", "board")
 _SIGNALLED = (130, 143)  # run()'s exit codes after SIGINT / SIGTERM
+INTERRUPTED = "interrupted"  # metrics["stopped"] after Ctrl-C (else why the runs stopped)
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -120,8 +121,10 @@ class CampaignResult:
 
     @property
     def exit_code(self) -> int:
-        if not self.metrics["complete"]:
+        if self.metrics.get("stopped") == INTERRUPTED:
             return 130
+        if not self.metrics["complete"]:
+            return 1  # stopped by a run that could not start (a board in FAULT...)
         return 0 if all(o.exit_code == 0 for o in self.outcomes) else 1
 
 
@@ -352,6 +355,7 @@ def _metrics(
     planned: int,
     wall_s: float,
     complete: bool,
+    stopped: str | None = None,
 ) -> dict[str, Any]:
     ctrls: dict[str, Any] = {}
     for c in opts.controllers:
@@ -391,6 +395,7 @@ def _metrics(
                 if o.exit_code
             ],
             "complete": complete,
+            "stopped": stopped,  # None, INTERRUPTED, or the exit reason of the run that stopped it
             "controllers": ctrls,
         }
     )
@@ -444,6 +449,7 @@ def run_campaign(opts: CampaignOptions, err: Any = None) -> CampaignResult:
     outcomes: list[RunOutcome] = []
     t0 = time.perf_counter()
     complete = False
+    stopped: str | None = None
     bar = tqdm(
         total=len(keys),
         unit="run",
@@ -465,7 +471,10 @@ def run_campaign(opts: CampaignOptions, err: Any = None) -> CampaignResult:
             if errs:
                 bar.set_postfix_str(f"mean achievable RMS {np.nanmean(errs):.2f} deg")
         complete = len(outcomes) == len(keys)
+        if not complete:  # an engine stops at a run that could not start: every next would not
+            stopped = outcomes[-1].exit_reason if outcomes else "no run started"
     except KeyboardInterrupt:
+        stopped = INTERRUPTED
         bar.write("interrupted: writing the report of the finished runs", file=err)
     finally:
         bar.close()
@@ -474,7 +483,7 @@ def run_campaign(opts: CampaignOptions, err: Any = None) -> CampaignResult:
         folder = o.key.folder(out)
         if o.metrics is not None and "true" not in o.metrics and (folder / "truth.csv").exists():
             outcomes[i] = _judge(o.key, folder, rig, o.exit_reason, o.exit_code)
-    metrics = _metrics(opts, rig, outcomes, len(keys), time.perf_counter() - t0, complete)
+    metrics = _metrics(opts, rig, outcomes, len(keys), time.perf_counter() - t0, complete, stopped)
     _write_json(out / "metrics.json", metrics)
     md = page = None
     if any(per["targets"] for per in metrics["controllers"].values()):

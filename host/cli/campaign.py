@@ -133,6 +133,13 @@ def _options(args: argparse.Namespace, engine: str, out: Path, reps: int) -> Cam
     )
 
 
+def _stopped(m: dict[str, Any]) -> str:
+    if m["complete"]:
+        return ""
+    why = m.get("stopped") or "interrupted"
+    return " (interrupted)" if why == "interrupted" else f" (stopped: {why})"
+
+
 def _report(result: Any, out: Any = None) -> None:
     out = out or sys.stdout
     for line in summary_lines(result.metrics):
@@ -140,7 +147,7 @@ def _report(result: Any, out: Any = None) -> None:
     m = result.metrics
     print(
         f"{m['runs_done']} of {m['runs_planned']} runs in {m['wall_s']:.1f} s"
-        + ("" if m["complete"] else " (interrupted)")
+        + _stopped(m)
         + (f"; {len(m['runs_failed'])} failed" if m["runs_failed"] else ""),
         file=out,
     )

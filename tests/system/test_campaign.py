@@ -7,6 +7,7 @@ import math
 
 import pytest
 
+import host.campaign.runner as runner
 import host.run.lockstep as lockstep
 from host.campaign.runner import CampaignOptions, run_campaign
 from host.cli import main
@@ -71,6 +72,29 @@ def test_interrupted_campaign_leaves_a_valid_partial_report(tmp_path, monkeypatc
     assert result.exit_code == 130
     text = (tmp_path / "report.md").read_text()
     assert "2 of 4 (INTERRUPTED: partial results)" in text
+
+
+def test_a_campaign_stopped_by_a_run_that_could_not_start_says_why(tmp_path, monkeypatch, capsys):
+    real = runner._lockstep
+    reason = "error: the board on /dev/pts/0 is in FAULT: OVERRUN (the loop did not hold its rate)"
+
+    def first_then_refused(opts, keys, out):
+        it = real(opts, keys, out)
+        yield next(it)
+        # as the emulator engine stops: a board in FAULT refuses every next run
+        yield runner.RunOutcome(keys[1], reason, 3)
+
+    monkeypatch.setattr(runner, "_lockstep", first_then_refused)
+    result = run_campaign(_opts(tmp_path, jobs=1))
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert not m["complete"] and m["stopped"] == reason and m["runs_done"] == 2
+    assert result.exit_code == 1  # not 130: nobody pressed Ctrl-C
+    assert f"STOPPED, partial results: {reason}" in (tmp_path / "report.md").read_text()
+    from host.cli.campaign import _report
+
+    _report(result)
+    printed = capsys.readouterr().out
+    assert "2 of 4 runs" in printed and f"(stopped: {reason})" in printed
 
 
 def test_lockstep_and_emulator_agree(tmp_path):
