@@ -51,7 +51,7 @@ from typing import Any
 from host.emulator import EmulatorHandle, start_emulator
 from host.emulator.plant_io import load_board_config
 from host.emulator.trace import read_trace
-from host.errors import UserError
+from host.errors import BoardError, UserError
 from host.faultsuite.proxy import ImuProxy, JunkWriter, LineProxy, _open_raw, _write_all
 from host.link.framing import Link
 from host.link.session import Session
@@ -878,6 +878,15 @@ def fuzzed_frames(n: int, seed: int) -> bytes:
     return data.replace(b"\x03\x03", b"\x03\x04").replace(b"\x0d\x03", b"\x0d\x04")
 
 
+def _drained(link: Link, deadline: float) -> bool:
+    """Whether the board answered a PING (so had read every earlier byte) before ``deadline``."""
+    while time.monotonic() < deadline:
+        with contextlib.suppress(BoardError):
+            link.request("PING", {"token": 0x5AFE}, "PONG", timeout=1.0)
+            return True
+    return False
+
+
 def _fuzz_board(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
     # the board takes RX_BUDGET bytes a period while it works: a flood takes its time
     n = 1_000_000 if long else 1_500
@@ -893,24 +902,32 @@ def _fuzz_board(tmp: Path, rig: Rig, seed: int, long: bool) -> Rep:
             # reads slowly (a loaded machine) only slows the flood, it does not end it.
             for i in range(0, len(data), 1024):
                 link.write_raw(data[i : i + 1024])
+            t_sent = time.monotonic()
+            # The line is quiet once the board has read it all: a pseudo-terminal holds 20 KB
+            # that a loaded machine's board is still reading (a Pico's USB buffer, 256 bytes).
+            # A PING's PONG comes after every byte before it.
+            drained = _drained(link, time.monotonic() + (600 if long else 60))
             t_quiet = time.monotonic()
-        hello = _hello_ms(emu.port, rig)
-        deadline = time.monotonic() + (600 if long else 60)
+        hello = _hello_ms(emu.port, rig) if drained else None
         tel: dict[str, Any] = {}
-        while not tel and time.monotonic() < deadline:
-            with contextlib.suppress(Exception), Link(emu.port) as link:
-                tel = Session(link, rig).status().fields
-        t_answer = time.monotonic()
+        with contextlib.suppress(Exception), Link(emu.port) as link:
+            s = Session(link, rig)
+            s.hello(check=False)
+            tel = s.status().fields
         alive = emu.proc.poll() is None
     trace = OutputTrace(trace_path, Pins.of(rig))
     ok = alive and hello is not None and hello <= HELLO_BOUND_MS
     if not alive:
         notes.append("the emulator died")
-    if hello is None or hello > HELLO_BOUND_MS:
+    if not drained:
+        notes.append("no PONG %.0f s after the flood" % (t_quiet - t_sent))
+    elif hello is None or hello > HELLO_BOUND_MS:
         notes.append("HELLO %s" % ("unanswered" if hello is None else "%.0f ms" % hello))
-        notes.append("answered %.1f s after the line went quiet" % (t_answer - t_quiet))
     host_bad = sum(isinstance(x, codec.ProtocolError) for x in codec.FrameDecoder().feed(data))
-    if tel and tel.get("rx_bad") != host_bad % 65536:
+    if not tel:
+        ok = False
+        notes.append("no TELEMETRY after STATUS in a new session")
+    elif tel.get("rx_bad") != host_bad % 65536:
         ok = False
         notes.append("rx_bad %s, the host's decoder %d" % (tel.get("rx_bad"), host_bad % 65536))
     late = trace.first_safe_after(trace.at(t_quiet))
