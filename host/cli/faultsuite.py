@@ -32,7 +32,8 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from host.faultsuite.suite import ALL_FAULTS, run_suite
+    from host.faultsuite.catalogue import ALL_FAULTS
+    from host.faultsuite.suite import run_suite
     from host.rig import load_rig
 
     keys = {f.key for f in ALL_FAULTS}

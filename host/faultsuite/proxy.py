@@ -75,13 +75,13 @@ class LineFault:
         return bytes(out)
 
 
-def _open_raw(path: str) -> int:
+def open_raw(path: str) -> int:
     fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     tty.setraw(fd)
     return fd
 
 
-def _write_all(fd: int, data: bytes, timeout_s: float = 0.5) -> int:
+def write_all(fd: int, data: bytes, timeout_s: float = 0.5) -> int:
     """Write what the far side takes within ``timeout_s``; the bytes it would not take are lost."""
     view = memoryview(data)
     deadline = time.monotonic() + timeout_s
@@ -109,7 +109,7 @@ class LineProxy:
         tty.setraw(self._slave)  # no echo, no line discipline: a USB CDC port is raw
         os.set_blocking(self._master, False)
         self.path = os.ttyname(self._slave)
-        self._board = _open_raw(board_port)
+        self._board = open_raw(board_port)
         self.host_to_board = LineFault(rng=random.Random(seed))
         self.board_to_host = LineFault(rng=random.Random(seed + 1))
         self._held = bytearray()
@@ -126,7 +126,7 @@ class LineProxy:
 
     def inject(self, data: bytes) -> None:
         """Bytes to the board as if the host had sent them (a frame the host would never send)."""
-        _write_all(self._board, data)
+        write_all(self._board, data)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -136,7 +136,7 @@ class LineProxy:
                 return
             if self._held and not self.host_to_board.hold:
                 data, self._held = bytes(self._held), bytearray()
-                _write_all(self._board, data)
+                write_all(self._board, data)
             for fd in ready:
                 try:
                     data = os.read(fd, 65536)
@@ -151,7 +151,7 @@ class LineProxy:
                 else:
                     out = self.board_to_host.apply(data)
                     # a host that does not read (stopped) loses what overflows, as on USB
-                    self.lost_to_host += _write_all(self._master, out, 0.0) if out else 0
+                    self.lost_to_host += write_all(self._master, out, 0.0) if out else 0
 
     def _sniff(self, data: bytes) -> None:
         self._sniffed += data
@@ -175,7 +175,7 @@ class LineProxy:
         if fault.hold:
             self._held += data
         elif data:
-            _write_all(self._board, data)
+            write_all(self._board, data)
 
     def _rewrite(self, data: bytes, rewrite: FrameRewrite) -> bytes:
         self._partial += data
@@ -210,7 +210,7 @@ class JunkWriter:
     """A second writer on the board's port: COBS frames with bad checksums at a byte rate."""
 
     def __init__(self, board_port: str, bytes_per_s: float = 200_000.0, seed: int = 7) -> None:
-        self._fd = _open_raw(board_port)
+        self._fd = open_raw(board_port)
         self._rate = bytes_per_s
         self._rng = random.Random(seed)
         self._stop = threading.Event()
@@ -236,7 +236,7 @@ class JunkWriter:
             if self.sent >= due:
                 time.sleep(0.002)
                 continue
-            self.sent += len(chunk) - _write_all(self._fd, chunk, 0.05)
+            self.sent += len(chunk) - write_all(self._fd, chunk, 0.05)
 
     def close(self) -> None:
         if self._stop.is_set():

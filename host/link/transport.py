@@ -87,6 +87,25 @@ class SerialTransport:
         self.ser.close()
 
 
+class Arrivals:
+    """Bytes on their way to the host, each chunk with the virtual time (us) it arrives."""
+
+    def __init__(self) -> None:
+        self._rx: collections.deque[tuple[int, bytes]] = collections.deque()
+
+    def put(self, arrival_us: int, data: bytes) -> None:
+        self._rx.append((arrival_us, data))
+
+    def due(self, now_us: int) -> list[tuple[float, bytes]]:
+        """The chunks arrived by ``now_us``, oldest first, as (seconds, bytes)."""
+        out = []
+        rx = self._rx
+        while rx and rx[0][0] <= now_us:
+            t_us, data = rx.popleft()
+            out.append((t_us * 1e-6, data))
+        return out
+
+
 class PipeTransport:
     """An in-process byte pipe to a simulated board, each way delayed by ``latency_s``.
 
@@ -102,7 +121,7 @@ class PipeTransport:
         self.clock = clock
         self.to_board = to_board
         self.latency_us = round(latency_s * 1e6)
-        self._rx: collections.deque[tuple[int, bytes]] = collections.deque()
+        self._rx = Arrivals()
         self.closed = False
 
     def write(self, data: bytes) -> None:
@@ -114,16 +133,10 @@ class PipeTransport:
     def from_board(self, data: bytes | bytearray | memoryview) -> None:
         """Bytes the board sent, due at the host after the latency (copied: boards reuse one)."""
         if not self.closed:
-            self._rx.append((self.clock.t_us + self.latency_us, bytes(data)))
+            self._rx.put(self.clock.t_us + self.latency_us, bytes(data))
 
     def receive(self, clock: Clock) -> list[tuple[float, bytes]]:
-        now = self.clock.t_us
-        out = []
-        rx = self._rx
-        while rx and rx[0][0] <= now:
-            t_us, data = rx.popleft()
-            out.append((t_us * 1e-6, data))
-        return out
+        return self._rx.due(self.clock.t_us)
 
     def close(self) -> None:
         self.closed = True

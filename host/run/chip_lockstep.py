@@ -49,6 +49,7 @@ from host.errors import UserError
 from host.link import fastcodec
 from host.link.clock import Clock, VirtualClock
 from host.link.configure import config_fields
+from host.link.transport import Arrivals
 from host.rig import Rig, load_rig
 from host.run.lockstep import Latencies, LockstepResult, SimulatedArm, run_in_world
 from protocol import codec
@@ -75,7 +76,7 @@ class ChipTransport:
 
     def __init__(self, world: ChipRig) -> None:
         self._world = world
-        self._rx: collections.deque[tuple[int, bytes]] = collections.deque()  # (arrival us, bytes)
+        self._rx = Arrivals()
         self.closed = False
 
     def write(self, data: bytes) -> None:
@@ -87,17 +88,11 @@ class ChipTransport:
     def deliver(self, arrival_us: int, data: bytes) -> None:
         """Bytes the chip sent, due at the host at ``arrival_us`` (in order)."""
         if not self.closed:
-            self._rx.append((arrival_us, data))
+            self._rx.put(arrival_us, data)
 
     def receive(self, clock: Clock) -> list[tuple[float, bytes]]:
         self._world.sync()
-        now = self._world.clock.t_us
-        out = []
-        rx = self._rx
-        while rx and rx[0][0] <= now:
-            t_us, data = rx.popleft()
-            out.append((t_us * 1e-6, data))
-        return out
+        return self._rx.due(self._world.clock.t_us)
 
     def close(self) -> None:
         self.closed = True

@@ -17,7 +17,7 @@ import serial
 from cobs import cobs as ref_cobs
 
 from host.emulator import start_emulator
-from host.faultsuite.suite import fuzzed_frames
+from host.faultsuite.catalogue import fuzzed_frames
 from host.link.framing import Link
 from host.link.reset import reset_board
 from host.link.session import Session

@@ -11,8 +11,11 @@ from pathlib import Path
 
 import pytest
 
+from host.faultsuite.catalogue import ALL_FAULTS
+from host.faultsuite.judge import JUDGES
+from host.faultsuite.outputs import OutputTrace, Pins
 from host.faultsuite.proxy import LineFault
-from host.faultsuite.suite import ALL_FAULTS, JUDGES, Kind, OutputTrace, Pins
+from host.faultsuite.records import Kind
 from host.rig import load_rig
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
