@@ -88,6 +88,10 @@ class Control:
     )
 
 
+# What runs, campaigns and reports call each [control] controller: the paper's PD, ours.
+LAW_NAMES = {"pd": "paper", "improved": "improved"}
+
+
 @dataclass(frozen=True)
 class Joint:
     name: str

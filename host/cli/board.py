@@ -84,16 +84,25 @@ def register(sub: Any) -> None:
         "its firmware is started first)",
     )
     _add_port(p)
+    p.add_argument("--json", action="store_true", help="one JSON object: the state it confirmed")
     p.set_defaults(func=cmd_disarm)
 
     p = sub.add_parser(
         "clear-faults", help="clear the board's stale-data faults (STALE_*), naming them"
     )
     _add_port(p)
+    p.add_argument(
+        "--json", action="store_true", help="one JSON object: what was cleared and the state"
+    )
     p.set_defaults(func=cmd_clear_faults)
 
     p = sub.add_parser("reset", help="restart the board's firmware, confirmed by a new boot id")
     _add_port(p)
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object: the new and old boot ids, state and faults",
+    )
     p.set_defaults(func=cmd_reset)
 
     p = sub.add_parser("ports", help="list serial ports, marking likely MicroPython boards")
@@ -254,21 +263,35 @@ def cmd_disarm(args: argparse.Namespace) -> int:
         if not s.disarm(timeout=1.0):
             raise BoardError(f"the board on {args.port} did not confirm DISARM")
         tel = s.status().fields
-    print(f"disarmed: state {codec.STATE_NAMES.get(tel['state'])}, outputs safe")
+    state = codec.STATE_NAMES.get(tel["state"], tel["state"])
+    if args.json:
+        faults = codec.fault_names(tel["faults"])
+        print(
+            json.dumps({"port": args.port, "state": state, "outputs_safe": True, "faults": faults})
+        )
+        return 0
+    print(f"disarmed: state {state}, outputs safe")
     return 0
 
 
 def cmd_clear_faults(args: argparse.Namespace) -> int:
     link, s = _open(args)
     with link:
-        names = s.hello(check=False).faults
+        info = s.hello(check=False)
+        names = info.faults
         plan = sort_faults(names)
         if plan.hardware:
             raise BoardError(plan.reset_refusal(args.port))
         if not names:
-            print(f"the board on {args.port} reports no faults")
+            if args.json:
+                print(json.dumps({"port": args.port, "cleared": [], "state": info.state}))
+            else:
+                print(f"the board on {args.port} reports no faults")
             return 0
         state = s.clear_faults(plan.clearable_mask)
+    if args.json:
+        print(json.dumps({"port": args.port, "cleared": names, "state": state}))
+        return 0
     print(f"cleared {describe(names)}; state {state}")
     return 0
 
@@ -278,6 +301,17 @@ def cmd_reset(args: argparse.Namespace) -> int:
     was = f"0x{old:08x}" if old is not None else "unknown"
     plan = sort_faults(info.faults)
     note = f"; the last boot ended with {describe(info.boot_faults)}" if info.boot_faults else ""
+    if args.json:
+        doc = {
+            "port": args.port,
+            "boot_id": f"0x{info.boot_id:08x}",
+            "previous_boot_id": None if old is None else f"0x{old:08x}",
+            "state": info.state,
+            "faults": plan.stale + plan.hardware,
+            "boot_faults": info.boot_faults,
+        }
+        print(json.dumps(doc))
+        return 0
     faults = ", ".join(plan.stale + plan.hardware) or "none"
     print(
         f"the board on {args.port} restarted: boot 0x{info.boot_id:08x} (was {was}), "

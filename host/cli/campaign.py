@@ -20,6 +20,7 @@ from host.campaign.runner import ENGINES, CampaignOptions, run_campaign, summary
 from host.cli.argtypes import integer, seconds
 from host.errors import UserError
 from host.geometry.targets import get_target
+from host.rig import load_rig
 
 ALL_TARGETS = "P1,P2,P3,P4,P5,P6,P7,P8"
 
@@ -179,6 +180,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     root = Path(args.log) / time.strftime("demo-%Y%m%dT%H%M%S")
     if Path(args.log).exists() and not Path(args.log).is_dir():
         raise UserError(f"--log {args.log}: is a file, not a folder")
+    # every option checked before a folder is made: a mistake leaves nothing behind
+    lock_opts = _options(args, "lockstep", root / "lockstep", args.reps)
+    emu_opts = _options(args, "emulator", root / "emulator", 1)
+    load_rig(args.rig)
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -189,7 +194,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"lockstep campaign: the firmware, plant and IMUs on a virtual clock ({root}/lockstep)",
         file=say,
     )
-    lock = run_campaign(_options(args, "lockstep", root / "lockstep", args.reps))
+    lock = run_campaign(lock_opts)
     _report(lock, say)
     emu = None
     if not (lock.exit_code == 130 or args.no_emulator):
@@ -199,7 +204,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             f"({root}/emulator)",
             file=say,
         )
-        emu = run_campaign(_options(args, "emulator", root / "emulator", 1))
+        emu = run_campaign(emu_opts)
         _report(emu, say)
     code = lock.exit_code if emu is None else max(lock.exit_code, emu.exit_code)
     if args.json:

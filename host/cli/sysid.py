@@ -41,7 +41,9 @@ def register(sub: Any) -> None:
     r.add_argument("--port", required=True, help="serial port path or pyserial URL")
     r.add_argument("--imu", required=True, help="IMU source: sim:ADDR, metawear:..., replay:...")
     r.add_argument("--joint", required=True, choices=JOINT_NAMES)
-    r.add_argument("--duties", required=True, type=_duties, help="PWM % steps, e.g. 20,40,60")
+    r.add_argument(
+        "--duties", required=True, type=_duties, help="PWM duty steps in %%, e.g. 20,40,60"
+    )
     r.add_argument("--reps", type=integer(1, 100), default=1, help="repetitions of each duty")
     r.add_argument("--hold", type=positive, default=8.0, help="hold each duty this long (s)")
     r.add_argument("--rest", type=seconds, default=3.0, help="rest vented between steps (s)")

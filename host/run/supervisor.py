@@ -45,7 +45,7 @@ from host.link.session import Session
 from host.link.transport import Transport
 from host.link.watch import BoardWatch
 from host.provenance import git_commit
-from host.rig import Rig, load_rig, reachable_ranges
+from host.rig import LAW_NAMES, Rig, load_rig, reachable_ranges
 from host.run.feedforward import Feedforward
 from host.runlog.write import RunLog, Tick
 from protocol import codec
@@ -157,11 +157,17 @@ def run(
         info = session.hello()
         _check_stop(stop)
         face_faults(session, info.faults, opts.port, opts.clear_faults, out)  # never unasked
+        # the IMUs answer before the board is configured: a dead source changes nothing there
+        if own_source:
+            source.start()
+        _check_stop(stop)
+        first = _first_valid(source, opts.imu, clock)
         session.configure()
         _check_stop(stop)
         meta = {
             "target": label,
-            "controller": rig.control.controller,  # the law that ran (rig may be a campaign's)
+            # the law that ran (the rig may be a campaign's), named as campaigns name it
+            "controller": LAW_NAMES[rig.control.controller],
             "trajectory_duration_s": trajectory.duration_s,
             "port": opts.port,
             "imu": opts.imu,
@@ -176,10 +182,7 @@ def run(
             "settle_s": opts.settle_s,
             "hold_s": opts.hold_s,
         }
-        if own_source:
-            source.start()
-        _check_stop(stop)
-        schedule = Schedule(rig, trajectory, _first_valid(source, opts.imu, clock), opts)
+        schedule = Schedule(rig, trajectory, first, opts)
         meta["return_to_start_s"] = schedule.return_s
         if opts.log_folder is not None:
             log = RunLog.at(Path(opts.log_folder), meta)

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import argparse
+
 import pytest
 
-from host.cli import main
+from host.cli import build_parser, main
 
 
 @pytest.mark.parametrize(
@@ -45,10 +47,12 @@ def test_out_of_range_options_are_refused_by_name(argv, message, capsys):
         (["demo", "--targets", ","], "name at least one target"),
     ],
 )
-def test_impossible_values_are_one_line(argv, message, capsys):
+def test_impossible_values_are_one_line(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # demo's default --log is ./runs
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+    assert not any(tmp_path.iterdir())  # a refused command leaves no folder behind
 
 
 def test_a_rig_file_that_is_not_text_is_one_line(tmp_path, capsys):
@@ -139,3 +143,22 @@ def test_one_command_imports_only_its_own_module():
     from host.cli import COMMANDS
 
     assert set(COMMANDS) <= set(ast.literal_eval(out.stdout))  # help lists every command
+
+
+def _every_parser(parser):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield name, sub
+                yield from ((f"{name} {n}", p) for n, p in _every_parser(sub))
+
+
+def test_every_help_text_renders_as_written():
+    # an unescaped % in a help string makes argparse print its own internals instead
+    parser = build_parser()
+    seen = 0
+    for name, sub in _every_parser(parser):
+        text = sub.format_help()
+        assert "option_strings" not in text and "%(" not in text, name
+        seen += 1
+    assert seen > 20  # every command and the nested groups (sysid record|fit)

@@ -10,12 +10,13 @@ import pytest
 
 from host.geometry.kinematics import forward
 from host.geometry.targets import get_target
+from host.imu.source import AngleSample
 from host.link.clock import VirtualClock
 from host.link.framing import Link
 from host.link.session import Session
 from host.link.watch import FAULTED, HEALTHY, REBOOTED, SILENT, BoardWatch
 from host.rig import load_rig
-from host.run.lockstep import Latencies, LockstepRig, run_lockstep
+from host.run.lockstep import Latencies, LockstepRig, run_in_world, run_lockstep
 
 
 def _rows(result):
@@ -71,6 +72,33 @@ def test_a_board_that_dies_mid_run_ends_the_run_by_name(tmp_path):
     assert r.run.exit_code == 3
     assert r.run.exit_reason.startswith("error: the board went silent: no TELEMETRY for 0.5")
     assert not r.run.summary["disarm_confirmed"]
+
+
+class _DeadSensors:
+    """An IMU source that answers with no valid joint angle."""
+
+    def __init__(self, clock):
+        self.clock = clock
+
+    def start(self):
+        pass
+
+    def read(self):
+        return AngleSample(self.clock.now(), (0.0, 0.0), (False, False))
+
+    def close(self):
+        pass
+
+
+def test_a_run_whose_sensors_never_answer_leaves_the_board_unconfigured(tmp_path):
+    rig = load_rig()
+    world = LockstepRig(rig, seed=3)
+    world.source = _DeadSensors(world.clock)
+    r = run_in_world(world, "P4", rig, log_dir=tmp_path)
+    assert r.run.exit_code != 0
+    assert "no valid joint angles from the IMU source" in r.run.exit_reason
+    # the board answered HELLO but was never configured, let alone armed
+    assert [s for _t, s in r.states if s != "IDLE"] == []
 
 
 def test_the_link_latency_shows_in_the_round_trip(tmp_path):

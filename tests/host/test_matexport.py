@@ -192,5 +192,5 @@ def test_each_run_records_the_law_that_ran_not_the_rig_files(campaign):
     for law in ("paper", "improved"):
         for meta_path in (campaign / "runs" / law).glob("*/rep*/run.json"):
             meta = json.loads(meta_path.read_text())
-            assert meta["controller"] == ("improved" if law == "improved" else "pd"), meta_path
+            assert meta["controller"] == law, meta_path  # as the campaign names it
             assert meta["rig"]["control"].get("controller", "pd") == "pd"  # the file's text

@@ -68,3 +68,24 @@ def test_status_of_a_port_without_firmware_says_so(tmp_path, capsys):
 def test_ports_lists_without_error(capsys):
     assert main(["ports"]) == 0
     assert capsys.readouterr().out.strip()
+
+
+def test_disarm_clear_faults_and_reset_say_it_as_json(tmp_path, capsys):
+    with start_emulator(tmp_path) as emu:
+        assert main(["disarm", "--port", emu.port, "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert doc == {"port": emu.port, "state": "IDLE", "outputs_safe": True, "faults": []}
+        assert main(["clear-faults", "--port", emu.port, "--json"]) == 0
+        assert json.loads(capsys.readouterr().out) == {
+            "port": emu.port,
+            "cleared": [],
+            "state": "IDLE",
+        }
+        assert main(["status", "--port", emu.port, "--json"]) == 0
+        before = json.loads(capsys.readouterr().out)["boot_id"]
+        assert main(["reset", "--port", emu.port, "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert doc["previous_boot_id"] == before and doc["boot_id"] != before
+        assert doc["state"] == "IDLE" and doc["faults"] == [] and doc["port"] == emu.port
+        assert main(["status", "--port", emu.port, "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["boot_id"] == doc["boot_id"]
