@@ -354,6 +354,8 @@ def measure_main(stream_s: float) -> dict[str, Any]:
         out["tick_us"] = statistics.median(ticks) if ticks else None
         out["gap_ms"] = (min(gaps), statistics.median(gaps), max(gaps)) if gaps else None
         out["overruns"] = tel[-1][1].fields["overruns"] if tel else None
+        # those counted by the first TELEMETRY: CONFIG and ARM's own periods, before the run
+        out["overruns_at_first"] = tel[0][1].fields["overruns"] if tel else None
         out["state"] = codec.STATE_NAMES.get(tel[-1][1].fields["state"]) if tel else None
     return out
 
@@ -438,7 +440,8 @@ def table(
         lines.append(
             f"  streaming at 100 Hz: {main['telemetry']} TELEMETRY, every {gaps[0]:.1f} / "
             f"{gaps[1]:.1f} / {gaps[2]:.1f} ms (min / median / max), their tick_us median "
-            f"{main['tick_us']}, overruns {main['overruns']}, state {main['state']}"
+            f"{main['tick_us']}, overruns {main['overruns']} ({main['overruns_at_first']} by the "
+            f"first TELEMETRY), state {main['state']}"
         )
     return "\n".join(lines)
 

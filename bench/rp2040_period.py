@@ -115,7 +115,11 @@ def run(n, keep, window, setup_ms=5000, wait_ms=1000):
     done = 0
     gc.collect()
     a0 = gc.mem_alloc()
+    # the loop's heap lock (device/main.py): its calls' frames stay off the heap
+    lock = getattr(fw, "lock", None)
     for k in range(n):
+        if lock is not None and not fw.locked:
+            lock()
         if k and k % window == 0:
             a1 = gc.mem_alloc()
             if a1 >= a0:
@@ -149,6 +153,8 @@ def run(n, keep, window, setup_ms=5000, wait_ms=1000):
             tx[k] = diff(s3, s2)
             total[k] = d
         done = k + 1
+    if lock is not None:
+        fw.unlock()
     a1 = gc.mem_alloc()
     if a1 >= a0 and done % window == 0 and done:
         alloc += a1 - a0

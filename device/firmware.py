@@ -53,11 +53,17 @@ from device.ticks import ticks_add, ticks_diff
 from protocol import cobs, codec, table
 
 try:
-    from micropython import const
+    from micropython import const, heap_lock, heap_unlock
 except ImportError:  # CPython
 
     def const(x):  # type: ignore[misc]  # same behaviour, simpler signature
         return x
+
+    def heap_lock():  # type: ignore[misc]
+        pass
+
+    def heap_unlock():  # type: ignore[misc]
+        return 0
 
 
 FW_VERSION = (0, 1, 0)
@@ -296,6 +302,7 @@ class Firmware:
             self.state = FAULT
         self.hello_ok = False
         self.exit_requested = False
+        self.locked = False  # the heap, locked by the main loop while it works (lock())
         self.seq = 0
         # link buffers, allocated once
         self.rx = bytearray(codec.MAX_ENCODED)
@@ -523,6 +530,25 @@ class Firmware:
                     return r
         return 0
 
+    def lock(self):
+        """Lock the heap for the loop's work: what runs then must not allocate.
+
+        With the heap locked, every Python call keeps its frame on the C stack. Unlocked, a
+        call whose locals and stack pass 11 words (most of the loop's) has its frame
+        allocated on the heap and freed on return; on a fragmented heap, gc_alloc's search
+        for the room made one period cost 0.9 ms more for good on the RP2040 (its profile:
+        gc_alloc called from fun_bc_call). Every path that allocates unlocks first.
+        """
+        if not self.locked:
+            heap_lock()
+            self.locked = True
+
+    def unlock(self):
+        """Let what follows allocate (a frame that is not the STREAM of a tick, a reply)."""
+        if self.locked:
+            self.locked = False
+            heap_unlock()
+
     def _active(self):
         st = self.state
         return st == ARMED or st == STREAMING or st == OPEN_LOOP
@@ -544,6 +570,7 @@ class Firmware:
             self.rx_synced = True  # a silence: the next byte starts a frame
 
     def _frame(self, n, now):
+        self.unlock()  # a command's decode and reply allocate
         m = wire.cobs_decode(self.rx, n, self.dec)
         if m < 0:
             self._bad(E["TOO_LONG"] if m == cobs.ERR_OVERFLOW else E["BAD_COBS"], now)
@@ -600,6 +627,7 @@ class Firmware:
         self._error(1, code, t, seq, field, element, value, now)
 
     def _error(self, k, code, ref_type, ref_seq, field, element, value, now):
+        self.unlock()  # the ERROR frame allocates
         d = ticks_diff(now, self.err_window[k])
         if d >= 1000 or d < 0:  # d < 0: the window start is more than 2**29 ms old
             self.err_window[k] = now
@@ -621,6 +649,7 @@ class Firmware:
         )
 
     def _send(self, name, fields, now):
+        self.unlock()
         self.seq = (self.seq + 1) & 0xFFFF
         self.send(codec.encode_frame(name, self.seq, now, fields, raw=True, check=False))
 
@@ -674,6 +703,7 @@ class Firmware:
 
     def _stream_taken(self, r, now):
         """What follows wire.take_stream's result ``r``: freshness, refusals, the fault."""
+        self.unlock()  # a refusal's value and its ERROR allocate
         sv = self.sv
         seq = sv[0]
         delay = self.rx_delay

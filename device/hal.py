@@ -262,6 +262,10 @@ def _excess(line, real):
 def _poller(stream, mask):
     p = select.poll()
     p.register(stream, mask)
+    # ipoll allocates the tuple it then reuses at its first call: make that call here,
+    # not in the loop, which polls with the heap locked
+    for _ in p.ipoll(0):
+        pass
     return p
 
 

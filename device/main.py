@@ -131,6 +131,7 @@ def _receive(fw, link, board, chunk, budget):
 
 def _internal(fw, board):
     try:
+        fw.unlock()  # the exception may be an allocation the lock refused
         fw.fault(F_INTERNAL, board.ticks_ms())
     except Exception:
         pass
@@ -147,6 +148,9 @@ def loop(fw, link, board, probe=None):
     line until the next deadline. Returns the watchdog if it was started (at
     the first ARM), else None.
 
+    Each iteration's work runs with the heap locked (``Firmware.lock``: no
+    call's frame goes to the heap); what allocates unlocks it first.
+
     ``probe`` (a list; the boot probe's scratch firmware): instead of waiting,
     each period's work -- from the tick's start to the first idle moment after
     it -- is appended, and the loop spins to the deadline.
@@ -161,6 +165,8 @@ def loop(fw, link, board, probe=None):
     t_tick = 0
     idle = True
     while not fw.exit_requested:
+        if not fw.locked:
+            fw.lock()
         now_us = board.ticks_us()
         wait = ticks_diff(next_t, now_us)
         if wait <= 0:
@@ -190,10 +196,12 @@ def loop(fw, link, board, probe=None):
                     if wdt is not None:
                         wdt.feed()
                     elif fw.wants_watchdog:
+                        fw.unlock()  # the WDT object
                         wdt = board.start_watchdog()
                         running = _CARRY_WDT
                     if fw.faults | running != carried:
                         carried = fw.faults | running
+                        fw.unlock()  # the scratch register's address is a big int
                         board.carry(_CARRY_TAG | running | (fw.faults & _CARRY_MASK))
                     fw.rx_idle(board.ticks_ms())
                 except Exception:
@@ -208,11 +216,13 @@ def loop(fw, link, board, probe=None):
                 if probe is not None:
                     if not idle:
                         idle = True
+                        fw.unlock()  # the list may grow
                         probe.append(ticks_diff(now_us, t_tick))
                 elif wait > 1000:
                     link.wait((wait - 500) // 1000)
         except Exception:
             _internal(fw, board)
+    fw.unlock()
     return wdt
 
 

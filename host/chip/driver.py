@@ -314,6 +314,14 @@ class Chip:
             raise ValueError(f"mem32(0x{addr:08x}): not word-aligned")
         return [int(w) for w in self._call("mem", addr=addr, count=count)["words"]]
 
+    def profile(self, on: bool, watch: int | None = None) -> dict[int, int]:
+        """Instructions executed per PC since the last ``profile(True)``; counting goes on if
+        ``on``. At the address ``watch`` the caller is counted instead, as ``-LR``."""
+        args: dict[str, Any] = {"on": on}
+        if watch is not None:
+            args["watch"] = watch & ~1
+        return {int(pc): int(n) for pc, n in self._call("profile", **args)["counts"]}
+
     def status(self) -> dict[str, Any]:
         """The driver's view: t_ns, USB connected, bytes queued to the device, halted, resets."""
         return self._call("status")

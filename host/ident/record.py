@@ -269,7 +269,11 @@ def _step(
         raise
     t_on = 0.5 * (sent + time.monotonic())  # the board applies it between send and ACK
     t_end = t_on + opts.hold_s
-    last_ping = 0.0
+    # the board ends OPEN_LOOP safe when no command came for its shortest joint timeout
+    # (less a tick): a longer gap between our PINGs is this host's own stall
+    limit_s = min(jj.timeout_s for jj in rig.joint_list) - period
+    last_ping = sent  # OPEN_LOOP itself is the first command the board heard
+    worst_gap = 0.0
     last_status = 0.0
     try:
         while True:
@@ -279,6 +283,7 @@ def _step(
             if now >= t_end:
                 break
             if now - last_ping >= _PING_S:
+                worst_gap = max(worst_gap, now - last_ping)
                 link.send("PING", {"token": int(now * 1000) & 0xFFFFFFFF})
                 last_ping = now
             poll()
@@ -292,7 +297,15 @@ def _step(
             tele = link.telemetry[-1].frame.fields if link.telemetry else {}
             if tele and tele["state"] == codec.STATE_CODES["FAULT"]:
                 names = ", ".join(codec.fault_names(tele["faults"]))
-                raise BoardError(f"the board faulted during the step: {names} (outputs safe)")
+                why = ""
+                gap = max(worst_gap, now - last_ping)  # the silence now counts too
+                if gap >= limit_s:
+                    why = (
+                        f"; this host sent the board nothing for {gap:.2f} s, past its "
+                        f"{limit_s:.2f} s limit: the computer was too busy (close what else "
+                        "runs, then record again)"
+                    )
+                raise BoardError(f"the board faulted during the step: {names} (outputs safe){why}")
             if opts.status_line and now - last_status > 0.1 and out.isatty():
                 last_status = now
                 out.write(

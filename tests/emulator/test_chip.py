@@ -285,3 +285,23 @@ def test_errors_say_what_is_missing_or_what_the_driver_said(tmp_path: Path) -> N
     with pytest.raises(ChipError, match="not a multiple of 512"):
         Chip(uf2=bad)
     assert DEFAULT_UF2.name == "micropython-v1.23.0-RPI_PICO.uf2"
+
+
+@needs_chip
+def test_the_profile_counts_instructions_per_pc_and_a_watched_pcs_callers(
+    booted: Booted,
+) -> None:
+    chip, repl = booted.chip, booted.repl
+    chip.profile(True)
+    repl.exec("for i in range(3000):\n    pass")
+    counts = chip.profile(False)
+    assert sum(counts.values()) > 30_000 and min(counts) >= 0  # 3000 bytecode loops at least
+    hot = max(counts, key=counts.__getitem__)
+    assert 0x10000000 <= hot < 0x10200000 or 0x20000000 <= hot < 0x20042000  # flash or SRAM
+    chip.profile(True, watch=hot)
+    repl.exec("for i in range(3000):\n    pass")
+    watched = chip.profile(False)
+    assert hot not in watched  # counted by its callers instead, as -LR
+    callers = {-k: n for k, n in watched.items() if k < 0}
+    assert callers and all(0x10000000 <= pc < 0x20042000 for pc in callers)
+    assert chip.profile(False) == {}  # off: nothing counted

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 
 import pytest
 
@@ -17,23 +18,32 @@ pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 PUMP_PINS = (2, 3, 4, 5)  # device/board_config.py
 
 
-def test_record_on_the_emulator_writes_steps_that_recover_the_rigs_model(tmp_path):
+def _record_on_an_emulator(tmp_path, hold, duties=(40, 80)):
     trace = tmp_path / "trace.csv"
-    out = tmp_path / "steps"
-    hold = 5.0
     with start_emulator(tmp_path, trace=trace) as emu:
         result = record(
             RecordOptions(
                 port=emu.port,
                 imu=f"sim:{emu.imu}",
                 joint="elbow",
-                duties=[40, 80],
-                out_dir=str(out),
+                duties=list(duties),
+                out_dir=str(tmp_path / "steps"),
                 hold_s=hold,
                 rest_s=1.0,
                 status_line=False,
             )
         )
+    return result, trace
+
+
+def test_record_on_the_emulator_writes_steps_that_recover_the_rigs_model(tmp_path):
+    hold = 5.0
+    result, trace = _record_on_an_emulator(tmp_path / "a", hold)
+    if result.exit_code and "STALE" in result.exit_reason:
+        # this machine stopped the host or the emulator for longer than the OPEN_LOOP
+        # timeout: the board went safe, as it must, and the recording is the machine's;
+        # one more go (any other failure is this test's)
+        result, trace = _record_on_an_emulator(tmp_path / "b", hold)
     assert result.exit_code == 0, result.exit_reason
     assert [p.name for p in result.files] == ["elbow-40pct-1.csv", "elbow-80pct-1.csv"]
     for p in result.files:
@@ -69,3 +79,18 @@ def test_record_on_the_emulator_writes_steps_that_recover_the_rigs_model(tmp_pat
     dev = deviations(fit, (plant.num, plant.den))
     assert max(abs(v) for v in dev.values()) < 0.03, dev
     assert fit.fit_percent > 85.0
+
+
+def test_a_starved_host_is_named_when_the_board_ends_a_step(tmp_path, monkeypatch):
+    # PINGs 0.4 s apart, as from a host the machine starved: past the board's OPEN_LOOP
+    # limit (the 0.2 s joint timeout less a tick), so it ends the step safe
+    import host.ident.record as rec
+
+    monkeypatch.setattr(rec, "_PING_S", 0.4)
+    result, _trace = _record_on_an_emulator(tmp_path, 3.0, duties=(40,))
+    assert result.exit_code == 3
+    assert re.search(
+        r"STALE_SETPOINT \(outputs safe\); this host sent the board nothing for 0\.\d\d s, "
+        r"past its 0\.19 s limit: the computer was too busy",
+        result.exit_reason,
+    ), result.exit_reason

@@ -303,6 +303,10 @@ function resetChip() {
   events.push([epochNs, 'reset', reason === WATCHDOG_TIMER ? 'watchdog timer' : 'watchdog force']);
 }
 
+// The profile (bench/rp2040_profile.py): instructions executed at each PC, while on.
+let profile = null;
+let profileWatch = -1;
+
 function run(untilNs) {
   const end = untilNs - epochNs;
   let clock = sim.clock;
@@ -321,6 +325,12 @@ function run(untilNs) {
       const next = clock.nextAlarm ? clock.nanosToNextAlarm : Infinity;
       clock.tick(Math.min(next, end - clock.nanos));
     } else {
+      if (profile) {
+        const pc = core.PC;
+        // a watched address counts its callers (LR) instead
+        const key = pc === profileWatch ? -(core.LR >>> 0) : pc;
+        profile.set(key, (profile.get(key) ?? 0) + 1);
+      }
       clock.tick(core.executeInstruction() * 8);
     }
   }
@@ -421,6 +431,14 @@ const handlers = {
       resets,
       pc: chip.core.PC,
     };
+  },
+  profile(req) {
+    // {on: true} starts a count of the instructions executed at each PC; {on: false}
+    // stops it and returns [[pc, count], ...]
+    const counts = profile ? [...profile.entries()] : [];
+    profile = req.on ? new Map() : null;
+    profileWatch = Number.isInteger(req.watch) ? req.watch : -1;
+    return { counts };
   },
   quit() {
     setImmediate(() => process.exit(0));
