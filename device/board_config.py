@@ -49,9 +49,9 @@ MAX_PRESSURE_CAP_KPA = 50.0  # the paper's board limit (Sec. IV-A)
 # Hardware watchdog: a hung interpreter resets the board, which boots safe. It is fed
 # once per tick, so the window must hold the slowest loop period (CONFIG's 10 Hz:
 # 100 ms) plus one iteration's worst, from the chip (bench/bench_rp2040.py, on the
-# emulated RP2040, times 1.9 for a real one): a period's work of about 2.5 ms (5 ms)
-# and a full GC pass with the firmware live (about 17 ms: 32 ms), which the loop never
-# asks for but an allocation elsewhere could start. 100 + 5 + 32 = 137 ms: 200 ms
+# emulated RP2040, times 1.92 for a real one): a period's work of at most 1.9 ms
+# (3.6 ms) and a full GC pass with the firmware live (22.5 ms: 43 ms), which the loop's
+# locked heap never starts but a command's decode may. 100 + 3.6 + 43 = 147 ms: 200 ms
 # keeps that with margin and is the data bound: a hung interpreter holds the outputs
 # no longer than stale data would.
 WDT_TIMEOUT_MS = 200
