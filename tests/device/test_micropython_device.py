@@ -4,6 +4,7 @@ Same bytes as CPython for the golden vectors, same firmware outputs for a
 whole scenario, and no allocation in the STREAM path and the control tick.
 """
 
+import collections
 import json
 import subprocess
 import sys
@@ -119,3 +120,47 @@ def test_the_main_loop_streams_with_a_full_line_without_allocating():
     # byte pump; a MemoryError would have become the INTERNAL fault (state FAULT)
     out = run_micropython((ROOT / "tests" / "support" / "loop_under_micropython.py").read_text())
     assert out.split() == ["locked", "6000", "dropped", "True", "state", "3"]  # STREAMING
+
+
+def test_every_kind_of_host_frame_is_served_under_the_loops_own_heap_lock():
+    # The loop locks the heap for its work and every path that allocates unlocks first:
+    # a path that did not would raise MemoryError, the INTERNAL fault (counted here).
+    out = run_micropython(
+        (ROOT / "tests" / "support" / "commands_under_micropython.py").read_text(), timeout=120
+    )
+    head, board_bytes = out.strip().split("\n")
+    assert head.split() == ["internal", "0", "state", "1", "faults", "0", "locked", "False"]
+    frames = codec.FrameDecoder().feed(bytes.fromhex(board_bytes))
+    assert not [f for f in frames if isinstance(f, codec.ProtocolError)]
+    count = collections.Counter(f.msg for f in frames)
+    assert count["HELLO_REPLY"] == 2 and count["CONFIG_REPLY"] == 1 and count["PONG"] == 3
+    type_names = {m.type_id: name for name, m in codec.BY_NAME.items()}
+    assert [type_names[f.fields["ack_type"]] for f in frames if f.msg == "ACK"] == [
+        "ARM",
+        "CLEAR_FAULTS",
+        "ARM",
+        "DISARM",
+        "OPEN_LOOP",
+    ]
+    assert [codec.ERROR_NAMES[f.fields["code"]] for f in frames if f.msg == "ERROR"] == [
+        "TOO_SHORT",  # the junk
+        "OUT_OF_RANGE",  # the setpoint beyond the joint's range
+        "FROM_FUTURE",  # the STREAM stamped 10 s ahead
+        "BAD_STATE",  # CONFIG while streaming
+        "BAD_CHECKSUM",
+    ]
+    states = []
+    for f in frames:
+        if f.msg == "TELEMETRY" and (not states or states[-1] != f.fields["state"]):
+            states.append(f.fields["state"])
+    assert [codec.STATE_NAMES[s] for s in states] == [
+        "ARMED",
+        "STREAMING",
+        "FAULT",  # no STREAM for 0.6 s: stale data
+        "CONFIGURED",
+        "ARMED",
+        "STREAMING",
+        "CONFIGURED",
+        "OPEN_LOOP",
+        "CONFIGURED",
+    ]
