@@ -218,8 +218,11 @@ def test_outputs_are_safe_from_boot_until_arm(scenario: Scenario) -> None:
 def test_hello_reports_the_hash_and_a_capacity_for_the_rigs_rate(scenario: Scenario) -> None:
     f = scenario.reached(scenario.hello, "HELLO_REPLY").fields
     assert f["proto_hash"] == codec.protocol_hash() and f["hash_ok"] == 1
-    # the boot probe's rate (0 would say "not measured"): at least what CONFIG asks
+    # the boot probe's rate (0 would say "not measured"): at least what CONFIG asks, and
+    # the 200 Hz the loop is built for (bench/bench_rp2040.py: 283). Below it the probe's
+    # periods have gone slow, as when the loop's calls had their frames from the heap.
     assert f["tick_capacity_hz"] >= scenario.config_sent["loop_hz"], f["tick_capacity_hz"]
+    assert f["tick_capacity_hz"] >= 200, f["tick_capacity_hz"]
 
 
 def test_config_reads_back_and_arm_is_acknowledged(scenario: Scenario) -> None:
