@@ -257,9 +257,15 @@ def _html(metrics: dict[str, Any], made: list[tuple[str, Path]]) -> str:
     return "\n".join(parts)
 
 
-def write_report(out: Path, metrics: dict[str, Any], runs: Runs, rig: Rig) -> tuple[Path, Path]:
-    """Write the figures, ``report.md`` and ``report.html`` into ``out``; return the two paths."""
-    made = _figures(out, runs, rig)
+def write_report(
+    out: Path, metrics: dict[str, Any], runs: Runs, rig: Rig, with_figures: bool = True
+) -> tuple[Path, Path]:
+    """Write the figures, ``report.md`` and ``report.html`` into ``out``; return the two paths.
+
+    ``with_figures=False``: the text alone (the report of a campaign stopped while its
+    figures were drawn; ``softwear report`` draws them again).
+    """
+    made = _figures(out, runs, rig) if with_figures else []
     md, page = out / "report.md", out / "report.html"
     for path, text in ((md, markdown(metrics, made, out)), (page, _html(metrics, made))):
         tmp = path.with_suffix(path.suffix + ".tmp")

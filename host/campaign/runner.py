@@ -62,7 +62,7 @@ from host.campaign.metrics import (
 )
 from host.campaign.report import write_report
 from host.emulator.trace import TraceError, read_trace
-from host.errors import UserError
+from host.errors import UserError, command_hint
 from host.geometry.targets import get_target
 from host.provenance import git_commit
 from host.rig import Rig, load_rig
@@ -487,8 +487,43 @@ def run_campaign(opts: CampaignOptions, err: Any = None) -> CampaignResult:
     _write_json(out / "metrics.json", metrics)
     md = page = None
     if any(per["targets"] for per in metrics["controllers"].values()):
-        md, page = write_report(out, metrics, load_runs(out, metrics), rig)
+        runs = load_runs(out, metrics)
+        try:
+            md, page = write_report(out, metrics, runs, rig)
+        except KeyboardInterrupt:
+            # Ctrl-C while the figures were drawn: the runs are all kept, and the report
+            # (its text at once) says the campaign was stopped
+            metrics["complete"] = False
+            metrics["stopped"] = INTERRUPTED
+            _write_json(out / "metrics.json", metrics)
+            md, page = write_report(out, metrics, runs, rig, with_figures=False)
+            err.write(
+                f"interrupted while the figures were drawn: the report has none; "
+                f"{command_hint('report')} {out} draws them\n"
+            )
     return CampaignResult(metrics, out, md, page, outcomes)
+
+
+def rebuild_report(out: Path, rig_path: str | None = None) -> tuple[Path, Path]:
+    """``report.md``, ``report.html`` and the figures again, from a campaign folder's
+    ``metrics.json`` and run folders (the campaign's own rig file unless ``rig_path``)."""
+    path = out / "metrics.json"
+    try:
+        metrics = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{out}: no metrics.json (is it a campaign folder?)") from None
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{path}: cannot read it ({exc})") from None
+    if not isinstance(metrics, dict) or not isinstance(metrics.get("controllers"), dict):
+        raise UserError(f"{path}: not a campaign's metrics (no controllers)")
+    rig = load_rig(rig_path if rig_path is not None else metrics.get("rig", {}).get("path"))
+    try:
+        runs = load_runs(out, metrics)
+    except UserError as exc:
+        raise UserError(f"{out}: a run's folder cannot be read: {exc}") from None
+    if not any(per["targets"] for per in metrics["controllers"].values()):
+        raise UserError(f"{out}: no run was judged, so there is nothing to report")
+    return write_report(out, metrics, runs, rig)
 
 
 def summary_lines(metrics: dict[str, Any]) -> list[str]:

@@ -38,7 +38,7 @@ COMMANDS = {
         "repl",
         "flash",
     ),
-    "host.cli.campaign": ("campaign", "demo"),
+    "host.cli.campaign": ("campaign", "demo", "report"),
     "host.cli.rig": ("rig-keys", "rig-init"),
     "host.cli.sysid": ("sysid", "tune"),
     "host.cli.faultsuite": ("faults",),

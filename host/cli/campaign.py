@@ -16,7 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from host.campaign.controllers import CONTROLLERS, parse_controllers
-from host.campaign.runner import ENGINES, CampaignOptions, run_campaign, summary_lines
+from host.campaign.runner import (
+    ENGINES,
+    CampaignOptions,
+    rebuild_report,
+    run_campaign,
+    summary_lines,
+)
 from host.cli.argtypes import integer, seconds
 from host.errors import UserError
 from host.geometry.targets import get_target
@@ -114,6 +120,17 @@ def register(sub: Any) -> None:
     )
     d.set_defaults(func=cmd_demo)
 
+    r = sub.add_parser(
+        "report",
+        help="a campaign's report.md, report.html and figures again, from its folder",
+        description="Rebuild report.md, report.html and figures/ from a campaign folder's "
+        "metrics.json and run folders (after a Ctrl-C while the figures were drawn, or "
+        "with another rig file's drawing of the arm).",
+    )
+    r.add_argument("folder", metavar="CAMPAIGN_DIR", help="a campaign folder (campaign --out)")
+    r.add_argument("--rig", help="rig TOML file (default: the one the campaign ran with)")
+    r.set_defaults(func=cmd_report)
+
 
 def _options(args: argparse.Namespace, engine: str, out: Path, reps: int) -> CampaignOptions:
     return CampaignOptions(
@@ -154,6 +171,12 @@ def _report(result: Any, out: Any = None) -> None:
     )
     if result.report_html:
         print(f"report: {result.report_md} and {result.report_html}", file=out)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    md, page = rebuild_report(Path(args.folder), args.rig)
+    print(f"report: {md} and {page}")
+    return 0
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
