@@ -27,11 +27,12 @@ SMALL_ERROR_TARGETS = ("P1", "P3", "P4", "P6", "P7")  # elbow flexion within pi/
 LARGE_ELBOW_TARGETS = ("P2", "P5", "P8")  # elbow at pi/2: out of the board's reach
 
 
-def _fmt(mean: Any, spread: Any = None, digits: int = 2) -> str:
+def _fmt(mean: Any, spread: Any = None, digits: int = 2, n: int = 2) -> str:
+    """``mean ± spread``; the mean alone where there is no spread (one repetition: n = 1)."""
     if mean is None or (isinstance(mean, float) and not math.isfinite(mean)):
         return "-"
     text = f"{mean:.{digits}f}"
-    if spread is not None and isinstance(spread, float) and math.isfinite(spread):
+    if n >= 2 and spread is not None and isinstance(spread, float) and math.isfinite(spread):
         text += f" ± {spread:.{digits}f}"
     return text
 
@@ -41,9 +42,17 @@ def _judged(agg: dict[str, Any]) -> dict[str, Any]:
     return agg.get("true", agg)
 
 
+def from_true_arm(metrics: dict[str, Any]) -> bool:
+    """Whether every target's figures have the true arm (a simulation), not only the estimate."""
+    aggs = [a for per in metrics["controllers"].values() for a in per["targets"].values()]
+    return bool(aggs) and all("true" in a for a in aggs)
+
+
 COLUMNS = (
     "target",
     "type",
+    "n",
+    "failed",
     "reachable s/e",
     "RMS s (deg)",
     "RMS e (deg)",
@@ -56,23 +65,40 @@ COLUMNS = (
 )
 
 
+def _failed(metrics: dict[str, Any], ctrl: str, target: str | None = None) -> int:
+    return sum(
+        1
+        for r in metrics.get("runs_failed", [])
+        if r["controller"] == ctrl and (target is None or r["target"] == target)
+    )
+
+
 def table_rows(metrics: dict[str, Any], ctrl: str) -> list[list[str]]:
-    """One row per target of one controller (the IMU-estimate figures, as the board saw them)."""
+    """One row per target of one controller: from the true arm where every target has it.
+
+    ``n`` is the repetitions judged (a run that failed after its trajectory began is
+    judged too, and counted under ``failed`` as well).
+    """
     rows = []
+    true = from_true_arm(metrics)
     for name, agg in metrics["controllers"][ctrl]["targets"].items():
-        sp = agg["spread"]
+        m = agg["true"] if true else agg
+        sp = m["spread"] if "spread" in m else agg["spread"]
+        n = len(agg.get("reps", []))
         reach = agg["reachable"]
         rows.append(
             [
                 name,
                 get_target(name).type,
+                str(n),
+                str(_failed(metrics, ctrl, name)),
                 "/".join("yes" if reach[j] else "no" for j in JOINT_NAMES),
-                _fmt(agg["rms_deg"]["shoulder"], sp["rms_deg"]["shoulder"]),
-                _fmt(agg["rms_deg"]["elbow"], sp["rms_deg"]["elbow"]),
-                "/".join(_fmt(agg["rms_achievable_deg"][j]) for j in JOINT_NAMES),
-                "/".join(_fmt(agg["final_deg"][j]) for j in JOINT_NAMES),
-                "/".join(_fmt(agg["overshoot_deg"][j]) for j in JOINT_NAMES),
-                _fmt(agg["wrist_rms_mm"], sp["wrist_rms_mm"], 1),
+                _fmt(m["rms_deg"]["shoulder"], sp["rms_deg"]["shoulder"], n=n),
+                _fmt(m["rms_deg"]["elbow"], sp["rms_deg"]["elbow"], n=n),
+                "/".join(_fmt(m["rms_achievable_deg"][j]) for j in JOINT_NAMES),
+                "/".join(_fmt(m["final_deg"][j]) for j in JOINT_NAMES),
+                "/".join(_fmt(m["overshoot_deg"][j]) for j in JOINT_NAMES),
+                _fmt(m["wrist_rms_mm"], sp["wrist_rms_mm"], 1, n=n),
                 _fmt(agg["switches"], None, 0),
                 ", ".join(agg["faults"]) or "-",
             ]
@@ -81,20 +107,62 @@ def table_rows(metrics: dict[str, Any], ctrl: str) -> list[list[str]]:
 
 
 def overall(metrics: dict[str, Any], ctrl: str) -> dict[str, float]:
-    """Means over targets and joints of one controller's headline figures."""
+    """Means over targets and joints of one controller's headline figures (as its table)."""
+    true = from_true_arm(metrics)
     targets = metrics["controllers"][ctrl]["targets"].values()
     vals: dict[str, list[float]] = {"rms_deg": [], "rms_achievable_deg": [], "switches": []}
     for agg in targets:
+        m = agg["true"] if true else agg
         for j in JOINT_NAMES:
-            vals["rms_deg"].append(agg["rms_deg"][j])
-            vals["rms_achievable_deg"].append(agg["rms_achievable_deg"][j])
+            vals["rms_deg"].append(m["rms_deg"][j])
+            vals["rms_achievable_deg"].append(m["rms_achievable_deg"][j])
         vals["switches"].append(agg["switches"])
     return {k: _mean(v) for k, v in vals.items()}
+
+
+SIDE_COLUMNS = (
+    "controller",
+    "runs judged",
+    "failed",
+    "RMS (deg)",
+    "achievable RMS (deg)",
+    "switches per run",
+)
+
+
+def side_by_side(metrics: dict[str, Any]) -> list[list[str]]:
+    """One row per controller: the means over its targets and joints, next to each other."""
+    rows = []
+    for ctrl, per in metrics["controllers"].items():
+        o = overall(metrics, ctrl)
+        judged = sum(len(a.get("reps", [])) for a in per["targets"].values())
+        rows.append(
+            [
+                ctrl,
+                str(judged),
+                str(_failed(metrics, ctrl)),
+                _fmt(o["rms_deg"]),
+                _fmt(o["rms_achievable_deg"]),
+                _fmt(o["switches"], None, 0),
+            ]
+        )
+    return rows
 
 
 def _mean(v: list[float]) -> float:
     v = [x for x in v if x is not None and math.isfinite(x)]
     return sum(v) / len(v) if v else math.nan
+
+
+# What each law's figures come from, in a sentence (a law added later says its own).
+LAW_TEXT = {
+    "paper": "With the paper's gains a 1 deg error saturates the output, so the loop is "
+    "bang-bang and its error depends on the rig's latency (see bench/latency_sweep.py).",
+    "improved": "The improved law (device/control.py) moves the joint with the host's "
+    "model feedforward and a pressure servo on the board's estimate of each chamber, its "
+    "PI-D only correcting what the model misses, so a held pose switches no valve; its "
+    "error depends on how well the rig's identified models and [pressure] match the arm.",
+}
 
 
 def reproduction(metrics: dict[str, Any], ctrl: str) -> list[str]:
@@ -126,9 +194,8 @@ def reproduction(metrics: dict[str, Any], ctrl: str) -> list[str]:
     out.append(
         "Where it differs: the simulation has no mannequin out of its shoulder plane, no "
         "actuator slipping on the forearm and no motion capture; its IMU errors are the "
-        "simulated sensors' mounting error, noise, drift and packet loss (rig [sim]). With "
-        "the paper's gains a 1 deg error saturates the output, so the loop is bang-bang and "
-        "its error depends on the rig's latency (see bench/latency_sweep.py)."
+        "simulated sensors' mounting error, noise, drift and packet loss (rig [sim])."
+        + (" " + LAW_TEXT[ctrl] if ctrl in LAW_TEXT else "")
     )
     return out
 
@@ -187,34 +254,72 @@ def _header(metrics: dict[str, Any]) -> list[tuple[str, str]]:
     ]
 
 
+def _basis(metrics: dict[str, Any]) -> str:
+    where = (
+        "from the true arm (the simulated one; the IMU estimate the board saw is drawn in the "
+        "figure 'IMU estimate vs the true angle')"
+        if from_true_arm(metrics)
+        else "from the IMU estimate (what the board saw; a real arm has no true angle here)"
+    )
+    return (
+        f"Errors are setpoint minus angle, {where}; `s`/`e` = shoulder/elbow; mean ± sample "
+        "standard deviation over the n repetitions judged (the mean alone where n is 1); "
+        "failed: runs that ended with an error."
+    )
+
+
+Block = tuple[str, Any]  # ("h2" | "h3" | "p" | "ul", text or items) or ("table", (cols, rows))
+
+
+def _blocks(metrics: dict[str, Any]) -> list[Block]:
+    """The report's body, once for both renderings."""
+    out: list[Block] = [("p", _basis(metrics))]
+    if len(metrics["controllers"]) > 1:
+        out += [("h2", "Side by side"), ("table", (SIDE_COLUMNS, side_by_side(metrics)))]
+    for ctrl in metrics["controllers"]:
+        o = overall(metrics, ctrl)
+        out += [
+            ("h2", f"Controller `{ctrl}`"),
+            (
+                "p",
+                f"Over all targets and joints: RMS {o['rms_deg']:.2f} deg, against the "
+                f"reachable setpoint {o['rms_achievable_deg']:.2f} deg, {o['switches']:.0f} "
+                "switches per run.",
+            ),
+            ("table", (COLUMNS, table_rows(metrics, ctrl))),
+            ("h3", "Reproduction of the paper"),
+            ("ul", reproduction(metrics, ctrl)),
+        ]
+    return out
+
+
 def markdown(metrics: dict[str, Any], made: list[tuple[str, Path]], out: Path) -> str:
     lines = ["# Campaign report", ""]
     lines += [f"- **{k}**: {v}" for k, v in _header(metrics)]
-    lines += [
-        "",
-        "Errors are setpoint minus angle from the IMU estimate (what the board saw); "
-        "`s`/`e` = shoulder/elbow; mean ± sample standard deviation over repetitions.",
-        "",
-    ]
-    for ctrl in metrics["controllers"]:
-        o = overall(metrics, ctrl)
-        lines += [
-            f"## Controller `{ctrl}`",
-            "",
-            f"Over all targets and joints: RMS {o['rms_deg']:.2f} deg, against the reachable "
-            f"setpoint {o['rms_achievable_deg']:.2f} deg, {o['switches']:.0f} switches per run.",
-            "",
-            "| " + " | ".join(COLUMNS) + " |",
-            "|" + "---|" * len(COLUMNS),
-        ]
-        lines += ["| " + " | ".join(r) + " |" for r in table_rows(metrics, ctrl)]
-        lines += ["", "### Reproduction of the paper", ""]
-        lines += [f"- {s}" for s in reproduction(metrics, ctrl)]
-        lines.append("")
+    lines.append("")
+    for kind, body in _blocks(metrics):
+        if kind == "h2":
+            lines += [f"## {body}", ""]
+        elif kind == "h3":
+            lines += [f"### {body}", ""]
+        elif kind == "p":
+            lines += [body, ""]
+        elif kind == "ul":
+            lines += [f"- {s}" for s in body] + [""]
+        else:
+            cols, rows = body
+            lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+            lines += ["| " + " | ".join(r) + " |" for r in rows] + [""]
     lines += ["## Figures", ""]
     for title, path in made:
         lines += [f"### {title}", "", f"![{title}]({path.relative_to(out).as_posix()})", ""]
     return "\n".join(lines)
+
+
+def _code(text: str) -> str:
+    """Markdown's `code` spans as HTML, the rest escaped."""
+    parts = html.escape(text).split("`")
+    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
 
 
 def _html(metrics: dict[str, Any], made: list[tuple[str, Path]]) -> str:
@@ -230,23 +335,18 @@ def _html(metrics: dict[str, Any], made: list[tuple[str, Path]]) -> str:
         "dd{margin-left:13em}</style></head><body><h1>Campaign report</h1><dl>",
     ]
     parts += [f"<dt>{e(k)}</dt><dd>{e(v)}</dd>" for k, v in _header(metrics)]
-    parts.append(
-        "</dl><p>Errors are setpoint minus angle from the IMU estimate; s/e = "
-        "shoulder/elbow; mean ± sample standard deviation over repetitions.</p>"
-    )
-    for ctrl in metrics["controllers"]:
-        o = overall(metrics, ctrl)
-        parts.append(f"<h2>Controller <code>{e(ctrl)}</code></h2>")
-        parts.append(
-            f"<p>Over all targets and joints: RMS {o['rms_deg']:.2f} deg, against the reachable "
-            f"setpoint {o['rms_achievable_deg']:.2f} deg, {o['switches']:.0f} switches per run.</p>"
-        )
-        parts.append("<table><tr>" + "".join(f"<th>{e(c)}</th>" for c in COLUMNS) + "</tr>")
-        for r in table_rows(metrics, ctrl):
-            parts.append("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>")
-        parts.append("</table><h3>Reproduction of the paper</h3><ul>")
-        parts += [f"<li>{e(s)}</li>" for s in reproduction(metrics, ctrl)]
-        parts.append("</ul>")
+    parts.append("</dl>")
+    for kind, body in _blocks(metrics):
+        if kind in ("h2", "h3", "p"):
+            parts.append(f"<{kind}>{_code(body)}</{kind}>")
+        elif kind == "ul":
+            parts.append("<ul>" + "".join(f"<li>{_code(s)}</li>" for s in body) + "</ul>")
+        else:
+            cols, rows = body
+            parts.append("<table><tr>" + "".join(f"<th>{e(c)}</th>" for c in cols) + "</tr>")
+            for r in rows:
+                parts.append("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>")
+            parts.append("</table>")
     parts.append("<h2>Figures</h2>")
     for title, path in made:
         data = base64.b64encode(path.read_bytes()).decode("ascii")

@@ -64,7 +64,14 @@ def test_report_from_two_controllers(tmp_path):
     }
     md, page = write_report(tmp_path, metrics, runs, rig)
     text = md.read_text()
-    assert "| P2 | BO | yes/no |" in text  # the elbow at pi/2 is out of reach
+    assert "| P2 | BO | 2 | 0 | yes/no |" in text  # n, failed; the elbow at pi/2 out of reach
+    assert "from the true arm (the simulated one" in text  # every target has the true arm
+    side = text.split("## Side by side")[1].split("## Controller")[0]
+    assert "| paper | 6 | 0 |" in side and "| improved | 6 | 0 |" in side
+    paper, improved = text.split("## Controller `paper`")[1].split("## Controller `improved`")
+    assert " ± " in paper  # two repetitions: a spread
+    assert "bang-bang" in paper and "bang-bang" not in improved.split("## Figures")[0]
+    assert "pressure servo" in improved
     assert "Large steady-state elbow error at P2" in text and "reproduced" in text
     figs = sorted(p.name for p in (tmp_path / "figures").glob("*.png"))
     assert figs == [
@@ -90,7 +97,7 @@ def test_report_from_two_controllers(tmp_path):
     p = Parser()
     p.feed(page.read_text())
     p.close()
-    assert p.tables == 2
+    assert p.tables == 3  # side by side, then one per controller
     assert len(p.imgs) == 6 and all(src.startswith("data:image/png;base64,") for src in p.imgs)
 
 

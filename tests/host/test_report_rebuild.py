@@ -34,6 +34,9 @@ def test_report_rebuilds_the_report_and_figures_byte_for_byte(tmp_path, capsys):
     assert main(["report", str(out)]) == 0
     assert f"report: {out / 'report.md'}" in capsys.readouterr().out
     assert _files(out) == before
+    rows = [r for r in before["report.md"].decode().splitlines() if r.startswith("| P1 |")]
+    assert rows and all(" ± " not in r for r in rows)  # one repetition: no spread to show
+    assert "| P1 | BO | 1 | 0 |" in rows[0]
 
 
 def test_a_ctrl_c_while_the_figures_are_drawn_leaves_a_report_that_says_so(
