@@ -52,12 +52,15 @@ positive = number(0.0, 1e9, lo_open=True, what="a positive number")
 
 
 def check_output(
-    path: str | Path | None, option: str, image: bool = False, suffix: str | None = None
+    path: str | Path | None,
+    option: str,
+    image: bool = False,
+    suffix: str | tuple[str, ...] | None = None,
 ) -> None:
     """Refuse an output file that cannot be written, before doing the work it would hold.
 
-    ``image``: its extension must be one matplotlib writes; ``suffix``: exactly that one.
-    No path (an option not given) passes.
+    ``image``: its extension must be one matplotlib writes; ``suffix``: exactly that one
+    (or one of those). No path (an option not given) passes.
     """
     if path is None or path == "":
         return
@@ -65,8 +68,9 @@ def check_output(
     parent = p.expanduser().resolve().parent
     if p.is_dir():
         raise UserError(f"{option} {p}: is a folder; give a file name")
-    if suffix is not None and p.suffix.lower() != suffix:
-        raise UserError(f"{option} {p}: expected a file name ending in {suffix}")
+    allowed = (suffix,) if isinstance(suffix, str) else suffix
+    if allowed is not None and p.suffix.lower() not in allowed:
+        raise UserError(f"{option} {p}: expected a file name ending in {' or '.join(allowed)}")
     if not parent.is_dir():
         raise UserError(f"{option} {p}: the folder {parent} does not exist")
     if not os.access(parent, os.W_OK):

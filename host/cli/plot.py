@@ -45,7 +45,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     rec = _with_trace(read_run(args.run_dir), args.trace)
     out = Path(args.out) if args.out else Path(args.run_dir) / "run.png"
-    check_output(out, "--out", suffix=".png")
+    check_output(out, "--out", suffix=(".png", ".svg", ".pdf"))  # SVG, PDF: for a paper
     save_run_plot(rec, out)
     t = rec.t_s
     source = args.trace or "truth.csv"
@@ -93,7 +93,11 @@ def register(sub: Any) -> None:
         "the pump and vent duties of each joint's channels; the board's state and faults.",
     )
     p.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (softwear run, campaign)")
-    p.add_argument("--out", metavar="FILE.png", help="the figure (default RUN_DIR/run.png)")
+    p.add_argument(
+        "--out",
+        metavar="FILE.png|.svg|.pdf",
+        help="the figure; .svg and .pdf are vector, for a paper (default RUN_DIR/run.png)",
+    )
     p.add_argument(
         "--trace",
         metavar="TRACE.csv",

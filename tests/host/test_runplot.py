@@ -268,7 +268,8 @@ def test_a_folder_that_is_not_a_run_is_one_clear_line(run_dir, campaign, tmp_pat
 
 
 def test_the_output_must_be_a_png_in_an_existing_folder(run_dir, tmp_path, capsys):
-    assert "ending in .png" in _one_error_line(capsys, ["plot", str(run_dir), "--out", "x.jpg"])
+    line = _one_error_line(capsys, ["plot", str(run_dir), "--out", "x.jpg"])
+    assert "ending in .png or .svg or .pdf" in line
     line = _one_error_line(capsys, ["plot", str(run_dir), "--out", str(tmp_path / "no" / "x.png")])
     assert "does not exist" in line
 
@@ -339,3 +340,14 @@ def test_a_run_on_the_emulated_board_takes_its_true_arm_from_the_trace(tmp_path,
         csv.writer(f).writerows(cells)
     assert main(["plot", str(folder), "--trace", str(other)]) == 2
     assert "holds no sample of this run" in capsys.readouterr().err
+
+
+def test_a_run_plots_as_svg_and_pdf_for_a_paper(run_dir, tmp_path, capsys):
+    for name, head in (("run.svg", b"<?xml"), ("run.pdf", b"%PDF-")):
+        out = tmp_path / name
+        assert main(["plot", str(run_dir), "--out", str(out)]) == 0
+        assert out.read_bytes().startswith(head)
+        assert f"wrote {out}" in capsys.readouterr().out
+    svg = (tmp_path / "run.svg").read_text()
+    assert svg.count("<path") > 20  # vector lines, not an embedded picture
+    assert "<image" not in svg
