@@ -104,18 +104,23 @@ def test_lockstep_and_emulator_agree(tmp_path):
     kw = dict(targets=targets, reps=1, controllers=("improved",))
     lock = run_campaign(_opts(tmp_path / "l", jobs=2, **kw))
     emu = run_campaign(_opts(tmp_path / "e", engine="emulator", **kw))
-    assert emu.metrics["complete"], emu.metrics["runs_failed"]
     done = dict(emu.metrics["controllers"].get("improved", {}).get("targets", {}))
-    # A run on the emulated board fails when this machine stops the emulator for longer
-    # than the joints' timeout: the board goes safe, as it must, with a STALE fault. Such
-    # a run is the machine's, so it gets one more go; any other failure is this test's.
+    # A run on the emulated board fails when this machine stops the emulator (or its
+    # simulated IMUs) for longer than the joints' timeout: the board goes safe, as it
+    # must, with a STALE fault, and the campaign stops there (clearing it is the
+    # operator's call). Such a run is the machine's: its target and those not run get
+    # one more go, on a fresh board. Any other failure is this test's.
     failed = emu.metrics["runs_failed"]
     assert all("STALE" in r["exit_reason"] for r in failed), failed
-    if failed:
-        again_kw = dict(kw, targets=tuple(r["target"] for r in failed))
+    if not emu.metrics["complete"]:
+        assert failed and "STALE" in str(emu.metrics["stopped"]), emu.metrics["stopped"]
+    redo = {r["target"] for r in failed} | {t for t in targets if t not in done}
+    if redo:
+        again_kw = dict(kw, targets=tuple(t for t in targets if t in redo))
         again = run_campaign(_opts(tmp_path / "e2", engine="emulator", **again_kw))
         done.update(again.metrics["controllers"].get("improved", {}).get("targets", {}))
         failed = again.metrics["runs_failed"]
+        assert again.metrics["complete"] or failed, again.metrics["stopped"]
     assert len(failed) <= 1, failed
     agree = []
     for t in targets:
