@@ -35,8 +35,25 @@ def reap(proc: subprocess.Popen[bytes]) -> None:
         proc.wait()
 
 
+BOOT_S = 5.0  # a board reset by the fault may still be booting: this long to come back
+
+
 def hello_ms(port: str, rig: Rig) -> float | None:
-    """After a quiet line, how long the board takes to answer HELLO (None: it did not)."""
+    """After a quiet line, how long the board takes to answer HELLO (None: it did not).
+
+    A board the fault reset is first given BOOT_S to answer at all (on a loaded machine
+    the emulated boot takes longer than the HELLO's own timeout): its boot is not the
+    latency measured here, which is a booted board's on a quiet line.
+    """
+    deadline = time.monotonic() + BOOT_S
+    while True:
+        try:
+            with Link(port) as link:
+                Session(link, rig).hello(check=False)
+            break
+        except Exception:
+            if time.monotonic() >= deadline:
+                return None
     time.sleep(QUIET_S)
     try:
         with Link(port) as link:

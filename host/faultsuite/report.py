@@ -52,6 +52,7 @@ class Report:
     rows: list[Row]
     quick: bool
     elapsed_s: float
+    reps: int = 1  # repetitions of each fault (the every-run rows have one per run)
 
     @property
     def ok(self) -> bool:
@@ -60,6 +61,7 @@ class Report:
     def as_dict(self) -> dict[str, Any]:
         return {
             "quick": self.quick,
+            "reps": self.reps,
             "elapsed_s": round(self.elapsed_s, 1),
             "passed": sum(r.ok for r in self.rows),
             "failed": sum(not r.ok for r in self.rows),
@@ -75,7 +77,7 @@ class Report:
             "figures in ms, median / worst over %d repetition(s); %.0f s."
             % (
                 " --quick" if self.quick else "",
-                max(len(r.reps) for r in self.rows),
+                self.reps,
                 self.elapsed_s,
             ),
             "",

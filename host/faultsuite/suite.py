@@ -161,7 +161,7 @@ def run_suite(
         Row(key=f.key, what=f.what, bound=f.bound_text(rig), reps=results[f.key]) for f in faults
     ]
     rows += across_runs([r for f in faults for r in results[f.key]])
-    report = Report(rows, quick, time.monotonic() - t0)
+    report = Report(rows, quick, time.monotonic() - t0, reps=n)
     (out / "reliability.json").write_text(json.dumps(report.as_dict(), indent=2) + "\n")
     (out / "reliability.md").write_text(report.markdown)
     return report

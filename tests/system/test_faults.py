@@ -44,6 +44,8 @@ def test_quick_suite_writes_a_complete_table_and_every_fault_passes(tmp_path):
         assert row["repetitions"], row["key"]
     assert res.returncode == (0 if all(r["verdict"] == "pass" for r in rows.values()) else 1)
     md = (tmp_path / "reliability.md").read_text()
+    # one repetition each (the every-run rows hold one per run, not per fault)
+    assert report["reps"] == 1 and "median / worst over 1 repetition(s)" in md
     assert md.count("\n| ") == len(rows) + 1  # a header and one line per row
     failing = {k: r["repetitions"][0]["notes"] for k, r in rows.items() if r["verdict"] != "pass"}
     assert not failing
