@@ -1,6 +1,7 @@
 """Helpers for tests that drive the emulated board through its pseudo-terminal.
 
-``run_mpremote`` runs the real ``mpremote`` against a port; ``RawRepl`` speaks
+``run_mpremote`` runs the real ``mpremote`` against a port; ``start_host_run`` starts
+``host run`` against it (P6, simulated IMUs, a 10 s hold); ``RawRepl`` speaks
 MicroPython's raw REPL with pyserial, byte by byte, so tests can check the
 exact bytes the board sends; ``read_csv`` reads an emulator trace.
 
@@ -102,3 +103,26 @@ def wait_for_rows(path: Path, pred, timeout_s: float = 3.0) -> list[dict[str, st
         if rows or time.monotonic() > deadline:
             return rows
         time.sleep(0.1)
+
+
+def start_host_run(emu, log_dir: Path) -> subprocess.Popen:
+    """``python -m host run`` to P6 on the emulated board with its simulated IMUs, holding
+    10 s (long enough to be interrupted), logging into ``log_dir``; stdout and stderr piped."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "host",
+        "run",
+        "--port",
+        emu.port,
+        "--target",
+        "P6",
+        "--imu",
+        f"sim:{emu.imu}",
+        "--log",
+        str(log_dir),
+        "--hold",
+        "10",
+    ]
+    root = Path(__file__).resolve().parents[2]
+    return subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE)

@@ -30,7 +30,7 @@ from host.run.lockstep import LockstepRig, run_lockstep
 from host.run.supervisor import RunOptions, run
 from host.sim.imu import _wxyz
 from protocol import codec
-from tests.support.emulator_fixtures import read_csv
+from tests.support.emulator_fixtures import read_csv, start_host_run
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
@@ -95,23 +95,7 @@ def test_sigkill_of_the_host_loses_no_log_row_and_leaves_an_identified_sidecar(t
     trace = tmp_path / "trace.csv"
     log_dir = tmp_path / "runs"
     with start_emulator(tmp_path, trace=trace) as emu:
-        cmd = [
-            sys.executable,
-            "-m",
-            "host",
-            "run",
-            "--port",
-            emu.port,
-            "--target",
-            "P6",
-            "--imu",
-            f"sim:{emu.imu}",
-            "--log",
-            str(log_dir),
-            "--hold",
-            "10",
-        ]
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc = start_host_run(emu, log_dir)
         deadline = time.monotonic() + 20
         folder = None
         while folder is None and time.monotonic() < deadline:
@@ -445,23 +429,7 @@ def test_lockstep_sensors_strapped_turned_stop_the_run_before_it_connects():
 def test_a_host_frozen_by_sigstop_names_its_own_stall(tmp_path):
     log_dir = tmp_path / "runs"
     with start_emulator(tmp_path) as emu:
-        cmd = [
-            sys.executable,
-            "-m",
-            "host",
-            "run",
-            "--port",
-            emu.port,
-            "--target",
-            "P6",
-            "--imu",
-            f"sim:{emu.imu}",
-            "--log",
-            str(log_dir),
-            "--hold",
-            "10",
-        ]
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc = start_host_run(emu, log_dir)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             if any(p.read_text().count("STREAMING") > 30 for p in log_dir.glob("*/telemetry.csv")):

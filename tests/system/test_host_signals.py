@@ -6,8 +6,6 @@ import csv
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -15,6 +13,7 @@ import pytest
 
 from host.emulator import start_emulator
 from host.emulator.trace import read_trace
+from tests.support.emulator_fixtures import start_host_run
 
 pytestmark = pytest.mark.realtime  # against the wall clock: tests/conftest.py
 
@@ -41,26 +40,6 @@ def _safe_after(rows, t_from: float) -> float:
     raise AssertionError("never safe after %.3f" % t_from)
 
 
-def _start_run(emu, log_dir: Path) -> subprocess.Popen:
-    cmd = [
-        sys.executable,
-        "-m",
-        "host",
-        "run",
-        "--port",
-        emu.port,
-        "--target",
-        "P6",
-        "--imu",
-        f"sim:{emu.imu}",
-        "--log",
-        str(log_dir),
-        "--hold",
-        "10",
-    ]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-
-
 def _wait_streaming(log_dir: Path, timeout_s: float = 20.0) -> Path:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -75,7 +54,7 @@ def _wait_streaming(log_dir: Path, timeout_s: float = 20.0) -> Path:
 def test_sigint_disarms_at_once_and_leaves_a_complete_log(tmp_path):
     trace = tmp_path / "trace.csv"
     with start_emulator(tmp_path, trace=trace) as emu:
-        proc = _start_run(emu, tmp_path / "runs")
+        proc = start_host_run(emu, tmp_path / "runs")
         folder = _wait_streaming(tmp_path / "runs")
         t_signal = time.monotonic()
         proc.send_signal(signal.SIGINT)
@@ -100,7 +79,7 @@ def test_sigint_disarms_at_once_and_leaves_a_complete_log(tmp_path):
 def test_sigkill_of_the_host_leaves_the_board_safe_within_its_timeout(tmp_path):
     trace = tmp_path / "trace.csv"
     with start_emulator(tmp_path, trace=trace) as emu:
-        proc = _start_run(emu, tmp_path / "runs")
+        proc = start_host_run(emu, tmp_path / "runs")
         _wait_streaming(tmp_path / "runs")
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
